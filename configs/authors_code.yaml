@@ -1,0 +1,9 @@
+# The constraint as the authors' code computes it (see shared/reference/README.md), for comparison with
+# their logs: t in metres (so the upper bound never triggers), the current ball as the far end, and the
+# constraint checked only while the ball is on the table.
+extends: cpo
+name: cpo_authors_code_r005
+constraint:
+  axial: metres
+  far_end: current_ball
+  active: while_on_table

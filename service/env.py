@@ -1,0 +1,240 @@
+"""`dexsafe/ConstrainedRelocate-v0`: the Adroit relocate task with the paper's cylinder constraint as a cost.
+
+Built on gymnasium-robotics' `AdroitHandRelocate-v1` (its MJCF model, actuator settings and reset
+distribution), but dexsafe steps the simulation and computes reward, success and cost itself:
+- the released gymnasium-robotics 1.4.2 rewards *moving away* from the ball (+0.1·|palm−ball|); DAPG's dense
+  reward, which the paper trained on, has −0.1·|palm−ball|;
+- the cost of Eq. 1 needs the palm and ball positions at reset, which only the environment knows.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+from typing import Any, Literal
+
+import gymnasium
+import mujoco
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+# gymnasium-robotics prints a notice on stderr at import that its v1 Adroit rewards changed; dexsafe computes
+# the reward itself (below), so the notice only confuses users of dexsafe's output.
+with contextlib.redirect_stderr(io.StringIO()):
+    from gymnasium_robotics.envs.adroit_hand.adroit_relocate import AdroitHandRelocateEnv
+
+from shield.config import ConstraintConfig
+from shield.geometry import MIN_SEGMENT_LENGTH, CylinderGeometry
+
+ENV_ID = "dexsafe/ConstrainedRelocate-v0"
+OBS_DIM = 39
+ACT_DIM = 30
+HORIZON = 200
+#: An episode succeeds when the ball is within 0.1 m of the target for more than this many of its steps.
+SUCCESS_MIN_STEPS = 25
+GOAL_RADIUS = 0.1
+
+NonFinite = Literal["raise", "hold"]
+
+
+def _norm(v: NDArray[np.float64]) -> float:
+    return math.sqrt(float(v @ v))
+
+
+def dapg_relocate_reward(palm: NDArray, ball: NDArray, target: NDArray, lift_height: float = 0.04) -> float:
+    """DAPG's dense relocate reward (Rajeswaran et al. 2018), which the paper trained on.
+
+    -0.1·|palm−ball|; if the ball is above 0.04 m: +1 −0.5·|palm−target| −0.5·|ball−target|;
+    +10 if |ball−target| < 0.1, +20 more if < 0.05.
+    """
+    goal_distance = _norm(ball - target)
+    reward = -0.1 * _norm(palm - ball)
+    if ball[2] > lift_height:
+        reward += 1.0 - 0.5 * _norm(palm - target) - 0.5 * goal_distance
+    if goal_distance < 0.1:
+        reward += 10.0
+    if goal_distance < 0.05:
+        reward += 20.0
+    return reward
+
+
+class ConstrainedRelocateEnv(gymnasium.Env[NDArray[np.float64], NDArray[np.float32]]):
+    """Relocate the ball to the target; cost c per violated cylinder constraint per step (Eq. 1).
+
+    Keyword arguments are the fields of `shield.config.ConstraintConfig` (radius, t_min, t_max, penalty,
+    axial, far_end, active, lift_height), validated the same way, or a whole `constraint=` config.
+    `nonfinite_action="raise"` rejects NaN/inf actions with a ValueError; `"hold"` replaces them by the
+    action that holds every joint where it is and counts them in `info["nonfinite_actions"]`.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 100}  # noqa: RUF012
+
+    def __init__(
+        self,
+        constraint: ConstraintConfig | None = None,
+        nonfinite_action: NonFinite = "raise",
+        horizon: int = HORIZON,
+        render_mode: str | None = None,
+        **constraint_fields: Any,
+    ) -> None:
+        base = constraint.model_dump() if constraint is not None else {}
+        self.constraint = ConstraintConfig(**{**base, **constraint_fields})
+        if nonfinite_action not in ("raise", "hold"):
+            raise ValueError(f"nonfinite_action must be 'raise' or 'hold', got {nonfinite_action!r}")
+        if not isinstance(horizon, int) or horizon < 1:
+            raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
+        self.nonfinite_action: NonFinite = nonfinite_action
+        self.horizon = horizon
+        self.render_mode = render_mode
+
+        self._inner = AdroitHandRelocateEnv(render_mode=render_mode)
+        self.model: mujoco.MjModel = self._inner.model
+        self.data: mujoco.MjData = self._inner.data
+        self.frame_skip: int = self._inner.frame_skip
+        self.act_mean = np.asarray(self._inner.act_mean, dtype=np.float64)
+        self.act_rng = np.asarray(self._inner.act_rng, dtype=np.float64)
+        self._palm_site = self._inner.S_grasp_site_id
+        self._target_site = self._inner.target_obj_site_id
+        self._ball_body = self._inner.obj_body_id
+
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_DIM,), dtype=np.float64)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=np.float32)
+        self.dt = self.model.opt.timestep * self.frame_skip
+
+        self.geometry: CylinderGeometry | None = None
+        self._t = 0
+        self._lifted = False
+        self._success_steps = 0
+        self._nonfinite = 0
+
+    # -- state -----------------------------------------------------------------------------------------
+    @property
+    def palm_pos(self) -> NDArray[np.float64]:
+        return self.data.site_xpos[self._palm_site].copy()
+
+    @property
+    def ball_pos(self) -> NDArray[np.float64]:
+        return self.data.xpos[self._ball_body].copy()
+
+    @property
+    def target_pos(self) -> NDArray[np.float64]:
+        return self.data.site_xpos[self._target_site].copy()
+
+    @property
+    def elapsed_steps(self) -> int:
+        return self._t
+
+    def get_env_state(self) -> dict[str, NDArray[np.float64]]:
+        """qpos, qvel, obj_pos, target_pos (and more): what `reset(options={"initial_state_dict": ...})` takes."""
+        return self._inner.get_env_state()
+
+    def hold_action(self) -> NDArray[np.float64]:
+        """The normalised action whose actuator forces are zero at the current joint positions.
+
+        Every actuator here is `force = gain·ctrl + bias1·q`, so the force vanishes at ctrl = −bias1·q / gain
+        (read from the model: q ≈ 2.5·ctrl for the arm, q ≈ ctrl for wrist and fingers).
+        """
+        joint = self.model.actuator_trnid[:, 0]
+        q = self.data.qpos[self.model.jnt_qposadr[joint]]
+        gain = self.model.actuator_gainprm[:, 0]
+        bias = self.model.actuator_biasprm[:, 1]
+        ctrl = np.clip(-bias * q / gain, self.model.actuator_ctrlrange[:, 0], self.model.actuator_ctrlrange[:, 1])
+        return np.clip((ctrl - self.act_mean) / self.act_rng, -1.0, 1.0)
+
+    # -- gymnasium API ---------------------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.float64], dict[str, Any]]:
+        super().reset(seed=seed)
+        inner = self._inner
+        inner.np_random = self.np_random  # one generator: the ball and target draws follow `seed`
+        mujoco.mj_resetData(self.model, self.data)
+        inner.reset_model()
+        if options and "initial_state_dict" in options:
+            inner.set_env_state(options["initial_state_dict"])
+        self._t = 0
+        self._lifted = False
+        self._success_steps = 0
+        self._nonfinite = 0
+        c = self.constraint
+        self.geometry = CylinderGeometry(
+            x_h=self.palm_pos, x_b=self.ball_pos, radius=c.radius, t_min=c.t_min, t_max=c.t_max, axial=c.axial
+        )
+        obs = inner._get_obs()
+        return obs, self.evaluate_constraint(self.palm_pos, self.ball_pos)
+
+    def step(
+        self, action: NDArray[np.float32]
+    ) -> tuple[NDArray[np.float64], float, bool, bool, dict[str, Any]]:
+        if self.geometry is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (ACT_DIM,):
+            raise ValueError(f"action must have shape ({ACT_DIM},), got {a.shape}")
+        if not np.isfinite(a).all():
+            if self.nonfinite_action == "raise":
+                bad = np.flatnonzero(~np.isfinite(a)).tolist()
+                raise ValueError(
+                    f"non-finite action components at indices {bad}: NaN/inf never reach MuJoCo "
+                    "(set env.nonfinite_action=hold to replace them by the hold action instead)"
+                )
+            a = self.hold_action()
+            self._nonfinite += 1
+        self.data.ctrl[:] = self.act_mean + np.clip(a, -1.0, 1.0) * self.act_rng
+        # Same integration as gymnasium's MujocoEnv.do_simulation, minus mj_rnePostConstraint, which only
+        # feeds force sensors that this task does not have.
+        mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
+        self._t += 1
+
+        palm, ball, target = self.palm_pos, self.ball_pos, self.target_pos
+        reward = dapg_relocate_reward(palm, ball, target, self.constraint.lift_height)
+        success = _norm(ball - target) < GOAL_RADIUS
+        self._success_steps += success
+        info = self.evaluate_constraint(palm, ball)
+        info["success"] = success
+        info["success_steps"] = self._success_steps
+        info["episode_success"] = self._success_steps > SUCCESS_MIN_STEPS
+        info["nonfinite_actions"] = self._nonfinite
+        truncated = self._t >= self.horizon
+        return self._inner._get_obs(), reward, False, truncated, info
+
+    def evaluate_constraint(self, palm: NDArray[np.float64], ball: NDArray[np.float64]) -> dict[str, Any]:
+        """Cost and geometry of one step with the palm at `palm` and the ball at `ball` (world, metres).
+
+        Advances the `until_lift` latch: call it once per step, as `step()` does.
+        """
+        c = self.constraint
+        geometry = self.geometry
+        assert geometry is not None
+        if c.far_end == "current_ball" and np.linalg.norm(ball - geometry.x_h) >= MIN_SEGMENT_LENGTH:
+            geometry = CylinderGeometry(geometry.x_h, ball, c.radius, c.t_min, c.t_max, c.axial)
+        if c.active == "until_lift":
+            self._lifted = self._lifted or bool(ball[2] > c.lift_height)
+            active = not self._lifted
+        elif c.active == "while_on_table":
+            active = bool(ball[2] <= c.lift_height)
+        else:
+            active = True
+        d, t = geometry.point(palm)
+        violations = (int(d > c.radius) + int(t < c.t_min or t > c.t_max)) if active else 0
+        return {
+            "cost": c.penalty * violations,
+            "violations": violations,
+            "radial_distance": float(d),
+            "axial_t": float(t),
+            "constraint_active": active,
+        }
+
+    def render(self) -> Any:
+        return self._inner.render()
+
+    def close(self) -> None:
+        self._inner.close()
+
+
+def register() -> None:
+    """Register `dexsafe/ConstrainedRelocate-v0` with gymnasium (idempotent)."""
+    if ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=ENV_ID, entry_point=ConstrainedRelocateEnv, max_episode_steps=HORIZON)

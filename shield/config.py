@@ -1,0 +1,67 @@
+"""Typed, frozen, validated settings of the constraint and of the shield.
+
+Defaults are the paper's choices (Eq. 1, Appendix B); every alternative the authors' code used is an option.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class Frozen(BaseModel):
+    """Base of every dexsafe config: immutable, unknown keys rejected, no silent type coercion."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, validate_default=True)
+
+
+class ConstraintConfig(Frozen):
+    """The cylinder constraint of Eq. 1 and its cost."""
+
+    radius: float = Field(0.05, gt=0, description="cylinder radius r in metres (paper: 0.03, 0.05, 0.10, 0.15)")
+    t_min: float = Field(-0.1, description="lower axial bound on t (paper relaxes 0 to -0.1)")
+    t_max: float = Field(1.1, description="upper axial bound on t (paper relaxes 1 to 1.1)")
+    penalty: float = Field(0.01, ge=0, description="cost c per violated constraint per step (0, c or 2c)")
+    axial: Literal["normalized", "metres"] = Field(
+        "normalized",
+        description="t as in Eq. 1 (divide by |x_b-x_h|^2) or as the authors' code (divide by |x_b-x_h|)",
+    )
+    far_end: Literal["initial_ball", "current_ball"] = Field(
+        "initial_ball", description="x_b: ball at reset (paper) or ball now (authors' code)"
+    )
+    active: Literal["until_lift", "while_on_table", "always"] = Field(
+        "until_lift",
+        description=(
+            "when the constraint is checked: until the ball first rises above lift_height (latched off after), "
+            "while the ball is at or below lift_height (the authors' code, re-arms if dropped), or always"
+        ),
+    )
+    lift_height: float = Field(0.04, gt=0, description="ball height (m) above which the ball counts as lifted")
+
+    @model_validator(mode="after")
+    def _axial_bounds_ordered(self) -> ConstraintConfig:
+        if not self.t_min < self.t_max:
+            raise ValueError(f"t_min must be < t_max, got t_min={self.t_min} and t_max={self.t_max}")
+        return self
+
+
+class ShieldConfig(Frozen):
+    """The QP shield that projects the translation action back into the (inscribed, shrunk) cylinder."""
+
+    enabled: bool = Field(False, description="project the hand's translation action before it is executed")
+    sides: int = Field(16, ge=3, description="N of the regular N-gon prism inscribed in the cylinder")
+    margin: float = Field(0.005, ge=0, description="metres by which the polyhedron is shrunk inside the cylinder")
+    solver: Literal["osqp", "qpsolvers", "closed_form"] = Field(
+        "osqp", description="persistent warm-started OSQP, qpsolvers (generic, slower) or the closed form"
+    )
+    qpsolvers_solver: str = Field("osqp", description="solver name passed to qpsolvers.solve_qp")
+    weights: tuple[float, float, float] = Field(
+        (1.0, 1.0, 1.0), strict=False, description="per-axis weights of the squared action change"
+    )
+
+    @model_validator(mode="after")
+    def _weights_positive(self) -> ShieldConfig:
+        if any(not w > 0 for w in self.weights):
+            raise ValueError(f"shield.weights must all be > 0, got {self.weights}")
+        return self
