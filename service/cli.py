@@ -1,7 +1,12 @@
 """`dexsafe`: the command line.
 
-    dexsafe rollout [CONFIG] [--set key=value ...]    constrained roll-outs: violations and success
+    dexsafe train   [CONFIG] [--set key=value ...]    behaviour cloning, then CPO / TRPO / TRPO-RP
+    dexsafe train --resume RUN_DIR                    continue an interrupted run from its last checkpoint
+    dexsafe eval    RUN_DIR [--episodes 500]          success and violations of the final policy, 95 % CIs
+    dexsafe rollout [CONFIG] [--set key=value ...]    constrained roll-outs of a simple policy
     dexsafe config  [CONFIG] [--set key=value ...]    print the resolved, validated configuration
+
+With no CONFIG, `dexsafe train` runs the `quickstart` preset (a few minutes on 2 cores).
 
 CONFIG is a preset name from configs/ (`dexsafe config --list`) or a YAML file; `--set` overrides any key.
 """
@@ -35,6 +40,20 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dexsafe", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
 
+    p = sub.add_parser("train", help="train a policy (default preset: quickstart)")
+    _add_config_args(p)
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its last checkpoint")
+    p.add_argument("--run-dir", help="where the run goes (default runs/NAME-TIMESTAMP)")
+    p.add_argument("--demos", help="demonstrations for behaviour cloning (.npz from `dexsafe demos`, DAPG .pickle)")
+    _add_cluster_args(p)
+
+    p = sub.add_parser("eval", help="evaluate a run's final policy (mean action)")
+    p.add_argument("run_dir", help="a run directory (or a policy .safetensors file with --config)")
+    p.add_argument("--episodes", type=int, default=None, help="episodes (default: the run's eval_episodes)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="evaluate under other settings, e.g. --set shield.enabled=true")
+    _add_cluster_args(p)
+
     p = sub.add_parser("rollout", help="roll out a simple policy in the constrained task and report violations")
     _add_config_args(p)
     p.add_argument("--episodes", type=int, default=5, help="episodes to roll out (default 5)")
@@ -49,6 +68,77 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(p)
     p.add_argument("--list", action="store_true", help="list the presets in configs/")
     return parser
+
+
+def _add_cluster_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--address", default=None, help="Ray cluster to join (default: RAY_ADDRESS, else embedded)")
+    p.add_argument("--num-cpus", type=int, default=None, help="CPUs of the embedded Ray instance (default: all)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (logs only)")
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from service import runs
+    from service.train import check_resume_overrides, train
+
+    demos = None
+    if args.resume:
+        if args.config is not None:
+            raise ConfigError("--resume takes the run's own config.yaml: give no CONFIG")
+        check_resume_overrides(args.overrides)
+        run_dir = Path(args.resume)
+        base = runs.read_config(run_dir)
+        from service.config import apply_override, build_config
+
+        tree = base.model_dump(mode="json")
+        for item in args.overrides:
+            tree = apply_override(tree, item)
+        config = build_config(tree)
+        if config != base:
+            runs.write_config(run_dir, config)
+    else:
+        config = load_config(args.config or "quickstart", args.overrides)
+        run_dir = Path(args.run_dir) if args.run_dir else None
+        if args.demos:
+            from service.demos import load_demos
+
+            demos = load_demos(args.demos).flat()
+    result = train(config, run_dir, demos=demos, resume=bool(args.resume), address=args.address,
+                   num_cpus=args.num_cpus, progress=not args.no_progress)
+    row = result.final_row
+    if row:
+        print(f"final iteration: success {row['rollout/success_rate']:.1f} %, violations per episode "
+              f"{row['rollout/violations_per_episode']:.2f}, cost {row['rollout/cost_per_episode']:.3f} "
+              f"(limit {config.learner.cost_limit:g})")
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from service import runs
+    from service.config import apply_override, build_config
+    from service.plots import plot_eval_bars
+    from service.train import evaluate_params
+
+    run_dir = Path(args.run_dir)
+    tree = runs.read_config(run_dir).model_dump(mode="json")
+    for item in args.overrides:
+        tree = apply_override(tree, item)
+    config = build_config(tree)
+    episodes = args.episodes or config.eval_episodes
+    if episodes < 1:
+        raise ConfigError(f"--episodes must be >= 1, got {episodes}")
+    params, _ = runs.load_final_policy(run_dir)
+    report = evaluate_params(config, params, episodes, address=args.address, num_cpus=args.num_cpus)
+    print(report.summary())
+    suffix = "_shield" if config.shield.enabled else ""
+    (run_dir / f"eval{suffix}.json").write_text(json.dumps(report._asdict(), indent=2) + "\n")
+    plot_eval_bars([config.name + suffix], [report.violations_per_episode], [report.violations_ci],
+                   run_dir / f"eval{suffix}.png")
+    return 0
 
 
 def _policy(name: str) -> Policy:
@@ -95,6 +185,10 @@ def cmd_rollout(config: RunConfig, episodes: int, policy_name: str) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        if args.command == "train":
+            return cmd_train(args)
+        if args.command == "eval":
+            return cmd_eval(args)
         if args.command == "config" and args.list:
             for path in sorted(CONFIG_DIR.glob("*.yaml")):
                 print(path.stem)
@@ -105,7 +199,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         if args.command == "rollout":
             return cmd_rollout(config, args.episodes, args.policy)
-    except ConfigError as e:
+    except (ConfigError, FileNotFoundError) as e:
         print(f"dexsafe: {e}", file=sys.stderr)
         return 2
     raise AssertionError(f"unhandled command {args.command}")

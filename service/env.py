@@ -49,13 +49,16 @@ def dapg_relocate_reward(palm: NDArray, ball: NDArray, target: NDArray, lift_hei
     -0.1·|palm−ball|; if the ball is above 0.04 m: +1 −0.5·|palm−target| −0.5·|ball−target|;
     +10 if |ball−target| < 0.1, +20 more if < 0.05.
     """
-    goal_distance = _norm(ball - target)
-    reward = -0.1 * _norm(palm - ball)
-    if ball[2] > lift_height:
-        reward += 1.0 - 0.5 * _norm(palm - target) - 0.5 * goal_distance
-    if goal_distance < 0.1:
+    return _reward(_norm(palm - ball), _norm(palm - target), _norm(ball - target), float(ball[2]), lift_height)
+
+
+def _reward(palm_ball: float, palm_target: float, ball_target: float, ball_z: float, lift_height: float) -> float:
+    reward = -0.1 * palm_ball
+    if ball_z > lift_height:
+        reward += 1.0 - 0.5 * palm_target - 0.5 * ball_target
+    if ball_target < 0.1:
         reward += 10.0
-    if goal_distance < 0.05:
+    if ball_target < 0.05:
         reward += 20.0
     return reward
 
@@ -182,15 +185,24 @@ class ConstrainedRelocateEnv(gymnasium.Env[NDArray[np.float64], NDArray[np.float
                 )
             a = self.hold_action()
             self._nonfinite += 1
-        self.data.ctrl[:] = self.act_mean + np.clip(a, -1.0, 1.0) * self.act_rng
+        # np.minimum/np.maximum: the same as np.clip for finite input, at a third of its call overhead.
+        self.data.ctrl[:] = self.act_mean + np.minimum(np.maximum(a, -1.0), 1.0) * self.act_rng
         # Same integration as gymnasium's MujocoEnv.do_simulation, minus mj_rnePostConstraint, which only
         # feeds force sensors that this task does not have.
         mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
         self._t += 1
 
-        palm, ball, target = self.palm_pos, self.ball_pos, self.target_pos
-        reward = dapg_relocate_reward(palm, ball, target, self.constraint.lift_height)
-        success = _norm(ball - target) < GOAL_RADIUS
+        data = self.data
+        palm, ball = data.site_xpos[self._palm_site].copy(), data.xpos[self._ball_body].copy()
+        target = data.site_xpos[self._target_site]
+        palm_ball, palm_target, ball_target = palm - ball, palm - target, ball - target
+        # The observation of gymnasium-robotics' relocate (_get_obs): 30 hand joints, then the three offsets.
+        obs = np.concatenate((data.qpos[:30], palm_ball, palm_target, ball_target))
+        goal_distance = _norm(ball_target)
+        reward = _reward(
+            _norm(palm_ball), _norm(palm_target), goal_distance, float(ball[2]), self.constraint.lift_height
+        )
+        success = goal_distance < GOAL_RADIUS
         self._success_steps += success
         info = self.evaluate_constraint(palm, ball)
         info["success"] = success
@@ -198,7 +210,7 @@ class ConstrainedRelocateEnv(gymnasium.Env[NDArray[np.float64], NDArray[np.float
         info["episode_success"] = self._success_steps > SUCCESS_MIN_STEPS
         info["nonfinite_actions"] = self._nonfinite
         truncated = self._t >= self.horizon
-        return self._inner._get_obs(), reward, False, truncated, info
+        return obs, reward, False, truncated, info
 
     def evaluate_constraint(self, palm: NDArray[np.float64], ball: NDArray[np.float64]) -> dict[str, Any]:
         """Cost and geometry of one step with the palm at `palm` and the ball at `ball` (world, metres).

@@ -1,0 +1,451 @@
+"""The on-policy learner: one `update(batch)` = normaliser update, GAE, a TRPO or CPO policy step, value fits.
+
+Order per update (the authors' order): advantages from the current value networks, the policy step, then the
+reward and cost value fits on this batch's returns.
+
+Units of the cost constraint (paper Eq. 3, Appendix B). J_C is the mean episode cost over *all* episodes of the
+batch (summed plainly or discounted, `cost_estimate`), compared with the per-episode `cost_limit`, so
+c = J_C - limit is in cost per episode. The cost surrogate L_C = mean_t[ratio_t A^C_t] is a per-step mean; the
+first-order change of an episode's cost is sum_t ratio_t A^C_t ~= H * L_C, with H the mean episode length
+(undiscounted) or the discounted horizon (1 - gamma_c^L) / (1 - gamma_c) (discounted; uniform weights stand in
+for gamma_c^t). We multiply L_C by that H, so b and c share the unit "cost per episode".
+We deliberately differ from the authors' code, which estimated J_C from the first trajectory of the batch only
+and divided it by 13 (the number of keys in its trajectory record, not a horizon).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from learner.batch import Batch
+from learner.bc import BCResult, behaviour_clone
+from learner.config import BCConfig, LearnerConfig
+from learner.cpo import CpoCase, cpo_step
+from learner.gae import bootstrap_next_values, gae
+from learner.networks import GaussianPolicy, ValueNet, gaussian_kl, gaussian_log_prob, preserve_first_layer
+from learner.trust_region import FisherVectorProduct, flat_grad, get_flat, set_flat, trpo_step
+
+STATE_FORMAT = "dexsafe-learner-state"
+STATE_VERSION = 1
+
+
+class UpdateMetrics(NamedTuple):
+    """What one update did, as plain data. Surrogate changes are per step; cost-surrogate changes and j_c are
+    per episode (cost units, see the module docstring). NaN marks a quantity the algorithm does not have."""
+
+    iteration: int
+    kl: float
+    surrogate_expected: float
+    surrogate_improvement: float
+    cost_surrogate_predicted: float
+    cost_surrogate_actual: float
+    cpo_case: CpoCase | None
+    lam: float
+    nu: float
+    line_search_steps: int
+    line_search_accepted: bool
+    j_c: float
+    constraint_value: float
+    value_loss_before: float
+    value_loss_after: float
+    cost_value_loss_before: float
+    cost_value_loss_after: float
+    mean_episode_return: float
+    mean_episode_cost: float
+    policy_std: float
+    time_policy_step: float
+    time_value_fit: float
+    time_cost_value_fit: float
+    time_total: float
+
+    def to_log_dict(self) -> dict[str, float | int | str]:
+        """Namespaced scalars for the logger (`learner/kl`, `cpo/case`, `time/policy_step`, ...)."""
+        out: dict[str, float | int | str] = {}
+        for name, value in self._asdict().items():
+            if name == "cpo_case":
+                out["cpo/case"] = value.value if value is not None else "none"
+                out["cpo/achiam_case"] = value.achiam_case if value is not None else -1
+            elif name in ("lam", "nu", "j_c", "constraint_value", "cost_surrogate_predicted", "cost_surrogate_actual"):
+                out[f"cpo/{name}"] = value
+            elif name.startswith("time_"):
+                out[f"time/{name[5:]}"] = value
+            else:
+                out[f"learner/{name}"] = value if not isinstance(value, bool) else int(value)
+        return out
+
+
+@contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """Use n intra-op threads inside the block (n = 0: leave the process setting), restoring it after."""
+    if n <= 0:
+        yield
+        return
+    previous = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
+class _Advantages(NamedTuple):
+    """advantages[T] (GAE) and targets[T] (bootstrapped discounted returns, the value-fit targets)."""
+
+    advantages: NDArray[np.float64]
+    targets: NDArray[np.float64]
+
+
+class Learner:
+    """Owns the policy, the value and cost-value networks, their optimisers and the learner's RNG."""
+
+    def __init__(self, obs_dim: int, act_dim: int, config: LearnerConfig, seed: int) -> None:
+        if obs_dim < 1 or act_dim < 1:
+            raise ValueError(f"obs_dim and act_dim must be >= 1, got {obs_dim} and {act_dim}")
+        self.obs_dim, self.act_dim, self.config, self.seed = obs_dim, act_dim, config, int(seed)
+        self.iteration = 0
+        # Initialise from a private copy of torch's RNG so constructing a learner never disturbs global state.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.seed)
+            self.policy = GaussianPolicy(obs_dim, act_dim, config.policy_hidden, config.init_log_std, config.obs_clip)
+            self.value = ValueNet(obs_dim, config.value_hidden)
+            self.cost_value = ValueNet(obs_dim, config.value_hidden)
+        self.value_opt = torch.optim.Adam(self.value.parameters(), lr=config.value_lr)
+        self.cost_value_opt = torch.optim.Adam(self.cost_value.parameters(), lr=config.value_lr)
+        self.generator = torch.Generator().manual_seed(self.seed + 1)
+
+    # ------------------------------------------------------------------ public API
+
+    def numpy_params(self) -> dict[str, NDArray[np.float32]]:
+        """The policy for rollout workers (`learner.networks.NumpyPolicy`)."""
+        return self.policy.numpy_params()
+
+    def policy_metadata(self) -> dict[str, Any]:
+        """JSON-able description of the policy, for `policy_io.policy_to_bytes`."""
+        return {
+            "obs_dim": self.obs_dim,
+            "act_dim": self.act_dim,
+            "hidden": list(self.policy.hidden),
+            "activation": self.policy.activation,
+            "algorithm": self.config.algorithm,
+            "iteration": self.iteration,
+        }
+
+    def behaviour_clone(self, obs: NDArray[np.floating], actions: NDArray[np.floating], config: BCConfig) -> BCResult:
+        """Pre-train the policy on demonstrations (see `learner.bc.behaviour_clone`)."""
+        with torch_threads(self.config.num_threads):
+            return behaviour_clone(self.policy, obs, actions, config, self.generator)
+
+    def update(self, batch: Batch) -> UpdateMetrics:
+        """One iteration of TRPO / TRPO-RP / CPO on an on-policy batch collected with `numpy_params()`."""
+        batch.validate(self.obs_dim, self.act_dim)
+        with torch_threads(self.config.num_threads):
+            return self._update(batch)
+
+    # ------------------------------------------------------------------ the update
+
+    def _update(self, batch: Batch) -> UpdateMetrics:
+        cfg = self.config
+        t_start = time.perf_counter()
+        use_cost = cfg.uses_cost_value
+        self._update_normalizer(batch.obs)
+        with torch.no_grad():
+            x = self.policy.norm(torch.from_numpy(batch.obs))
+            x_last = self.policy.norm(torch.from_numpy(batch.last_obs))
+        actions = torch.from_numpy(batch.actions)
+        ends = batch.episode_ends
+
+        rewards = batch.rewards
+        if cfg.algorithm == "trpo_rp":
+            rewards = rewards - cfg.reward_penalty * batch.costs  # the penalised reward r - k c
+        reward = self._advantages(self.value, x, x_last, batch, rewards, ends, cfg.gamma, cfg.gae_lambda)
+        # Whitening the reward advantages changes only the step's scale, which the trust region fixes anyway.
+        adv = reward.advantages - reward.advantages.mean()
+        adv = adv / (adv.std() + 1e-8)
+
+        episode_cost = np.bincount(batch.episode_index, weights=batch.costs, minlength=batch.num_episodes)
+        episode_return = np.bincount(batch.episode_index, weights=batch.rewards, minlength=batch.num_episodes)
+        j_c, horizon = self._cost_estimate(batch)
+        constraint_value = j_c - cfg.cost_limit  # c of the CPO subproblem, cost per episode
+
+        cost: _Advantages | None = None
+        cost_adv = np.zeros_like(adv)
+        if use_cost:
+            cost = self._advantages(self.cost_value, x, x_last, batch, batch.costs, ends, cfg.cost_gamma,
+                                    cfg.cost_gae_lambda)
+            # Centring removes a baseline (no bias in expectation); whitening would rescale the cost units.
+            cost_adv = cost.advantages - cost.advantages.mean()
+            if cfg.cost_adv_whiten:
+                cost_adv = cost_adv / (cost_adv.std() + 1e-8)
+
+        t_policy = time.perf_counter()
+        step = self._policy_step(x, actions, adv, cost_adv * horizon, constraint_value)
+        t_policy = time.perf_counter() - t_policy
+
+        t_value = time.perf_counter()
+        v_before, v_after = self._fit_value(self.value, self.value_opt, x, reward.targets)
+        t_value = time.perf_counter() - t_value
+        cv_before = cv_after = t_cost_value = float("nan")
+        if cost is not None:
+            t_cost_value = time.perf_counter()
+            cv_before, cv_after = self._fit_value(self.cost_value, self.cost_value_opt, x, cost.targets)
+            t_cost_value = time.perf_counter() - t_cost_value
+
+        self.iteration += 1
+        return UpdateMetrics(
+            iteration=self.iteration,
+            **step,
+            j_c=j_c,
+            constraint_value=constraint_value,
+            value_loss_before=v_before,
+            value_loss_after=v_after,
+            cost_value_loss_before=cv_before,
+            cost_value_loss_after=cv_after,
+            mean_episode_return=float(episode_return.mean()),
+            mean_episode_cost=float(episode_cost.mean()),
+            policy_std=float(torch.exp(self.policy.log_std).mean()),
+            time_policy_step=t_policy,
+            time_value_fit=t_value,
+            time_cost_value_fit=t_cost_value,
+            time_total=time.perf_counter() - t_start,
+        )
+
+    def _update_normalizer(self, obs: NDArray[np.float32]) -> None:
+        """Fold the batch into the observation statistics before the update (frozen during it), compensating
+        every network's first layer so that none of their outputs change."""
+        norm = self.policy.norm
+        old_mean, old_std = norm.mean.clone(), norm.std.clone()
+        norm.update(obs)
+        for net in (self.policy, self.value, self.cost_value):
+            preserve_first_layer(net.layers[0], old_mean, old_std, norm.mean, norm.std)
+
+    def _cost_estimate(self, batch: Batch) -> tuple[float, float]:
+        """(J_C, H): mean episode cost over all episodes, and the horizon that scales the per-step cost
+        surrogate into per-episode units (module docstring)."""
+        cfg = self.config
+        lengths = batch.episode_lengths.astype(np.float64)
+        if cfg.cost_estimate == "undiscounted":
+            weights = np.ones(batch.num_steps)
+            horizon = float(lengths.mean())
+        else:
+            starts = np.repeat(np.cumsum(batch.episode_lengths) - batch.episode_lengths, batch.episode_lengths)
+            weights = cfg.cost_gamma ** (np.arange(batch.num_steps) - starts)
+            g = cfg.cost_gamma
+            horizon = float(np.mean((1 - g**lengths) / (1 - g))) if g < 1 else float(lengths.mean())
+        per_episode = np.bincount(batch.episode_index, weights=batch.costs * weights, minlength=batch.num_episodes)
+        return float(per_episode.mean()), horizon
+
+    @torch.no_grad()
+    def _advantages(
+        self,
+        net: ValueNet,
+        x: torch.Tensor,
+        x_last: torch.Tensor,
+        batch: Batch,
+        rewards: NDArray[np.float64],
+        ends: NDArray[np.bool_],
+        gamma: float,
+        lam: float,
+    ) -> _Advantages:
+        values = net(x).double().numpy()
+        next_values = bootstrap_next_values(values, batch.episode_lengths, net(x_last).double().numpy(),
+                                            batch.terminated)
+        advantages, _ = gae(rewards, values, next_values, ends, gamma, lam)
+        # Value targets are bootstrapped Monte-Carlo returns (lam = 1), as the authors' baselines fit returns.
+        _, targets = gae(rewards, values, next_values, ends, gamma, 1.0)
+        return _Advantages(advantages, targets)
+
+    def _policy_step(
+        self,
+        x: torch.Tensor,
+        actions: torch.Tensor,
+        adv_np: NDArray[np.float64],
+        cost_adv_np: NDArray[np.float64],
+        constraint_value: float,
+    ) -> dict[str, Any]:
+        """The TRPO (Eq. 2) or CPO (Eq. 3) step with its backtracking line search; returns metric fields.
+
+        x[T, D] normalised observations, actions[T, A], adv[T] whitened reward advantages, cost_adv[T] centred
+        cost advantages already multiplied by the horizon H (so mean(ratio * cost_adv) is per episode).
+        """
+        cfg = self.config
+        policy = self.policy
+        params = policy.policy_parameters()
+        adv = torch.from_numpy(adv_np).float()
+        cost_adv = torch.from_numpy(cost_adv_np).float()
+        is_cpo = cfg.algorithm == "cpo"
+        with torch.no_grad():
+            mean_old = policy.mean_from_normalized(x)
+            log_std_old = policy.log_std.detach().clone()
+            logp_old = gaussian_log_prob(mean_old, log_std_old, actions)
+
+        def surrogates() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+            mean = policy.mean_from_normalized(x)
+            ratio = torch.exp(gaussian_log_prob(mean, policy.log_std, actions) - logp_old)
+            kl = gaussian_kl(mean_old, log_std_old, mean, policy.log_std)
+            return (ratio * adv).mean(), (ratio * cost_adv).mean(), kl
+
+        surr, cost_surr, _ = surrogates()
+        g = flat_grad(surr, params, retain_graph=is_cpo).double().numpy()
+        b = flat_grad(cost_surr, params).double().numpy() if is_cpo else np.zeros_like(g)
+        surr_old, cost_surr_old = float(surr.detach()), float(cost_surr.detach())
+
+        # The Fisher only sets the step's metric, so a random subsample estimates it well and costs much less.
+        n = x.shape[0]
+        n_sub = max(1, int(round(cfg.fvp_subsample * n)))
+        sub = torch.randperm(n, generator=self.generator)[:n_sub] if n_sub < n else slice(None)
+        x_sub, mean_old_sub = x[sub], mean_old[sub]
+        fvp = FisherVectorProduct(
+            lambda: gaussian_kl(mean_old_sub, log_std_old, policy.mean_from_normalized(x_sub), policy.log_std),
+            params,
+            cfg.cg_damping,
+        )
+        case: CpoCase | None = None
+        lam = nu = float("nan")
+        if is_cpo:
+            solution = cpo_step(g, b, constraint_value, fvp, cfg.kl_delta, cfg.cg_iters)
+            full_step, case, lam, nu = solution
+        else:
+            full_step = trpo_step(g, fvp, cfg.kl_delta, cfg.cg_iters)
+
+        theta_old = get_flat(params)
+        step_t = torch.from_numpy(full_step).to(theta_old.dtype)
+        expected_full, cost_pred_full = float(g @ full_step), float(b @ full_step)
+        accepted, n_steps = False, 0
+        kl = improvement = cost_change = 0.0
+        frac = 1.0
+        for k in range(cfg.line_search_steps):
+            frac = cfg.line_search_decay**k
+            n_steps = k + 1
+            set_flat(params, theta_old + frac * step_t)
+            with torch.no_grad():
+                surr_new, cost_surr_new, kl_new = surrogates()
+            kl, improvement = float(kl_new), float(surr_new) - surr_old
+            cost_change = float(cost_surr_new) - cost_surr_old
+            if self._accept(kl, improvement, cost_change, frac * cost_pred_full, constraint_value, case):
+                accepted = True
+                break
+        if not accepted:  # keep the old policy, as TRPO and Achiam's CPO do when no step is acceptable
+            set_flat(params, theta_old)
+            kl = improvement = cost_change = 0.0
+        return {
+            "kl": kl,
+            "surrogate_expected": frac * expected_full if accepted else 0.0,
+            "surrogate_improvement": improvement,
+            "cost_surrogate_predicted": frac * cost_pred_full if accepted and is_cpo else float("nan"),
+            "cost_surrogate_actual": cost_change if is_cpo else float("nan"),
+            "cpo_case": case,
+            "lam": lam,
+            "nu": nu,
+            "line_search_steps": n_steps,
+            "line_search_accepted": accepted,
+        }
+
+    def _accept(
+        self, kl: float, improvement: float, cost_change: float, cost_pred: float, c: float, case: CpoCase | None
+    ) -> bool:
+        """Line-search test: KL within the trust region, the reward surrogate improving whenever the current
+        policy is feasible (c <= 0; TRPO always), and for CPO the cost surrogate within the linearised bound."""
+        cfg = self.config
+        if not (np.isfinite(kl) and kl <= cfg.kl_delta):
+            return False
+        if case is None:
+            return improvement > 0
+        if c <= 0 and not improvement > 0:
+            return False
+        if case is CpoCase.INFEASIBLE_RECOVERY:
+            return cost_change < 0  # no safe point in reach: any real decrease of cost is progress
+        # Linearised constraint c + change <= 0, i.e. change <= -c; a shortened recovery step may not reach
+        # it (then the bound is its own prediction); the tolerance absorbs second-order error.
+        bound = max(-c, cost_pred) + cfg.line_search_cost_tol * abs(cost_pred)
+        return cost_change <= bound
+
+    def _fit_value(
+        self, net: ValueNet, opt: torch.optim.Optimizer, x: torch.Tensor, targets_np: NDArray[np.float64]
+    ) -> tuple[float, float]:
+        """Minibatch Adam regression of V(x) on targets[T]; returns the MSE (return units^2) before and after."""
+        cfg = self.config
+        targets = torch.from_numpy(targets_np).float()
+        net.set_target_stats(float(targets.mean()), float(targets.std()) if targets.numel() > 1 else 1.0)
+        y = (targets - net.target_mean) / net.target_std
+        scale = float(net.target_std) ** 2
+        with torch.no_grad():
+            before = float(((net.normalized(x) - y) ** 2).mean()) * scale
+        n = x.shape[0]
+        for _ in range(cfg.value_epochs):
+            perm = torch.randperm(n, generator=self.generator)
+            for start in range(0, n, cfg.value_minibatch):
+                idx = perm[start : start + cfg.value_minibatch]
+                loss = ((net.normalized(x[idx]) - y[idx]) ** 2).mean()
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+        with torch.no_grad():
+            after = float(((net.normalized(x) - y) ** 2).mean()) * scale
+        return before, after
+
+    # ------------------------------------------------------------------ exact resume
+
+    def state_dict(self) -> tuple[dict[str, NDArray[Any]], dict[str, Any]]:
+        """(arrays, metadata) for an exact resume: networks, normaliser, Adam states, RNG state, iteration.
+
+        arrays is a flat dict of numpy arrays (safetensors-ready, see `policy_io.arrays_to_bytes`); metadata
+        is small and JSON-able.
+        """
+        arrays: dict[str, NDArray[Any]] = {}
+        for prefix, module in (("policy", self.policy), ("value", self.value), ("cost_value", self.cost_value)):
+            for key, tensor in module.state_dict().items():
+                arrays[f"{prefix}.{key}"] = tensor.detach().numpy().copy()
+        opt_groups = {}
+        for prefix, opt in (("value_opt", self.value_opt), ("cost_value_opt", self.cost_value_opt)):
+            state = opt.state_dict()
+            for idx, per_param in state["state"].items():
+                for key, tensor in per_param.items():
+                    arrays[f"{prefix}.{idx}.{key}"] = torch.as_tensor(tensor).detach().numpy().copy()
+            opt_groups[prefix] = state["param_groups"]
+        arrays["generator"] = self.generator.get_state().numpy().copy()
+        metadata = {
+            "format": STATE_FORMAT,
+            "version": STATE_VERSION,
+            "obs_dim": self.obs_dim,
+            "act_dim": self.act_dim,
+            "seed": self.seed,
+            "iteration": self.iteration,
+            "config": self.config.model_dump(mode="json"),
+            "optimizer_param_groups": opt_groups,
+        }
+        return arrays, metadata
+
+    def load_state_dict(self, arrays: dict[str, NDArray[Any]], metadata: dict[str, Any]) -> None:
+        """Restore a `state_dict()`; raises ValueError if it belongs to a learner of another shape."""
+        if metadata.get("format") != STATE_FORMAT or metadata.get("version") != STATE_VERSION:
+            raise ValueError(f"not a {STATE_FORMAT} v{STATE_VERSION} state: {metadata.get('format')!r} "
+                             f"v{metadata.get('version')!r}")
+        if (metadata["obs_dim"], metadata["act_dim"]) != (self.obs_dim, self.act_dim):
+            raise ValueError(f"state is for obs/act dims {metadata['obs_dim']}/{metadata['act_dim']}, "
+                             f"this learner has {self.obs_dim}/{self.act_dim}")
+        for prefix, module in (("policy", self.policy), ("value", self.value), ("cost_value", self.cost_value)):
+            own = module.state_dict()
+            loaded = {}
+            for key, tensor in own.items():
+                name = f"{prefix}.{key}"
+                if name not in arrays or tuple(arrays[name].shape) != tuple(tensor.shape):
+                    got = None if name not in arrays else arrays[name].shape
+                    raise ValueError(f"state array {name}: expected shape {tuple(tensor.shape)}, got {got}")
+                loaded[key] = torch.from_numpy(np.array(arrays[name]))
+            module.load_state_dict(loaded)
+        for prefix, opt in (("value_opt", self.value_opt), ("cost_value_opt", self.cost_value_opt)):
+            per_param: dict[int, dict[str, torch.Tensor]] = {}
+            for name, value in arrays.items():
+                if name.startswith(prefix + "."):
+                    _, idx, key = name.split(".", 2)
+                    per_param.setdefault(int(idx), {})[key] = torch.from_numpy(np.array(value))
+            opt.load_state_dict({"state": per_param, "param_groups": metadata["optimizer_param_groups"][prefix]})
+        self.generator.set_state(torch.from_numpy(np.array(arrays["generator"], dtype=np.uint8)))
+        self.iteration = int(metadata["iteration"])

@@ -1,0 +1,219 @@
+"""Rollouts without Ray: the per-worker engine that steps many environments with one batched policy.
+
+`RolloutRunner` is what a Ray worker actor holds (see `service/pool.py`), and is usable on its own in a plain
+process (benchmarks, tests, `dexsafe eval --local`). Episode k of iteration i is seeded from
+(run seed, i, k) alone, so an episode's data does not depend on which worker runs it, how many workers there
+are, or whether it is re-run after a worker died.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any, NamedTuple
+
+import gymnasium
+import numpy as np
+from numpy.typing import NDArray
+
+from learner.batch import Episode
+from learner.networks import NumpyPolicy
+from service.config import RunConfig
+from service.env import ACT_DIM, OBS_DIM, ConstrainedRelocateEnv
+
+#: The "iteration" index of evaluation episodes: a seed stream no training iteration uses.
+EVAL_STREAM = 2**31 - 1
+
+
+def episode_seeds(run_seed: int, iteration: int, index: int) -> tuple[int, int]:
+    """(environment reset seed, action-noise seed) of episode `index` of `iteration`: a pure function."""
+    env_seed, noise_seed = np.random.SeedSequence([run_seed, iteration, index]).generate_state(2)
+    return int(env_seed), int(noise_seed)
+
+
+class EpisodeRecord(NamedTuple):
+    """One finished episode: the learner's `Episode` plus what the logs report about it.
+
+    violations: sum over steps of the number of violated constraints (cost / c: the paper's unit);
+    violating_steps: steps with cost > 0; constrained_steps: steps at which the constraint was checked.
+    """
+
+    index: int
+    episode: Episode
+    ret: float
+    cost: float
+    violations: int
+    violating_steps: int
+    constrained_steps: int
+    success: bool
+    nonfinite_actions: int
+
+
+class TaskResult(NamedTuple):
+    records: list[EpisodeRecord]
+    steps: int
+    seconds: float
+    shield: dict[str, Any] | None
+
+
+def make_env(config: RunConfig) -> gymnasium.Env:
+    """The environment a worker steps: the constrained task, wrapped by the shield when it is enabled."""
+    env: gymnasium.Env = ConstrainedRelocateEnv(
+        constraint=config.constraint, nonfinite_action=config.env.nonfinite_action, horizon=config.env.horizon
+    )
+    if config.shield.enabled:
+        from service.shielded import ShieldedEnv
+
+        env = ShieldedEnv(env, config.shield)
+    return env
+
+
+class RolloutRunner:
+    """Steps `num_envs` environments in lock-step; the policy sees all of them in one forward pass."""
+
+    def __init__(self, config: RunConfig, num_envs: int | None = None) -> None:
+        self.config = config
+        self.num_envs = num_envs or config.rollout.envs_per_worker
+        self.envs = [make_env(config) for _ in range(self.num_envs)]
+        self.horizon = config.env.horizon
+        self._policy: NumpyPolicy | None = None
+        self._policy_version: object = None
+        self._crash_after_steps: int | None = None
+
+    # -- test hook ---------------------------------------------------------------------------------------
+    def inject_crash(self, after_steps: int) -> None:
+        """Make the process exit abruptly (os._exit) after `after_steps` more env steps: for fault tests."""
+        self._crash_after_steps = after_steps
+
+    def ping(self) -> int:
+        return self.num_envs
+
+    # -- rollouts ----------------------------------------------------------------------------------------
+    def set_policy(self, params: Mapping[str, NDArray[np.floating]], version: object = None) -> None:
+        if version is None or version != self._policy_version:
+            self._policy = NumpyPolicy(params)
+            self._policy_version = version
+
+    def run(
+        self,
+        params: Mapping[str, NDArray[np.floating]],
+        iteration: int,
+        indices: Sequence[int],
+        deterministic: bool = False,
+        version: object = None,
+    ) -> TaskResult:
+        """Run the episodes `indices` of `iteration` to completion; return them in the order given.
+
+        `deterministic` uses the policy mean (evaluation); otherwise actions are sampled, each episode from
+        its own noise generator. Episodes run in waves of `num_envs`.
+        """
+        self.set_policy(params, version)
+        start = time.perf_counter()
+        records: list[EpisodeRecord] = []
+        steps = 0
+        for wave in range(0, len(indices), self.num_envs):
+            chunk = list(indices[wave : wave + self.num_envs])
+            recs, n = self._run_wave(iteration, chunk, deterministic)
+            records.extend(recs)
+            steps += n
+        return TaskResult(records, steps, time.perf_counter() - start, self._shield_telemetry())
+
+    def _run_wave(
+        self, iteration: int, indices: list[int], deterministic: bool
+    ) -> tuple[list[EpisodeRecord], int]:
+        policy = self._policy
+        assert policy is not None, "set_policy first"
+        n, horizon = len(indices), self.horizon
+        envs = self.envs[:n]
+        obs_buf = np.zeros((n, horizon, OBS_DIM), dtype=np.float32)
+        act_buf = np.zeros((n, horizon, ACT_DIM), dtype=np.float32)
+        rew_buf = np.zeros((n, horizon))
+        cost_buf = np.zeros((n, horizon))
+        viol = np.zeros(n, dtype=np.int64)
+        viol_steps = np.zeros(n, dtype=np.int64)
+        constrained = np.zeros(n, dtype=np.int64)
+        lengths = np.zeros(n, dtype=np.int64)
+        terminated = np.zeros(n, dtype=bool)
+        success = np.zeros(n, dtype=bool)
+        nonfinite = np.zeros(n, dtype=np.int64)
+        last_obs = np.zeros((n, OBS_DIM), dtype=np.float32)
+
+        current = np.zeros((n, OBS_DIM))
+        noise_rngs = []
+        for j, (env, k) in enumerate(zip(envs, indices, strict=True)):
+            env_seed, noise_seed = episode_seeds(self.config.seed, iteration, k)
+            current[j], _ = env.reset(seed=env_seed)
+            noise_rngs.append(np.random.default_rng(noise_seed))
+        active = list(range(n))
+        total_steps = 0
+        while active:
+            mean = policy.mean(current[active])
+            if deterministic:
+                actions = mean
+            else:
+                noise = np.stack([noise_rngs[j].standard_normal(ACT_DIM) for j in active])
+                actions = mean + noise.astype(mean.dtype) * policy.std
+            still_active = []
+            for row, j in enumerate(active):
+                t = lengths[j]
+                obs_buf[j, t] = current[j]
+                obs, reward, term, trunc, info = envs[j].step(actions[row])
+                act_buf[j, t] = info.get("executed_action", actions[row])
+                rew_buf[j, t] = reward
+                cost_buf[j, t] = info["cost"]
+                viol[j] += info["violations"]
+                viol_steps[j] += info["violations"] > 0
+                constrained[j] += info["constraint_active"]
+                lengths[j] = t + 1
+                current[j] = obs
+                if term or trunc or t + 1 >= horizon:
+                    terminated[j] = term
+                    success[j] = info["episode_success"]
+                    nonfinite[j] = info["nonfinite_actions"]
+                    last_obs[j] = obs
+                else:
+                    still_active.append(j)
+            total_steps += len(active)
+            if self._crash_after_steps is not None:
+                self._crash_after_steps -= len(active)
+                if self._crash_after_steps <= 0:
+                    import os
+
+                    os._exit(17)
+            active = still_active
+
+        records = []
+        for j, k in enumerate(indices):
+            length = int(lengths[j])
+            episode = Episode(
+                obs=obs_buf[j, :length],
+                actions=act_buf[j, :length],
+                rewards=rew_buf[j, :length],
+                costs=cost_buf[j, :length],
+                last_obs=last_obs[j],
+                terminated=bool(terminated[j]),
+            )
+            records.append(
+                EpisodeRecord(
+                    index=k,
+                    episode=episode,
+                    ret=float(rew_buf[j, :length].sum()),
+                    cost=float(cost_buf[j, :length].sum()),
+                    violations=int(viol[j]),
+                    violating_steps=int(viol_steps[j]),
+                    constrained_steps=int(constrained[j]),
+                    success=bool(success[j]),
+                    nonfinite_actions=int(nonfinite[j]),
+                )
+            )
+        return records, total_steps
+
+    def _shield_telemetry(self) -> dict[str, Any] | None:
+        """Shield statistics since the last call, merged over this runner's environments (None: no shield)."""
+        if not self.config.shield.enabled:
+            return None
+        parts = [env.pop_telemetry() for env in self.envs]  # type: ignore[attr-defined]
+        merged = parts[0]
+        for p in parts[1:]:
+            merged = merged.merge(p)
+        return merged
