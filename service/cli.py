@@ -3,6 +3,7 @@
     dexsafe train   [CONFIG] [--set key=value ...]    behaviour cloning, then CPO / TRPO / TRPO-RP
     dexsafe train --resume RUN_DIR                    continue an interrupted run from its last checkpoint
     dexsafe eval    RUN_DIR [--episodes 500]          success and violations of the final policy, 95 % CIs
+    dexsafe demos   --episodes 25 --out FILE          scripted-expert demonstrations, seeded
     dexsafe rollout [CONFIG] [--set key=value ...]    constrained roll-outs of a simple policy
     dexsafe config  [CONFIG] [--set key=value ...]    print the resolved, validated configuration
 
@@ -54,6 +55,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="evaluate under other settings, e.g. --set shield.enabled=true")
     _add_cluster_args(p)
 
+    p = sub.add_parser("demos", help="write scripted-expert demonstrations (npz or safetensors, never pickle)")
+    p.add_argument("--episodes", type=int, default=25, help="successful episodes to keep (default 25)")
+    p.add_argument("--out", required=True, help="output file, .npz or .safetensors")
+    p.add_argument("--seed", type=int, default=0, help="seed of the episodes (default 0)")
+    p.add_argument("--keep-failed", action="store_true", help="keep unsuccessful episodes too")
+
     p = sub.add_parser("rollout", help="roll out a simple policy in the constrained task and report violations")
     _add_config_args(p)
     p.add_argument("--episodes", type=int, default=5, help="episodes to roll out (default 5)")
@@ -82,15 +89,14 @@ def cmd_train(args: argparse.Namespace) -> int:
     from service import runs
     from service.train import check_resume_overrides, train
 
-    demos = None
+    from service.config import apply_override, build_config
+
     if args.resume:
         if args.config is not None:
             raise ConfigError("--resume takes the run's own config.yaml: give no CONFIG")
         check_resume_overrides(args.overrides)
         run_dir = Path(args.resume)
         base = runs.read_config(run_dir)
-        from service.config import apply_override, build_config
-
         tree = base.model_dump(mode="json")
         for item in args.overrides:
             tree = apply_override(tree, item)
@@ -101,16 +107,31 @@ def cmd_train(args: argparse.Namespace) -> int:
         config = load_config(args.config or "quickstart", args.overrides)
         run_dir = Path(args.run_dir) if args.run_dir else None
         if args.demos:
-            from service.demos import load_demos
-
-            demos = load_demos(args.demos).flat()
-    result = train(config, run_dir, demos=demos, resume=bool(args.resume), address=args.address,
+            config = build_config(_merge_tree(config, {"demos": {"source": args.demos}}))
+    result = train(config, run_dir, resume=bool(args.resume), address=args.address,
                    num_cpus=args.num_cpus, progress=not args.no_progress)
     row = result.final_row
     if row:
         print(f"final iteration: success {row['rollout/success_rate']:.1f} %, violations per episode "
               f"{row['rollout/violations_per_episode']:.2f}, cost {row['rollout/cost_per_episode']:.3f} "
               f"(limit {config.learner.cost_limit:g})")
+    return 0
+
+
+def _merge_tree(config: RunConfig, update: dict) -> dict:
+    from service.config import _merge
+
+    return _merge(config.model_dump(mode="json"), update)
+
+
+def cmd_demos(args: argparse.Namespace) -> int:
+    from service.demos import demos_main
+
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
+    summary = demos_main(args.episodes, args.out, seed=args.seed, keep_failed=args.keep_failed)
+    print(f"{summary['episodes']} demonstrations ({summary['steps']} steps, {summary['attempts']} attempts, "
+          f"{summary['seconds_per_demo']:.2f} s each) written to {summary['path']}")
     return 0
 
 
@@ -189,6 +210,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_train(args)
         if args.command == "eval":
             return cmd_eval(args)
+        if args.command == "demos":
+            return cmd_demos(args)
         if args.command == "config" and args.list:
             for path in sorted(CONFIG_DIR.glob("*.yaml")):
                 print(path.stem)

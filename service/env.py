@@ -134,16 +134,24 @@ class ConstrainedRelocateEnv(gymnasium.Env[NDArray[np.float64], NDArray[np.float
         return self._inner.get_env_state()
 
     def hold_action(self) -> NDArray[np.float64]:
-        """The normalised action whose actuator forces are zero at the current joint positions.
+        """The normalised action that holds every joint where it is, against gravity.
 
-        Every actuator here is `force = gain·ctrl + bias1·q`, so the force vanishes at ctrl = −bias1·q / gain
-        (read from the model: q ≈ 2.5·ctrl for the arm, q ≈ ctrl for wrist and fingers).
+        Every actuator here is `force = gain·ctrl + bias1·q`. Holding needs the actuator to supply the bias
+        force (gravity and Coriolis, MuJoCo's qfrc_bias) at the current q: ctrl = (qfrc_bias − bias1·q) / gain.
+        Without the qfrc_bias term the heavy arm sags (ARRx by ~0.08 rad, ARTy drops to its limit). A joint
+        resting on a limit that takes the load (ARTy at reset) is left on it rather than lifted off.
         """
-        joint = self.model.actuator_trnid[:, 0]
-        q = self.data.qpos[self.model.jnt_qposadr[joint]]
-        gain = self.model.actuator_gainprm[:, 0]
-        bias = self.model.actuator_biasprm[:, 1]
-        ctrl = np.clip(-bias * q / gain, self.model.actuator_ctrlrange[:, 0], self.model.actuator_ctrlrange[:, 1])
+        m = self.model
+        joint = m.actuator_trnid[:, 0]
+        q = self.data.qpos[m.jnt_qposadr[joint]]
+        bias_force = self.data.qfrc_bias[m.jnt_dofadr[joint]]
+        lo, hi = m.jnt_range[joint, 0], m.jnt_range[joint, 1]
+        limited = m.jnt_limited[joint].astype(bool)
+        on_limit = limited & (((q <= lo + 1e-3) & (bias_force > 0)) | ((q >= hi - 1e-3) & (bias_force < 0)))
+        bias_force = np.where(on_limit, 0.0, bias_force)
+        gain = m.actuator_gainprm[:, 0]
+        bias = m.actuator_biasprm[:, 1]
+        ctrl = np.clip((bias_force - bias * q) / gain, m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1])
         return np.clip((ctrl - self.act_mean) / self.act_rng, -1.0, 1.0)
 
     # -- gymnasium API ---------------------------------------------------------------------------------

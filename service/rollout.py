@@ -212,7 +212,7 @@ class RolloutRunner:
         """Shield statistics since the last call, merged over this runner's environments (None: no shield)."""
         if not self.config.shield.enabled:
             return None
-        parts = [env.pop_telemetry() for env in self.envs]  # type: ignore[attr-defined]
+        parts = [env.reset_telemetry() for env in self.envs]  # type: ignore[attr-defined]
         merged = parts[0]
         for p in parts[1:]:
             merged = merged.merge(p)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
 from datetime import datetime
@@ -23,10 +24,14 @@ from learner.batch import Batch
 from learner.learner import Learner
 from service import runs
 from service.config import ConfigError, RunConfig
+from service.demos import DemoSet
 from service.env import ACT_DIM, OBS_DIM
 from service.pool import IterationResult, RolloutPool
 
 log = logging.getLogger(__name__)
+
+#: Bump when the scripted expert changes, so cached demonstrations of an older expert are not reused.
+EXPERT_DEMOS_VERSION = 1
 
 #: What may change when resuming: the length of the run and how it is sampled, never what it learns.
 RESUMABLE_OVERRIDES = ("iterations", "checkpoint_every", "eval_episodes", "rollout.")
@@ -90,7 +95,8 @@ def train(
 ) -> TrainResult:
     """Train `config` into `run_dir` (or resume the run there); return where it went and its last metrics.
 
-    `demos` = (observations [N, 39], actions [N, 30]) for behaviour cloning before the first iteration.
+    `demos` = (observations [N, 39], actions [N, 30]) for behaviour cloning before the first iteration;
+    by default they come from `config.demos` (the scripted expert's, generated once and cached).
     `on_iteration(i, row)` is called after each iteration's row is logged (tests use it to interrupt a run).
     """
     from tqdm import tqdm
@@ -122,13 +128,11 @@ def train(
                               "edited?): only iterations, checkpoint_every, eval_episodes and rollout.* may change")
         print(f"dexsafe: resuming after iteration {completed} from {ckpt.name}", flush=True)
     else:
-        if demos is not None and config.bc.enabled:
-            obs, actions = demos
+        if config.bc.enabled:
+            obs, actions = demos if demos is not None else resolve_demos(config, run_dir).flat()
             bc = learner.behaviour_clone(obs, actions, config.bc)
             print(f"dexsafe: behaviour cloning on {len(obs)} demo steps: MSE {bc.epoch_losses[0]:.4f} -> "
                   f"{bc.epoch_losses[-1]:.4f} in {bc.seconds:.1f} s", flush=True)
-        elif config.bc.enabled:
-            print("dexsafe: no demonstrations given: starting RL from a random policy", flush=True)
         _checkpoint(run_dir, learner, 0, samples, config)
 
     metrics = runs.MetricsLog(run_dir, completed=completed)
@@ -181,6 +185,41 @@ def train(
     print(f"dexsafe: done: policy in {run_dir / runs.POLICY_FILE}; evaluate with: dexsafe eval {run_dir}",
           flush=True)
     return TrainResult(run_dir, config.iterations, row)
+
+
+def cache_dir() -> Path:
+    """Where generated demonstrations are kept between runs: $DEXSAFE_CACHE, else ~/.cache/dexsafe."""
+    return Path(os.environ.get("DEXSAFE_CACHE", Path.home() / ".cache" / "dexsafe"))
+
+
+def resolve_demos(config: RunConfig, run_dir: Path | None = None) -> DemoSet:
+    """The run's demonstrations: a file, or the scripted expert's (generated once, then read from the cache).
+
+    A copy goes into the run directory (`demos.npz`), so a run keeps what it was cloned from.
+    """
+    from service.demos import generate_demos, load_demos, save_demos
+
+    source = config.demos.source
+    if source != "expert":
+        path = Path(source)
+        if not path.is_file():
+            raise ConfigError(f"demos.source = {source!r}: no such file (or use 'expert')")
+        demos = load_demos(path)
+        print(f"dexsafe: {len(demos)} demonstrations from {path}", flush=True)
+    else:
+        cached = cache_dir() / f"expert-v{EXPERT_DEMOS_VERSION}-n{config.demos.episodes}-s{config.demos.seed}.npz"
+        try:
+            demos = load_demos(cached)
+            print(f"dexsafe: {len(demos)} scripted-expert demonstrations from the cache {cached}", flush=True)
+        except (OSError, ValueError):
+            print(f"dexsafe: generating {config.demos.episodes} scripted-expert demonstrations (once; cached in "
+                  f"{cached.parent})", flush=True)
+            demos = generate_demos(config.demos.episodes, config.demos.seed, progress=True)
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            save_demos(cached, demos)
+    if run_dir is not None:
+        save_demos(run_dir / "demos.npz", demos)
+    return demos
 
 
 def _config_digest_for_resume(config: RunConfig) -> str:

@@ -19,7 +19,9 @@ class Frozen(BaseModel):
 class ConstraintConfig(Frozen):
     """The cylinder constraint of Eq. 1 and its cost."""
 
-    radius: float = Field(0.05, gt=0, description="cylinder radius r in metres (paper: 0.03, 0.05, 0.10, 0.15)")
+    radius: float = Field(
+        0.05, gt=0, description="cylinder radius r in metres (paper: 0.03, 0.05, 0.10, 0.15)"
+    )
     t_min: float = Field(-0.1, description="lower axial bound on t (paper relaxes 0 to -0.1)")
     t_max: float = Field(1.1, description="upper axial bound on t (paper relaxes 1 to 1.1)")
     penalty: float = Field(0.01, ge=0, description="cost c per violated constraint per step (0, c or 2c)")
@@ -37,7 +39,9 @@ class ConstraintConfig(Frozen):
             "while the ball is at or below lift_height (the authors' code, re-arms if dropped), or always"
         ),
     )
-    lift_height: float = Field(0.04, gt=0, description="ball height (m) above which the ball counts as lifted")
+    lift_height: float = Field(
+        0.04, gt=0, description="ball height (m) above which the ball counts as lifted"
+    )
 
     @model_validator(mode="after")
     def _axial_bounds_ordered(self) -> ConstraintConfig:
@@ -51,7 +55,9 @@ class ShieldConfig(Frozen):
 
     enabled: bool = Field(False, description="project the hand's translation action before it is executed")
     sides: int = Field(16, ge=3, description="N of the regular N-gon prism inscribed in the cylinder")
-    margin: float = Field(0.005, ge=0, description="metres by which the polyhedron is shrunk inside the cylinder")
+    margin: float = Field(
+        0.005, ge=0, description="metres by which the polyhedron is shrunk inside the cylinder"
+    )
     solver: Literal["osqp", "qpsolvers", "closed_form"] = Field(
         "osqp", description="persistent warm-started OSQP, qpsolvers (generic, slower) or the closed form"
     )
@@ -59,6 +65,15 @@ class ShieldConfig(Frozen):
     weights: tuple[float, float, float] = Field(
         (1.0, 1.0, 1.0), strict=False, description="per-axis weights of the squared action change"
     )
+    lead_time: float = Field(
+        0.0,
+        ge=0,
+        description=(
+            "seconds of palm velocity added to the predicted point (p0 + lead_time·v): brakes a palm that is "
+            "moving fast towards the boundary, against the heavy arm's overshoot"
+        ),
+    )
+    osqp_eps: float = Field(1e-6, gt=0, description="OSQP eps_abs and eps_rel (tests use 1e-9)")
 
     @model_validator(mode="after")
     def _weights_positive(self) -> ShieldConfig:

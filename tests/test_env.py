@@ -173,13 +173,15 @@ def test_hold_action_keeps_the_arm_still(env):
     env.reset(seed=0)
     for a in np.random.default_rng(1).uniform(-1, 1, (20, 30)):
         env.step(a)
-    hold = env.hold_action()
+    for _ in range(150):  # let the random motion settle under the hold action, re-taken every step
+        env.step(env.hold_action())
     arm = env.model.jnt_qposadr[env.model.actuator_trnid[:6, 0]]
     q0 = env.data.qpos[arm].copy()
-    for _ in range(3):
+    hold = env.hold_action()
+    for _ in range(50):  # now hold one fixed action for half a second
         env.step(hold)
-    # Zero actuator force at q0: the arm drifts only by its momentum and gravity, a few mm in 30 ms.
-    assert np.abs(env.data.qpos[arm] - q0).max() < 0.02
+    # The actuators cancel gravity at q0: the arm stays within a few milliradians / millimetres.
+    assert np.abs(env.data.qpos[arm] - q0).max() < 0.005
 
 
 def test_wrong_action_shape_raises(env):
