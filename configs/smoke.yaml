@@ -11,3 +11,5 @@ rollout:
   num_workers: 2
   envs_per_worker: 2
   timeout_s: 120
+demos:
+  episodes: 3

@@ -136,13 +136,16 @@ def train(
         _checkpoint(run_dir, learner, 0, samples, config)
 
     metrics = runs.MetricsLog(run_dir, completed=completed)
-    cluster.connect(address, num_cpus=num_cpus)
-    pool = RolloutPool(config)
+    pool: RolloutPool | None = None
+    if completed < config.iterations:
+        cluster.connect(address, num_cpus=num_cpus)
+        pool = RolloutPool(config)
     row: dict[str, Any] = {}
     bar = tqdm(total=config.iterations, initial=completed, desc=config.name, unit="it", disable=not progress,
                dynamic_ncols=True)
     try:
         for i in range(completed, config.iterations):
+            assert pool is not None
             t0 = time.perf_counter()
             result = pool.run_iteration(learner.numpy_params(), i)
             t_sample = time.perf_counter() - t0
@@ -169,13 +172,14 @@ def train(
     finally:
         bar.close()
         metrics.close()
-        pool.shutdown()
+        if pool is not None:
+            pool.shutdown()
 
     meta = learner.policy_metadata() | {"run": config.name, "seed": config.seed,
                                         "constraint": config.constraint.model_dump(mode="json"),
                                         "shield": config.shield.model_dump(mode="json")}
     runs.save_final_policy(run_dir, learner.numpy_params(), meta)
-    if config.iterations > completed or not (run_dir / "curves.png").exists():
+    if (run_dir / runs.METRICS_FILE).is_file():
         try:
             from service.plots import plot_training_curves
 

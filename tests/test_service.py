@@ -86,19 +86,19 @@ def test_worker_os_exit_mid_iteration_loses_and_duplicates_nothing(ray_cluster):
 
 
 def test_worker_ray_kill_mid_iteration(ray_cluster):
-    # Slow enough (horizon 200) that the kill lands while both workers are busy.
+    # 40 episodes of 200 steps take > 1 s on 2 cores, so a kill after 0.3 s lands while both workers are busy.
     config = load_config(None, ["rollout.envs_per_worker=2", "rollout.num_workers=2", "rollout.timeout_s=120"])
     params = _params()
     pool = RolloutPool(config)
     holder = {}
     try:
-        thread = threading.Thread(target=lambda: holder.update(r=pool.run_iteration(params, 0, num_episodes=8)))
+        thread = threading.Thread(target=lambda: holder.update(r=pool.run_iteration(params, 0, num_episodes=40)))
         thread.start()
-        time.sleep(0.5)
+        time.sleep(0.3)
         ray.kill(pool.workers[1], no_restart=True)
         thread.join(timeout=120)
         assert not thread.is_alive()
-        reference = RolloutRunner(config).run(params, 0, list(range(8)))
+        reference = RolloutRunner(config).run(params, 0, list(range(40)))
     finally:
         pool.shutdown()
     result = holder["r"]
@@ -192,3 +192,25 @@ def test_confidence_intervals_worked_by_hand():
     # Wilson, 8 of 10: centre (0.8 + 1.9208/10) / 1.38416 = 0.716736; half-width 0.22904 / 1.38416 ...
     low, high = runs.wilson_ci95(8, 10)
     assert (low, high) == pytest.approx((0.4902, 0.9433), abs=1e-4)
+
+
+def test_learner_sees_the_shielded_action():
+    """With the shield on, the batch holds the executed (projected) action, not the policy's sample."""
+    params = _params(log_std=0.5)  # wide samples: the first commands leave the cylinder
+    on = RolloutRunner(load_config(None, [*TINY, "shield.enabled=true"]), num_envs=4).run(params, 0, range(4))
+    off = RolloutRunner(load_config(None, TINY), num_envs=4).run(params, 0, range(4))
+    first_on = np.array([r.episode.actions[0] for r in on.records])
+    first_off = np.array([r.episode.actions[0] for r in off.records])  # same reset, same noise: same sample
+    np.testing.assert_array_equal(first_on[:, 3:], first_off[:, 3:])  # only translation is touched
+    assert np.abs(first_on[:, :3] - first_off[:, :3]).max() > 1e-3
+    metrics = on.shield.metrics()
+    assert metrics["shield/steps"] > 0 and 0 < metrics["shield/intervention_rate"] <= 1
+
+
+def test_train_with_shield_logs_shield_metrics(ray_cluster, tmp_path):
+    config = load_config("cpo_shield", ["iterations=1", "env.horizon=10", "rollout.episodes_per_iteration=4",
+                                        "rollout.envs_per_worker=2", "demos.episodes=2"])
+    train(config, tmp_path / "shielded", progress=False)
+    row = runs.read_metrics(tmp_path / "shielded")[0]
+    assert float(row["shield/steps"]) > 0
+    assert "shield/solve_us_p99" in row
