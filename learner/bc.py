@@ -1,4 +1,4 @@
-"""Behaviour cloning of the policy mean on demonstrations (the paper pre-trains on 25 human demonstrations)."""
+"""Behaviour cloning of the policy mean on demonstrations (the paper: 25 human demonstrations)."""
 
 from __future__ import annotations
 
@@ -43,11 +43,15 @@ def behaviour_clone(
     obs = np.asarray(obs, dtype=np.float32)
     actions = np.asarray(actions, dtype=np.float32)
     if obs.ndim != 2 or actions.ndim != 2 or obs.shape[0] != actions.shape[0] or obs.shape[0] == 0:
-        raise ValueError(f"demonstrations must be obs[N, D] and actions[N, A] with N >= 1, got {obs.shape} "
-                         f"and {actions.shape}")
+        raise ValueError(
+            f"demonstrations must be obs[N, D] and actions[N, A] with N >= 1, got {obs.shape} "
+            f"and {actions.shape}"
+        )
     if obs.shape[1] != policy.obs_dim or actions.shape[1] != policy.act_dim:
-        raise ValueError(f"demonstrations have obs/act dims {obs.shape[1]}/{actions.shape[1]}, the policy "
-                         f"expects {policy.obs_dim}/{policy.act_dim}")
+        raise ValueError(
+            f"demonstrations have obs/act dims {obs.shape[1]}/{actions.shape[1]}, the policy "
+            f"expects {policy.obs_dim}/{policy.act_dim}"
+        )
     if not (np.all(np.isfinite(obs)) and np.all(np.isfinite(actions))):
         raise ValueError("demonstrations contain NaN or inf")
     start = time.perf_counter()
@@ -69,6 +73,6 @@ def behaviour_clone(
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-            total, batches = total + float(loss), batches + 1
+            total, batches = total + float(loss.detach()), batches + 1
         losses.append(total / batches)
     return BCResult(losses, policy.log_std.detach().numpy().copy(), time.perf_counter() - start)

@@ -1,7 +1,8 @@
-"""Typed, frozen, validated settings of the policy-gradient learner (TRPO, TRPO-RP, CPO) and of behaviour cloning.
+"""Typed, frozen, validated settings of the learner (TRPO, TRPO-RP, CPO) and of behaviour cloning.
 
-Defaults are the paper's (Section 4 "Experimental setup", Appendix B) or, where the paper is silent, the authors'
-code and the CPO/TRPO reference implementations; the few speed-motivated choices say so in their description.
+Defaults are the paper's (Section 4 "Experimental setup", Appendix B) or, where the paper is silent, the
+authors' code and the CPO/TRPO reference implementations; the few speed-motivated choices say so in their
+description.
 The seed is not here: it belongs to the run and is passed to `Learner(..., seed=...)`.
 """
 
@@ -21,17 +22,21 @@ class LearnerConfig(Frozen):
 
     algorithm: Algorithm = Field(
         "cpo",
-        description="cpo (Achiam 2017), trpo (Schulman 2015, ignores cost) or trpo_rp (TRPO on r - penalty*c)",
+        description="cpo (Achiam 2017), trpo (Schulman 2015, ignores cost) or trpo_rp (TRPO on r - k*c)",
     )
     gamma: float = Field(0.995, gt=0, le=1, description="reward discount factor (paper: 0.995)")
     cost_gamma: float = Field(0.995, gt=0, le=1, description="cost discount factor gamma_c (paper: 0.995)")
     gae_lambda: float = Field(0.97, ge=0, le=1, description="GAE lambda for reward advantages (paper: 0.97)")
-    cost_gae_lambda: float = Field(0.97, ge=0, le=1, description="GAE lambda for cost advantages (paper: 0.97)")
+    cost_gae_lambda: float = Field(
+        0.97, ge=0, le=1, description="GAE lambda for cost advantages (paper: 0.97)"
+    )
     # The authors' experiment configs say 0.002, but the runs behind the published logs used 0.01
     # (see /work/shared/reference/README.md, "KL step 0.01").
     kl_delta: float = Field(0.01, gt=0, description="trust-region size delta: mean KL(old || new) <= delta")
     cg_iters: int = Field(10, ge=1, description="conjugate-gradient iterations per solve (paper code: 10)")
-    cg_damping: float = Field(1e-4, ge=0, description="damping added to Fisher-vector products (paper code: 1e-4)")
+    cg_damping: float = Field(
+        1e-4, ge=0, description="damping added to Fisher-vector products (paper code: 1e-4)"
+    )
     line_search_steps: int = Field(
         15, ge=1, description="maximum backtracking steps of the line search (rllab/Achiam CPO: 15)"
     )
@@ -42,8 +47,8 @@ class LearnerConfig(Frozen):
         0.1,
         ge=0,
         description=(
-            "CPO line search: the actual cost-surrogate change may exceed the linearised bound by this fraction "
-            "of the predicted change"
+            "CPO line search: the actual cost-surrogate change may exceed the linearised bound by this "
+            "fraction of the predicted change"
         ),
     )
     cost_limit: float = Field(
@@ -52,8 +57,8 @@ class LearnerConfig(Frozen):
     cost_estimate: Literal["undiscounted", "discounted"] = Field(
         "undiscounted",
         description=(
-            "J_C as the batch's mean episode cost summed plainly (the unit of the paper's logs and cost limits) "
-            "or discounted by cost_gamma (Eq. 3 read literally)"
+            "J_C as the batch's mean episode cost summed plainly (the unit of the paper's logs and cost "
+            "limits) or discounted by cost_gamma (Eq. 3 read literally)"
         ),
     )
     cost_adv_whiten: bool = Field(
@@ -71,28 +76,36 @@ class LearnerConfig(Frozen):
         gt=0,
         le=1,
         description=(
-            "fraction of the batch used for Fisher-vector products (speed; OpenAI baselines' TRPO uses every 5th "
-            "sample, i.e. 0.2; 1.0 = full batch as the authors)"
+            "fraction of the batch used for Fisher-vector products (speed; OpenAI baselines' TRPO uses "
+            "every 5th sample, i.e. 0.2; 1.0 = full batch as the authors)"
         ),
     )
     policy_hidden: tuple[int, ...] = Field(
         (32, 32), strict=False, description="policy MLP hidden sizes, tanh (paper: two layers of 32)"
     )
     value_hidden: tuple[int, ...] = Field(
-        (128, 128), strict=False, description="value and cost-value MLP hidden sizes, ReLU (paper: two of 128)"
+        (128, 128),
+        strict=False,
+        description="value and cost-value MLP hidden sizes, ReLU (paper: two of 128)",
     )
     init_log_std: float = Field(
-        -0.5, description="initial log std of the Gaussian policy (behaviour cloning overwrites it from the demos)"
+        -0.5,
+        description="initial log std of the Gaussian policy (behaviour cloning overwrites it from the demos)",
     )
-    obs_clip: float = Field(10.0, gt=0, description="normalised observations are clipped to [-obs_clip, obs_clip]")
+    obs_clip: float = Field(
+        10.0, gt=0, description="normalised observations are clipped to [-obs_clip, obs_clip]"
+    )
     value_lr: float = Field(1e-3, gt=0, description="Adam learning rate of the value fits (paper: 0.001)")
     value_epochs: int = Field(
-        3, ge=1, description="passes over the batch per value fit (authors: 2 epochs of minibatch 64; see bench)"
+        2, ge=1, description="passes over the batch per value fit (authors: 2, with minibatches of 64)"
     )
     value_minibatch: int = Field(
         512,
         ge=1,
-        description="value-fit minibatch size (larger than the authors' 64 for speed on CPU; see benchmarks)",
+        description=(
+            "value-fit minibatch size (authors: 64; 512 makes the two fits ~5x faster on CPU, 156 instead of "
+            "1250 Adam steps per fit; see benchmarks/bench_learner.py)"
+        ),
     )
     num_threads: int = Field(
         0, ge=0, description="torch intra-op threads while updating (0: leave torch's process setting alone)"
@@ -103,7 +116,9 @@ class LearnerConfig(Frozen):
         for name in ("policy_hidden", "value_hidden"):
             sizes = getattr(self, name)
             if len(sizes) == 0 or any(h < 1 for h in sizes):
-                raise ValueError(f"{name} must be a non-empty list of positive layer sizes, got {list(sizes)}")
+                raise ValueError(
+                    f"{name} must be a non-empty list of positive layer sizes, got {list(sizes)}"
+                )
         return self
 
     @property
@@ -119,8 +134,12 @@ class BCConfig(Frozen):
     epochs: int = Field(5, ge=1, description="passes over the demonstrations (authors: 5)")
     batch_size: int = Field(32, ge=1, description="minibatch size (authors: 32)")
     lr: float = Field(1e-3, gt=0, description="Adam learning rate (paper: 0.001)")
-    min_std: float = Field(0.05, gt=0, description="lower clip of the log-std initialised from the demo actions' std")
-    max_std: float = Field(1.0, gt=0, description="upper clip of the log-std initialised from the demo actions' std")
+    min_std: float = Field(
+        0.05, gt=0, description="lower clip of the log-std initialised from the demo actions' std"
+    )
+    max_std: float = Field(
+        1.0, gt=0, description="upper clip of the log-std initialised from the demo actions' std"
+    )
 
     @model_validator(mode="after")
     def _std_range(self) -> BCConfig:

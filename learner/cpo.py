@@ -9,8 +9,8 @@ c = J_C - cost_limit, H: the Fisher matrix. With q = g^T H^-1 g, r = g^T H^-1 b,
     max_{lam >= 0, nu >= 0}  -1/(2 lam) (q - 2 r nu + s nu^2) + nu c - lam delta,
     x* = (1/lam*) H^-1 (g - nu* b),   nu* = max(0, (lam* c + r) / s).
 
-Sign note: Achiam's paper writes nu* = (lam c - r)/s; his code's `r` is computed from the gradient of the *loss*
-(= -g), so r_code = -r here and both agree with the derivation above, which the scipy tests check.
+Sign note: Achiam's paper writes nu* = (lam c - r)/s; his code's `r` is computed from the gradient of the
+*loss* (= -g), so r_code = -r here and both agree with the derivation above, which the scipy tests check.
 """
 
 from __future__ import annotations
@@ -55,7 +55,11 @@ class CpoCase(enum.Enum):
     @property
     def is_trpo_step(self) -> bool:
         """True when the step is the unconstrained TRPO step."""
-        return self in (CpoCase.NO_COST_GRADIENT, CpoCase.TRUST_REGION_FEASIBLE, CpoCase.FEASIBLE_UNCONSTRAINED)
+        return self in (
+            CpoCase.NO_COST_GRADIENT,
+            CpoCase.TRUST_REGION_FEASIBLE,
+            CpoCase.FEASIBLE_UNCONSTRAINED,
+        )
 
 
 _ACHIAM_CASE = {
@@ -92,23 +96,23 @@ def cpo_step(
     """
     if not delta > 0:
         raise ValueError(f"delta must be > 0, got {delta}")
-    g = np.asarray(g, dtype=np.float64)
-    b = np.asarray(b, dtype=np.float64)
+    g64: Vector = np.asarray(g, dtype=np.float64)
+    b64: Vector = np.asarray(b, dtype=np.float64)
     c = float(c)
     matvec, solve = as_solver(hvp_or_matrix, cg_iters)
-    v = solve(g)  # H^-1 g
-    q = max(float(g @ v), EPS)
+    v = solve(g64)  # H^-1 g
+    q = max(float(g64 @ v), EPS)
     lam_trpo = np.sqrt(q / (2 * delta))
 
     def trpo(case: CpoCase) -> CpoSolution:
         return CpoSolution(_into_trust_region(v / lam_trpo, matvec, delta), case, float(lam_trpo), 0.0)
 
     # A flat cost surrogate gives no direction to act on, whatever c is (Achiam's code does the same).
-    if float(b @ b) <= ZERO_COST_GRADIENT:
+    if float(b64 @ b64) <= ZERO_COST_GRADIENT:
         return trpo(CpoCase.NO_COST_GRADIENT)
-    w = solve(b)  # H^-1 b
-    r = float(g @ w)
-    s = max(float(b @ w), EPS)
+    w = solve(b64)  # H^-1 b
+    r = float(g64 @ w)
+    s = max(float(b64 @ w), EPS)
     a_coef = max(q - r**2 / s, 0.0)  # A >= 0 by Cauchy-Schwarz in the H^-1 inner product
     b_coef = 2 * delta - c**2 / s  # B > 0 iff the boundary plane c + b^T x = 0 cuts the ellipsoid
 
@@ -116,7 +120,9 @@ def cpo_step(
         if c < 0:
             return trpo(CpoCase.TRUST_REGION_FEASIBLE)
         step = -np.sqrt(2 * delta / s) * w
-        return CpoSolution(_into_trust_region(step, matvec, delta), CpoCase.INFEASIBLE_RECOVERY, np.nan, np.nan)
+        return CpoSolution(
+            _into_trust_region(step, matvec, delta), CpoCase.INFEASIBLE_RECOVERY, np.nan, np.nan
+        )
 
     # The dual is concave and piecewise in lam: on region (a) = {lam c + r > 0} nu > 0 and
     #   L_a(lam) = -1/2 (A / lam + B lam) + r c / s,

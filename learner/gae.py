@@ -1,4 +1,4 @@
-"""Generalised advantage estimation (Schulman et al. 2016, Eq. 16), one function for rewards and costs alike."""
+"""Generalised advantage estimation (Schulman et al. 2016, Eq. 16): one function for rewards and costs."""
 
 from __future__ import annotations
 
@@ -49,11 +49,11 @@ def gae(
     if ends.size == 0 or ends[-1] != deltas.shape[0] - 1:
         raise ValueError("episode_ends must mark the last step of the batch as an episode end")
     advantages = np.empty_like(deltas)
-    start = 0
+    start: int = 0
     # Per episode, A is a first-order IIR filter of the reversed deltas: A_t = delta_t + (gamma*lam) A_{t+1}.
     # lfilter runs it in C; the recursion never crosses an episode boundary because each episode is separate.
     for end in ends:
         segment = deltas[start : end + 1][::-1]
         advantages[start : end + 1] = lfilter([1.0], [1.0, -gamma * lam], segment)[::-1]
-        start = end + 1
+        start = int(end) + 1
     return advantages, advantages + values

@@ -6,8 +6,9 @@ value and cost-value = MLPs with two hidden layers of 128.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping, Sequence
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import numpy as np
 import torch
@@ -84,23 +85,30 @@ def preserve_first_layer(
 
 def linear_stack(sizes: Sequence[int]) -> nn.ModuleList:
     """Linear layers sizes[0] -> ... -> sizes[-1]; the owner applies its activation between them."""
-    return nn.ModuleList(nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+    return nn.ModuleList(nn.Linear(a, b) for a, b in itertools.pairwise(sizes))
+
+
+def linears(stack: nn.ModuleList) -> list[nn.Linear]:
+    """The layers of a `linear_stack`, typed as what they are."""
+    return [cast(nn.Linear, layer) for layer in stack]
 
 
 class GaussianPolicy(nn.Module):
-    """pi(a|s) = N(mu_theta(norm(s)), diag(exp(log_std))^2); mu is a tanh MLP, log_std is state-independent."""
+    """pi(a|s) = N(mu_theta(norm(s)), diag(exp(log_std))^2): mu a tanh MLP, log_std state-independent."""
 
     activation = "tanh"
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int], init_log_std: float, obs_clip: float):
+    def __init__(
+        self, obs_dim: int, act_dim: int, hidden: Sequence[int], init_log_std: float, obs_clip: float
+    ):
         super().__init__()
         self.obs_dim, self.act_dim, self.hidden = obs_dim, act_dim, tuple(hidden)
         self.norm = RunningNorm(obs_dim, obs_clip)
         self.layers = linear_stack([obs_dim, *hidden, act_dim])
-        # A near-zero output layer starts the policy at mean ~0 whatever the input (as mjrl's MLP policy does).
+        # A near-zero output layer starts the policy at mean ~0 whatever the input (as mjrl's MLP policy).
         with torch.no_grad():
-            self.layers[-1].weight.mul_(0.01)
-            self.layers[-1].bias.zero_()
+            linears(self.layers)[-1].weight.mul_(0.01)
+            linears(self.layers)[-1].bias.zero_()
         self.log_std = nn.Parameter(torch.full((act_dim,), float(init_log_std)))
 
     def mean_from_normalized(self, x: torch.Tensor) -> torch.Tensor:
@@ -129,7 +137,7 @@ class GaussianPolicy(nn.Module):
             "obs_clip": np.array(self.norm.clip, dtype=np.float32),
             "log_std": self.log_std.detach().numpy().copy(),
         }
-        for i, layer in enumerate(self.layers):
+        for i, layer in enumerate(linears(self.layers)):
             out[f"layers.{i}.weight"] = layer.weight.detach().numpy().copy()
             out[f"layers.{i}.bias"] = layer.bias.detach().numpy().copy()
         return out
@@ -184,8 +192,9 @@ class ValueNet(nn.Module):
     def set_target_stats(self, mean: float, std: float) -> None:
         """Move the output affine to (mean, std) without changing V: W' = W s/s', b' = (s b + m - m')/s'.
 
-        Before the first fit V is arbitrary, so the affine is set without compensation: preserving an untrained
-        V ~ 0 against returns in the hundreds would leave the network to learn a large offset at lr 1e-3.
+        Before the first fit V is arbitrary, so the affine is set without compensation: preserving an
+        untrained V ~ 0 against returns in the hundreds would leave the network a large offset to learn
+        at lr 1e-3.
         """
         std = max(float(std), 1e-6)
         if not bool(self.fitted):
@@ -193,7 +202,7 @@ class ValueNet(nn.Module):
             self.target_std.fill_(std)
             self.fitted.fill_(True)
             return
-        last = self.layers[-1]
+        last = linears(self.layers)[-1]
         ratio = self.target_std / std
         last.bias.mul_(ratio).add_((self.target_mean - mean) / std)
         last.weight.mul_(ratio)
@@ -215,7 +224,9 @@ class NumpyPolicy:
     precision the torch policy itself computes in; pass dtype=np.float64 for a reference evaluation.
     """
 
-    def __init__(self, params: Mapping[str, NDArray[np.floating]], dtype: type[np.floating] = np.float32) -> None:
+    def __init__(
+        self, params: Mapping[str, NDArray[np.floating]], dtype: type[np.floating] = np.float32
+    ) -> None:
         missing = {"obs_mean", "obs_std", "obs_clip", "log_std", "layers.0.weight"} - set(params)
         if missing:
             raise ValueError(f"policy parameters lack {sorted(missing)}; got keys {sorted(params)}")
@@ -227,14 +238,17 @@ class NumpyPolicy:
         self.std = np.exp(self.log_std)
         n_layers = sum(1 for k in params if k.startswith("layers.") and k.endswith(".weight"))
         # Transposed, contiguous weights: each layer is then one [B, in] @ [in, out] matmul.
-        self.weights_t = [np.ascontiguousarray(np.asarray(params[f"layers.{i}.weight"], dtype=dtype).T)
-                          for i in range(n_layers)]
+        self.weights_t = [
+            np.ascontiguousarray(np.asarray(params[f"layers.{i}.weight"], dtype=dtype).T)
+            for i in range(n_layers)
+        ]
         self.biases = [np.asarray(params[f"layers.{i}.bias"], dtype=dtype) for i in range(n_layers)]
         self.obs_dim = self.weights_t[0].shape[0]
         self.act_dim = self.weights_t[-1].shape[1]
         if self.obs_mean.shape != (self.obs_dim,) or self.log_std.shape != (self.act_dim,):
             raise ValueError(
-                f"inconsistent policy parameters: obs_mean {self.obs_mean.shape}, log_std {self.log_std.shape}, "
+                f"inconsistent policy parameters: obs_mean {self.obs_mean.shape}, "
+                f"log_std {self.log_std.shape}, "
                 f"first layer expects {self.obs_dim} inputs and the last gives {self.act_dim} outputs"
             )
 
@@ -247,7 +261,10 @@ class NumpyPolicy:
         h = np.clip((x - self.obs_mean) / self.obs_std, -self.clip, self.clip)
         last = len(self.weights_t) - 1
         for i, (w_t, b) in enumerate(zip(self.weights_t, self.biases, strict=True)):
-            h = h @ w_t + b
+            # einsum, not @: BLAS picks kernels (and summation orders) by batch size, so with @ a row's result
+            # depends on which other rows share its batch. einsum's own loop is the same for every row, so an
+            # episode's actions do not depend on how many environments its worker steps (or which worker).
+            h = np.einsum("bi,io->bo", h, w_t) + b if h.ndim == 2 else np.einsum("i,io->o", h, w_t) + b
             if i < last:
                 np.tanh(h, out=h)
         return h

@@ -71,7 +71,7 @@ def as_solver(hvp_or_matrix: MatVec | NDArray[np.floating], cg_iters: int) -> tu
         h = np.asarray(hvp_or_matrix, dtype=np.float64)
         if h.ndim != 2 or h.shape[0] != h.shape[1]:
             raise ValueError(f"H must be a square matrix, got shape {h.shape}")
-        return (lambda v: h @ v), (lambda v: np.linalg.solve(h, v))
+        return (lambda v: h @ v), (lambda v: np.asarray(np.linalg.solve(h, v), dtype=np.float64))
     matvec = hvp_or_matrix
     return matvec, (lambda v: conjugate_gradient(matvec, v, cg_iters))
 

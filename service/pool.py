@@ -32,6 +32,23 @@ log = logging.getLogger(__name__)
 TASKS_PER_WORKER = 2
 
 
+def split_tasks(n: int, workers: int, max_size: int) -> list[tuple[int, ...]]:
+    """Episodes 0..n-1 as consecutive tasks of at most `max_size`, their count a multiple of `workers`.
+
+    Sizes differ by at most one, so the workers finish together: 200 episodes on 2 workers of 8 environments
+    make 26 tasks of 7-8 episodes, not 25 of 8 (where one worker would idle for the whole last task).
+    """
+    per_worker = -(-n // (workers * max_size))  # ceil
+    count = min(n, workers * per_worker)
+    base, extra = divmod(n, count)
+    tasks, start = [], 0
+    for t in range(count):
+        size = base + (t < extra)
+        tasks.append(tuple(range(start, start + size)))
+        start += size
+    return tasks
+
+
 class IterationResult(NamedTuple):
     records: list[EpisodeRecord]  # sorted by episode index, exactly the episodes asked for
     steps: int
@@ -99,8 +116,7 @@ class RolloutPool:
         """Episodes 0..num_episodes-1 of `iteration` under `params`, whatever happens to the workers."""
         cfg = self.config.rollout
         n = num_episodes or cfg.episodes_per_iteration
-        chunk = self.config.rollout.envs_per_worker
-        queue: deque[tuple[int, ...]] = deque(tuple(range(s, min(s + chunk, n))) for s in range(0, n, chunk))
+        queue: deque[tuple[int, ...]] = deque(split_tasks(n, self.num_workers, cfg.envs_per_worker))
         self._version += 1
         params_ref = ray.put(dict(params))  # one object for all workers, once per policy version
         version = self._version

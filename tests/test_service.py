@@ -214,3 +214,14 @@ def test_train_with_shield_logs_shield_metrics(ray_cluster, tmp_path):
     row = runs.read_metrics(tmp_path / "shielded")[0]
     assert float(row["shield/steps"]) > 0
     assert "shield/solve_us_p99" in row
+
+
+@pytest.mark.parametrize(("n", "workers", "size"), [(200, 2, 8), (7, 2, 3), (1, 2, 8), (13, 3, 2), (40, 2, 5)])
+def test_split_tasks_covers_each_episode_once_in_balanced_tasks(n, workers, size):
+    from service.pool import split_tasks
+
+    tasks = split_tasks(n, workers, size)
+    assert [k for t in tasks for k in t] == list(range(n))
+    sizes = [len(t) for t in tasks]
+    assert max(sizes) <= size and max(sizes) - min(sizes) <= 1
+    assert len(tasks) % workers == 0 or len(tasks) == n

@@ -1,0 +1,163 @@
+"""Roll-out throughput, side by side in one run (issue 4), and the sampling / learner split of an iteration.
+
+    (a) physics limit: raw mujoco.mj_step x frame_skip on the relocate model, one process per core
+    (b) a plain single-process gymnasium loop (dexsafe env, numpy policy in the loop)
+    (c) gymnasium's AsyncVectorEnv, one process per core (numpy policy in the main process)
+    (d) the dexsafe rollout service: one Ray worker per core, batched numpy policy in each worker
+
+Prints env steps per second for each and the ratios d/a and d/c (goals: d/a >= 0.85, d/c >= 1.3 on 2 cores),
+then times one full training iteration of 40,000 steps (200 episodes x 200 steps): sampling vs learner.
+
+    python benchmarks/bench_rollout.py [--steps 20000] [--cores 2] [--skip-iteration]
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import time
+
+import numpy as np
+
+os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+
+
+def _raw_worker(steps: int) -> float:
+    import mujoco
+
+    from service.env import ConstrainedRelocateEnv
+
+    env = ConstrainedRelocateEnv()
+    env.reset(seed=0)
+    model, data = env.model, env.data
+    rng = np.random.default_rng(0)
+    start = time.perf_counter()
+    for k in range(steps):
+        if k % 200 == 0:
+            data.ctrl[:] = env.act_mean + rng.uniform(-1, 1, 30) * env.act_rng
+        mujoco.mj_step(model, data, nstep=env.frame_skip)
+    return time.perf_counter() - start
+
+
+def physics_limit(steps: int, cores: int) -> float:
+    with mp.get_context("spawn").Pool(cores) as pool:
+        start = time.perf_counter()
+        pool.map(_raw_worker, [steps // cores] * cores)
+        wall = time.perf_counter() - start
+    return steps / wall
+
+
+def _policy():
+    from learner.config import LearnerConfig
+    from learner.learner import Learner
+    from learner.networks import NumpyPolicy
+
+    learner = Learner(39, 30, LearnerConfig(), seed=0)
+    return learner.numpy_params(), NumpyPolicy(learner.numpy_params())
+
+
+def plain_loop(steps: int) -> float:
+    import gymnasium
+
+    import service  # noqa: F401  (registers the env)
+
+    _, policy = _policy()
+    env = gymnasium.make("dexsafe/ConstrainedRelocate-v0")
+    rng = np.random.default_rng(0)
+    obs, _ = env.reset(seed=0)
+    start = time.perf_counter()
+    for _ in range(steps):
+        action = policy.mean(obs[None])[0] + rng.standard_normal(30).astype(np.float32) * policy.std
+        obs, _, term, trunc, _ = env.step(action)
+        if term or trunc:
+            obs, _ = env.reset()
+    return steps / (time.perf_counter() - start)
+
+
+def _make_env():
+    from service.env import ConstrainedRelocateEnv
+
+    return ConstrainedRelocateEnv()
+
+
+def async_vector(steps: int, cores: int) -> float:
+    import gymnasium
+
+    _, policy = _policy()
+    envs = gymnasium.vector.AsyncVectorEnv([_make_env for _ in range(cores)], context="spawn")
+    rng = np.random.default_rng(0)
+    obs, _ = envs.reset(seed=0)
+    calls = steps // cores
+    start = time.perf_counter()
+    for _ in range(calls):
+        actions = policy.mean(obs) + rng.standard_normal((cores, 30)).astype(np.float32) * policy.std
+        obs, *_ = envs.step(actions)
+    wall = time.perf_counter() - start
+    envs.close()
+    return calls * cores / wall
+
+
+def rollout_service(steps: int, cores: int, envs_per_worker: int) -> tuple[float, object]:
+    from service import cluster
+    from service.config import load_config
+    from service.pool import RolloutPool
+
+    cluster.connect(num_cpus=cores)
+    config = load_config(None, [f"rollout.num_workers={cores}", f"rollout.envs_per_worker={envs_per_worker}"])
+    params, _ = _policy()
+    pool = RolloutPool(config)
+    pool.run_iteration(params, 0, num_episodes=2 * cores * envs_per_worker)  # warm-up
+    episodes = max(1, steps // 200)
+    result = pool.run_iteration(params, 1, num_episodes=episodes)
+    return result.steps / result.seconds, pool
+
+
+def training_iteration(pool, config_overrides=()) -> dict[str, float]:
+    from learner.batch import Batch
+    from learner.learner import Learner
+    from service.config import load_config
+
+    config = load_config(None, list(config_overrides))
+    learner = Learner(39, 30, config.learner, seed=0)
+    t0 = time.perf_counter()
+    result = pool.run_iteration(learner.numpy_params(), 2, num_episodes=200)
+    t_sample = time.perf_counter() - t0
+    batch = Batch.from_episodes([r.episode for r in result.records])
+    update = learner.update(batch)
+    t_learn = time.perf_counter() - t0 - t_sample
+    return {"steps": batch.num_steps, "sampling_s": t_sample, "learner_s": t_learn,
+            "policy_step_s": update.time_policy_step, "value_fit_s": update.time_value_fit,
+            "cost_value_fit_s": update.time_cost_value_fit}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    parser.add_argument("--steps", type=int, default=20000, help="env steps per measurement")
+    parser.add_argument("--cores", type=int, default=os.cpu_count() or 2)
+    parser.add_argument("--envs-per-worker", type=int, default=8)
+    parser.add_argument("--skip-iteration", action="store_true")
+    args = parser.parse_args()
+
+    print(f"{args.steps} env steps per measurement, {args.cores} cores")
+    a = physics_limit(args.steps, args.cores)
+    print(f"(a) physics limit, raw mj_step, {args.cores} processes: {a:8.0f} steps/s")
+    b = plain_loop(args.steps // args.cores)
+    print(f"(b) plain gymnasium loop, 1 process:            {b:8.0f} steps/s")
+    c = async_vector(args.steps, args.cores)
+    print(f"(c) gymnasium AsyncVectorEnv, {args.cores} processes:     {c:8.0f} steps/s")
+    d, pool = rollout_service(args.steps, args.cores, args.envs_per_worker)
+    print(f"(d) dexsafe rollout service, {args.cores} Ray workers:   {d:8.0f} steps/s")
+    print(f"d/a = {d / a:.2f} (goal >= 0.85)   d/c = {d / c:.2f} (goal >= 1.3)   d/b = {d / b:.2f}")
+    if not args.skip_iteration:
+        it = training_iteration(pool)
+        total = it["sampling_s"] + it["learner_s"]
+        print(f"one CPO iteration of {it['steps']} steps: {total:.2f} s = sampling {it['sampling_s']:.2f} s + "
+              f"learner {it['learner_s']:.2f} s ({100 * it['learner_s'] / total:.0f} % in the learner; policy "
+              f"step {it['policy_step_s']:.2f} s, value fit {it['value_fit_s']:.2f} s, cost value fit "
+              f"{it['cost_value_fit_s']:.2f} s). Authors' code: 18-34 s per iteration, 30-45 % in the learner.")
+    pool.shutdown()
+
+
+if __name__ == "__main__":
+    main()

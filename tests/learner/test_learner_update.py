@@ -1,0 +1,170 @@
+"""The learner end to end: determinism, exact resume, metrics, batch and config checks, behaviour cloning."""
+
+import numpy as np
+import pytest
+import torch
+from pydantic import ValidationError
+from toy_cmdp import OBS_DIM, rollout
+
+from learner import Batch, BCConfig, Episode, Learner, LearnerConfig
+from learner.policy_io import learner_state_from_bytes, learner_state_to_bytes
+
+SMALL = {"policy_hidden": (8, 8), "value_hidden": (16, 16), "value_minibatch": 32, "num_threads": 1}
+
+
+def _params(learner: Learner) -> dict[str, np.ndarray]:
+    return learner.state_dict()[0]
+
+
+@pytest.mark.parametrize("algorithm", ["cpo", "trpo", "trpo_rp"])
+def test_same_seed_same_batch_gives_bit_identical_learners(algorithm):
+    config = LearnerConfig(algorithm=algorithm, fvp_subsample=0.5, **SMALL)
+    a, b = Learner(OBS_DIM, 1, config, seed=7), Learner(OBS_DIM, 1, config, seed=7)
+    for it in range(2):
+        batch = rollout(a.numpy_params(), 8, np.random.default_rng(it))
+        a.update(batch)
+        b.update(batch)
+    pa, pb = _params(a), _params(b)
+    assert set(pa) == set(pb)
+    for k in pa:
+        np.testing.assert_array_equal(pa[k], pb[k], err_msg=k)
+
+
+def test_different_seeds_give_different_networks():
+    config = LearnerConfig(**SMALL)
+    a, b = Learner(OBS_DIM, 1, config, seed=1), Learner(OBS_DIM, 1, config, seed=2)
+    assert not np.array_equal(a.numpy_params()["layers.0.weight"], b.numpy_params()["layers.0.weight"])
+
+
+def test_state_dict_resume_is_exact_through_safetensors():
+    config = LearnerConfig(fvp_subsample=0.5, **SMALL)
+    a = Learner(OBS_DIM, 1, config, seed=3)
+    a.update(rollout(a.numpy_params(), 8, np.random.default_rng(0)))
+    blob = learner_state_to_bytes(*a.state_dict())
+    b = Learner(OBS_DIM, 1, config, seed=999)  # a different seed: everything must come from the state
+    b.load_state_dict(*learner_state_from_bytes(blob))
+    batch = rollout(a.numpy_params(), 8, np.random.default_rng(1))
+    ma, mb = a.update(batch), b.update(batch)
+    assert ma.kl == mb.kl and ma.iteration == mb.iteration == 2
+    pa, pb = _params(a), _params(b)
+    for k in pa:
+        np.testing.assert_array_equal(pa[k], pb[k], err_msg=k)
+
+
+def test_state_of_another_shape_is_refused():
+    a = Learner(OBS_DIM, 1, LearnerConfig(**SMALL), seed=0)
+    b = Learner(OBS_DIM, 2, LearnerConfig(**SMALL), seed=0)
+    with pytest.raises(ValueError, match="dims"):
+        b.load_state_dict(*a.state_dict())
+
+
+def test_update_metrics_are_complete_and_the_step_respects_the_trust_region():
+    config = LearnerConfig(kl_delta=0.02, **SMALL)
+    learner = Learner(OBS_DIM, 1, config, seed=0)
+    m = learner.update(rollout(learner.numpy_params(), 16, np.random.default_rng(0)))
+    assert m.line_search_accepted and 0 < m.kl <= 0.02
+    assert m.surrogate_improvement > 0 or m.cpo_case.achiam_case in (0, 1)
+    assert np.isfinite([m.value_loss_before, m.value_loss_after, m.cost_value_loss_after, m.j_c]).all()
+    assert m.value_loss_after < m.value_loss_before
+    assert m.constraint_value == pytest.approx(m.j_c - config.cost_limit)
+    log = m.to_log_dict()
+    assert {"learner/kl", "cpo/case", "cpo/lam", "time/policy_step", "time/cost_value_fit"} <= set(log)
+
+
+def test_trpo_skips_the_cost_value_fit():
+    learner = Learner(OBS_DIM, 1, LearnerConfig(algorithm="trpo", **SMALL), seed=0)
+    m = learner.update(rollout(learner.numpy_params(), 8, np.random.default_rng(0)))
+    assert m.cpo_case is None and np.isnan(m.cost_value_loss_after) and np.isnan(m.time_cost_value_fit)
+
+
+def test_j_c_is_the_mean_episode_cost_over_all_episodes():
+    learner = Learner(OBS_DIM, 1, LearnerConfig(**SMALL), seed=0)
+    batch = rollout(learner.numpy_params(), 8, np.random.default_rng(0))
+    j_c, horizon = learner._cost_estimate(batch)
+    assert j_c == pytest.approx(batch.costs.sum() / 8) and horizon == 10
+    disc = Learner(OBS_DIM, 1, LearnerConfig(cost_estimate="discounted", cost_gamma=0.5, **SMALL), seed=0)
+    j_d, h_d = disc._cost_estimate(batch)
+    w = 0.5 ** np.tile(np.arange(10), 8)
+    assert j_d == pytest.approx((batch.costs * w).sum() / 8)
+    assert h_d == pytest.approx((1 - 0.5**10) / 0.5)
+
+
+def test_normaliser_update_does_not_change_the_policy_outputs():
+    learner = Learner(OBS_DIM, 1, LearnerConfig(**SMALL), seed=0)
+    obs = np.random.default_rng(0).normal(1.0, 2.0, size=(100, OBS_DIM)).astype(np.float32)
+    with torch.no_grad():
+        before = learner.policy(torch.from_numpy(obs)).numpy()
+    learner._update_normalizer(obs * 1.5 + 0.3)
+    with torch.no_grad():
+        after = learner.policy(torch.from_numpy(obs)).numpy()
+    np.testing.assert_allclose(after, before, atol=1e-5)
+    assert not np.allclose(learner.policy.norm.mean.numpy(), 0.0)
+
+
+def test_batch_from_episodes_layout_and_refusals():
+    rng = np.random.default_rng(0)
+
+    def ep(length: int, terminated: bool = False) -> Episode:
+        return Episode(
+            rng.normal(size=(length, 3)),
+            rng.normal(size=(length, 2)),
+            np.ones(length),
+            np.zeros(length),
+            rng.normal(size=3),
+            terminated,
+        )
+
+    batch = Batch.from_episodes([ep(2), ep(3, True)])
+    assert batch.num_steps == 5 and batch.num_episodes == 2 and batch.obs.dtype == np.float32
+    np.testing.assert_array_equal(batch.episode_ends, [False, True, False, False, True])
+    np.testing.assert_array_equal(batch.terminated, [False, True])
+    with pytest.raises(ValueError, match="episode 1: actions"):
+        Batch.from_episodes([ep(2), ep(3)._replace(actions=np.zeros((3, 4)))])
+    with pytest.raises(ValueError, match="at least one"):
+        Batch.from_episodes([])
+    with pytest.raises(ValueError, match="NaN"):
+        Batch.from_episodes([ep(2)._replace(rewards=np.array([1.0, np.nan]))])
+    learner = Learner(4, 2, LearnerConfig(**SMALL), seed=0)
+    with pytest.raises(ValueError, match="expects 4"):
+        learner.update(batch)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        ({"cost_limit": -1.0}, "cost_limit"),
+        ({"kl_delta": 0.0}, "kl_delta"),
+        ({"fvp_subsample": 1.5}, "fvp_subsample"),
+        ({"algorithm": "ppo"}, "algorithm"),
+        ({"policy_hidden": []}, "policy_hidden"),
+        ({"unknown_key": 1}, "unknown_key"),
+    ],
+)
+def test_config_refuses_bad_values(overrides, message):
+    with pytest.raises(ValidationError, match=message):
+        LearnerConfig(**overrides)
+
+
+def test_config_accepts_yaml_lists_and_is_frozen():
+    config = LearnerConfig(policy_hidden=[64, 64], cost_limit=1)
+    assert config.policy_hidden == (64, 64)
+    with pytest.raises(ValidationError):
+        config.gamma = 0.9  # type: ignore[misc]
+    with pytest.raises(ValidationError, match="min_std"):
+        BCConfig(min_std=0.5, max_std=0.1)
+
+
+def test_behaviour_cloning_fits_demonstrations():
+    rng = np.random.default_rng(0)
+    obs = rng.normal(5.0, 2.0, size=(400, 6)).astype(np.float32)
+    w = rng.normal(size=(6, 3)) * 0.1
+    actions = np.tanh((obs - 5.0) @ w).astype(np.float32)
+    actions[:, 2] = 0.0  # a constant action dimension: its std must be clipped up to min_std
+    learner = Learner(6, 3, LearnerConfig(**SMALL), seed=0)
+    result = learner.behaviour_clone(obs, actions, BCConfig(epochs=5, batch_size=32, lr=1e-2))
+    assert len(result.epoch_losses) == 5 and result.epoch_losses[-1] < 0.5 * result.epoch_losses[0]
+    np.testing.assert_allclose(learner.policy.norm.mean.numpy(), obs.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(np.exp(result.log_std[2]), 0.05, rtol=1e-5)
+    np.testing.assert_allclose(np.exp(result.log_std[:2]), actions[:, :2].std(0), rtol=1e-5)
+    with pytest.raises(ValueError, match="dims"):
+        learner.behaviour_clone(obs[:, :5], actions, BCConfig())
