@@ -13,7 +13,8 @@ RAY=${RAY:-ray}
 case "${1:-start}" in
   start)
     "$RAY" get-auth-token --generate >/dev/null
-    "$RAY" start --head --port=6379 --num-cpus="${2:-$(nproc)}" --include-dashboard=false --disable-usage-stats
+    # The dashboard (loopback only) serves `ray job submit --address http://127.0.0.1:8265`.
+    "$RAY" start --head --port=6379 --num-cpus="${2:-$(nproc)}" --dashboard-host=127.0.0.1 --disable-usage-stats
     ;;
   stop)
     "$RAY" stop --force
