@@ -34,8 +34,10 @@ def main() -> None:
     t_demos = time.perf_counter() - t0
     learner = Learner(39, 30, LearnerConfig(), seed=args.seed)
     bc = learner.behaviour_clone(*demos.flat(), BCConfig())
-    print(f"{len(demos)} demos ({demos.num_steps} steps, {demos.metadata['attempts']} attempts) in {t_demos:.1f} s; "
-          f"BC MSE {bc.epoch_losses[0]:.4f} -> {bc.epoch_losses[-1]:.4f} in {bc.seconds:.1f} s")
+    print(
+        f"{len(demos)} demos ({demos.num_steps} steps, {demos.metadata['attempts']} attempts) in {t_demos:.1f} s; "
+        f"BC MSE {bc.epoch_losses[0]:.4f} -> {bc.epoch_losses[-1]:.4f} in {bc.seconds:.1f} s"
+    )
     params = learner.numpy_params()
     print("radius | success (mean action)      | violations / episode | violating steps / constrained steps")
     for radius in (0.03, 0.05, 0.10):
@@ -47,8 +49,10 @@ def main() -> None:
         lo, hi = wilson_ci95(wins, len(recs))
         v, ci = mean_ci95(np.array([r.violations for r in recs], dtype=float))
         frac = sum(r.violating_steps for r in recs) / max(1, sum(r.constrained_steps for r in recs))
-        print(f"  {radius:.2f} | {100 * wins / len(recs):5.1f} % [95 % CI {100 * lo:4.1f}-{100 * hi:5.1f}] | "
-              f"{v:6.2f} ± {ci:5.2f}        | {100 * frac:5.1f} %")
+        print(
+            f"  {radius:.2f} | {100 * wins / len(recs):5.1f} % [95 % CI {100 * lo:4.1f}-{100 * hi:5.1f}] | "
+            f"{v:6.2f} ± {ci:5.2f}        | {100 * frac:5.1f} %"
+        )
 
 
 if __name__ == "__main__":

@@ -126,9 +126,14 @@ def training_iteration(pool, config_overrides=()) -> dict[str, float]:
     batch = Batch.from_episodes([r.episode for r in result.records])
     update = learner.update(batch)
     t_learn = time.perf_counter() - t0 - t_sample
-    return {"steps": batch.num_steps, "sampling_s": t_sample, "learner_s": t_learn,
-            "policy_step_s": update.time_policy_step, "value_fit_s": update.time_value_fit,
-            "cost_value_fit_s": update.time_cost_value_fit}
+    return {
+        "steps": batch.num_steps,
+        "sampling_s": t_sample,
+        "learner_s": t_learn,
+        "policy_step_s": update.time_policy_step,
+        "value_fit_s": update.time_value_fit,
+        "cost_value_fit_s": update.time_cost_value_fit,
+    }
 
 
 def main() -> None:
@@ -152,10 +157,12 @@ def main() -> None:
     if not args.skip_iteration:
         it = training_iteration(pool)
         total = it["sampling_s"] + it["learner_s"]
-        print(f"one CPO iteration of {it['steps']} steps: {total:.2f} s = sampling {it['sampling_s']:.2f} s + "
-              f"learner {it['learner_s']:.2f} s ({100 * it['learner_s'] / total:.0f} % in the learner; policy "
-              f"step {it['policy_step_s']:.2f} s, value fit {it['value_fit_s']:.2f} s, cost value fit "
-              f"{it['cost_value_fit_s']:.2f} s). Authors' code: 18-34 s per iteration, 30-45 % in the learner.")
+        print(
+            f"one CPO iteration of {it['steps']} steps: {total:.2f} s = sampling {it['sampling_s']:.2f} s + "
+            f"learner {it['learner_s']:.2f} s ({100 * it['learner_s'] / total:.0f} % in the learner; policy "
+            f"step {it['policy_step_s']:.2f} s, value fit {it['value_fit_s']:.2f} s, cost value fit "
+            f"{it['cost_value_fit_s']:.2f} s). Authors' code: 18-34 s per iteration, 30-45 % in the learner."
+        )
     pool.shutdown()
 
 

@@ -157,8 +157,12 @@ class Learner:
     def behaviour_clone(
         self, obs: NDArray[np.floating], actions: NDArray[np.floating], config: BCConfig
     ) -> BCResult:
-        """Pre-train the policy on demonstrations (see `learner.bc.behaviour_clone`)."""
-        with torch_threads(self.config.num_threads):
+        """Pre-train the policy on demonstrations (see `learner.bc.behaviour_clone`).
+
+        One thread: minibatches of 32 gain nothing from more, and on a busy machine OpenMP's barriers between
+        tiny ops made BC 15x slower with 2 threads (56 s instead of 3.6 s for 25 demos, measured here).
+        """
+        with torch_threads(1):
             return behaviour_clone(self.policy, obs, actions, config, self.generator)
 
     def update(self, batch: Batch) -> UpdateMetrics:

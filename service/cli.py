@@ -38,30 +38,44 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="dexsafe", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="dexsafe", description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("train", help="train a policy (default preset: quickstart)")
     _add_config_args(p)
     p.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its last checkpoint")
     p.add_argument("--run-dir", help="where the run goes (default runs/NAME-TIMESTAMP)")
-    p.add_argument("--demos", help="demonstrations for behaviour cloning (.npz from `dexsafe demos`, DAPG .pickle)")
+    p.add_argument(
+        "--demos", help="demonstrations for behaviour cloning (.npz from `dexsafe demos`, DAPG .pickle)"
+    )
     _add_cluster_args(p)
 
     p = sub.add_parser("eval", help="evaluate a run's final policy (mean action)")
     p.add_argument("run_dir", help="a run directory (or a policy .safetensors file with --config)")
     p.add_argument("--episodes", type=int, default=None, help="episodes (default: the run's eval_episodes)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="evaluate under other settings, e.g. --set shield.enabled=true")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="evaluate under other settings, e.g. --set shield.enabled=true",
+    )
     _add_cluster_args(p)
 
-    p = sub.add_parser("demos", help="write scripted-expert demonstrations (npz or safetensors, never pickle)")
+    p = sub.add_parser(
+        "demos", help="write scripted-expert demonstrations (npz or safetensors, never pickle)"
+    )
     p.add_argument("--episodes", type=int, default=25, help="successful episodes to keep (default 25)")
     p.add_argument("--out", required=True, help="output file, .npz or .safetensors")
     p.add_argument("--seed", type=int, default=0, help="seed of the episodes (default 0)")
     p.add_argument("--keep-failed", action="store_true", help="keep unsuccessful episodes too")
 
-    p = sub.add_parser("rollout", help="roll out a simple policy in the constrained task and report violations")
+    p = sub.add_parser(
+        "rollout", help="roll out a simple policy in the constrained task and report violations"
+    )
     _add_config_args(p)
     p.add_argument("--episodes", type=int, default=5, help="episodes to roll out (default 5)")
     p.add_argument(
@@ -78,8 +92,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_cluster_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--address", default=None, help="Ray cluster to join (default: RAY_ADDRESS, else embedded)")
-    p.add_argument("--num-cpus", type=int, default=None, help="CPUs of the embedded Ray instance (default: all)")
+    p.add_argument(
+        "--address", default=None, help="Ray cluster to join (default: RAY_ADDRESS, else embedded)"
+    )
+    p.add_argument(
+        "--num-cpus", type=int, default=None, help="CPUs of the embedded Ray instance (default: all)"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar (logs only)")
 
 
@@ -87,9 +105,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from service import runs
-    from service.train import check_resume_overrides, train
-
     from service.config import apply_override, build_config
+    from service.train import check_resume_overrides, train
 
     if args.resume:
         if args.config is not None:
@@ -108,13 +125,21 @@ def cmd_train(args: argparse.Namespace) -> int:
         run_dir = Path(args.run_dir) if args.run_dir else None
         if args.demos:
             config = build_config(_merge_tree(config, {"demos": {"source": args.demos}}))
-    result = train(config, run_dir, resume=bool(args.resume), address=args.address,
-                   num_cpus=args.num_cpus, progress=not args.no_progress)
+    result = train(
+        config,
+        run_dir,
+        resume=bool(args.resume),
+        address=args.address,
+        num_cpus=args.num_cpus,
+        progress=not args.no_progress,
+    )
     row = result.final_row
     if row:
-        print(f"final iteration: success {row['rollout/success_rate']:.1f} %, violations per episode "
-              f"{row['rollout/violations_per_episode']:.2f}, cost {row['rollout/cost_per_episode']:.3f} "
-              f"(limit {config.learner.cost_limit:g})")
+        print(
+            f"final iteration: success {row['rollout/success_rate']:.1f} %, violations per episode "
+            f"{row['rollout/violations_per_episode']:.2f}, cost {row['rollout/cost_per_episode']:.3f} "
+            f"(limit {config.learner.cost_limit:g})"
+        )
     return 0
 
 
@@ -130,8 +155,10 @@ def cmd_demos(args: argparse.Namespace) -> int:
     if args.episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
     summary = demos_main(args.episodes, args.out, seed=args.seed, keep_failed=args.keep_failed)
-    print(f"{summary['episodes']} demonstrations ({summary['steps']} steps, {summary['attempts']} attempts, "
-          f"{summary['seconds_per_demo']:.2f} s each) written to {summary['path']}")
+    print(
+        f"{summary['episodes']} demonstrations ({summary['steps']} steps, {summary['attempts']} attempts, "
+        f"{summary['seconds_per_demo']:.2f} s each) written to {summary['path']}"
+    )
     return 0
 
 
@@ -157,8 +184,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
     print(report.summary())
     suffix = "_shield" if config.shield.enabled else ""
     (run_dir / f"eval{suffix}.json").write_text(json.dumps(report._asdict(), indent=2) + "\n")
-    plot_eval_bars([config.name + suffix], [report.violations_per_episode], [report.violations_ci],
-                   run_dir / f"eval{suffix}.png")
+    plot_eval_bars(
+        [config.name + suffix],
+        [report.violations_per_episode],
+        [report.violations_ci],
+        run_dir / f"eval{suffix}.png",
+    )
     return 0
 
 
@@ -181,7 +212,9 @@ def cmd_rollout(config: RunConfig, episodes: int, policy_name: str) -> int:
     policy = _policy(policy_name)
     rng = np.random.default_rng(config.seed)
     c = config.constraint
-    print(f"constraint: r={c.radius} m, t in [{c.t_min}, {c.t_max}] ({c.axial}), c={c.penalty}, active {c.active}")
+    print(
+        f"constraint: r={c.radius} m, t in [{c.t_min}, {c.t_max}] ({c.axial}), c={c.penalty}, active {c.active}"
+    )
     violations, successes, costs = [], [], []
     for k in tqdm(range(episodes), desc=f"rollout ({policy_name})", unit="ep", leave=False):
         obs, _ = env.reset(seed=config.seed + k)

@@ -49,10 +49,14 @@ def dapg_relocate_reward(palm: NDArray, ball: NDArray, target: NDArray, lift_hei
     -0.1·|palm−ball|; if the ball is above 0.04 m: +1 −0.5·|palm−target| −0.5·|ball−target|;
     +10 if |ball−target| < 0.1, +20 more if < 0.05.
     """
-    return _reward(_norm(palm - ball), _norm(palm - target), _norm(ball - target), float(ball[2]), lift_height)
+    return _reward(
+        _norm(palm - ball), _norm(palm - target), _norm(ball - target), float(ball[2]), lift_height
+    )
 
 
-def _reward(palm_ball: float, palm_target: float, ball_target: float, ball_z: float, lift_height: float) -> float:
+def _reward(
+    palm_ball: float, palm_target: float, ball_target: float, ball_z: float, lift_height: float
+) -> float:
     reward = -0.1 * palm_ball
     if ball_z > lift_height:
         reward += 1.0 - 0.5 * palm_target - 0.5 * ball_target

@@ -9,9 +9,9 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")  # files only: works on a headless box
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from service.runs import METRICS_FILE  # noqa: E402
+from service.runs import METRICS_FILE
 
 
 def _read(path: Path) -> list[dict[str, str]]:
@@ -66,8 +66,13 @@ def _penalty_from_name(name: str) -> float:
     return 0.01
 
 
-def plot_eval_bars(labels: Sequence[str], means: Sequence[float], cis: Sequence[float], out: Path,
-                   ylabel: str = "violations per episode") -> Path:
+def plot_eval_bars(
+    labels: Sequence[str],
+    means: Sequence[float],
+    cis: Sequence[float],
+    out: Path,
+    ylabel: str = "violations per episode",
+) -> Path:
     """Bars with 95 % intervals, as the paper's Fig. 4 (violations over 500 roll-outs after training)."""
     fig, ax = plt.subplots(figsize=(max(3.0, 1.2 * len(labels) + 1), 3.5))
     ax.bar(range(len(labels)), means, yerr=cis, capsize=4, color="tab:blue", alpha=0.8)

@@ -166,7 +166,9 @@ class RolloutPool:
             now = time.perf_counter()
             for task in list(in_flight.values()):
                 if now - task.started > cfg.timeout_s:
-                    log.warning("rollout task %s exceeded %.0f s: killing its worker", task.indices, cfg.timeout_s)
+                    log.warning(
+                        "rollout task %s exceeded %.0f s: killing its worker", task.indices, cfg.timeout_s
+                    )
                     ray.kill(task.actor, no_restart=True)  # its refs now fail and are re-queued above
             if now > deadline:
                 raise TimeoutError(

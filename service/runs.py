@@ -1,12 +1,12 @@
 """The run directory: resolved config, metrics (CSV + TensorBoard), checkpoints and the final policy.
 
-    RUN_DIR/
-      config.yaml                    the resolved config, written first
-      metrics.csv                    one row per iteration
-      tb/                            TensorBoard events (same scalars)
-      checkpoints/ckpt_000010.safetensors   learner state + trainer state, checksummed, never pickle
-      policy.safetensors, policy.json        the final policy (safetensors + its JSON header, readable)
-      demos.npz                      the demonstrations behaviour cloning used (when generated)
+RUN_DIR/
+  config.yaml                    the resolved config, written first
+  metrics.csv                    one row per iteration
+  tb/                            TensorBoard events (same scalars)
+  checkpoints/ckpt_000010.safetensors   learner state + trainer state, checksummed, never pickle
+  policy.safetensors, policy.json        the final policy (safetensors + its JSON header, readable)
+  demos.npz                      the demonstrations behaviour cloning used (when generated)
 """
 
 from __future__ import annotations
@@ -53,7 +53,10 @@ def checkpoint_path(run_dir: Path, iteration: int) -> Path:
 
 
 def save_checkpoint(
-    run_dir: Path, iteration: int, arrays: Mapping[str, NDArray[Any]], metadata: Mapping[str, Any],
+    run_dir: Path,
+    iteration: int,
+    arrays: Mapping[str, NDArray[Any]],
+    metadata: Mapping[str, Any],
     trainer: Mapping[str, Any],
 ) -> Path:
     """Write atomically (temporary file, then rename): a crash mid-write never leaves a half checkpoint."""

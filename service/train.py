@@ -109,14 +109,19 @@ def train(
         arrays, learner_meta, trainer_state = runs.load_checkpoint(ckpt)
     else:
         if run_dir.exists() and any(run_dir.iterdir()):
-            raise ConfigError(f"run directory {run_dir} exists and is not empty: resume it with --resume "
-                              "or choose another --run-dir")
+            raise ConfigError(
+                f"run directory {run_dir} exists and is not empty: resume it with --resume "
+                "or choose another --run-dir"
+            )
         run_dir.mkdir(parents=True, exist_ok=True)
         runs.write_config(run_dir, config)
         completed = 0
-    print(f"dexsafe: run {run_dir} | {config.learner.algorithm} r={config.constraint.radius} "
-          f"limit={config.learner.cost_limit} shield={'on' if config.shield.enabled else 'off'} | "
-          f"resolved config in {run_dir / runs.CONFIG_FILE}", flush=True)
+    print(
+        f"dexsafe: run {run_dir} | {config.learner.algorithm} r={config.constraint.radius} "
+        f"limit={config.learner.cost_limit} shield={'on' if config.shield.enabled else 'off'} | "
+        f"resolved config in {run_dir / runs.CONFIG_FILE}",
+        flush=True,
+    )
 
     learner = Learner(OBS_DIM, ACT_DIM, config.learner, seed=config.seed)
     samples = 0
@@ -124,15 +129,20 @@ def train(
         learner.load_state_dict(arrays, learner_meta)
         samples = int(trainer_state["samples"])
         if trainer_state.get("config_digest") != _config_digest_for_resume(config):
-            raise ConfigError(f"{run_dir / runs.CONFIG_FILE} no longer matches the run's checkpoints (was it "
-                              "edited?): only iterations, checkpoint_every, eval_episodes and rollout.* may change")
+            raise ConfigError(
+                f"{run_dir / runs.CONFIG_FILE} no longer matches the run's checkpoints (was it "
+                "edited?): only iterations, checkpoint_every, eval_episodes and rollout.* may change"
+            )
         print(f"dexsafe: resuming after iteration {completed} from {ckpt.name}", flush=True)
     else:
         if config.bc.enabled:
             obs, actions = demos if demos is not None else resolve_demos(config, run_dir).flat()
             bc = learner.behaviour_clone(obs, actions, config.bc)
-            print(f"dexsafe: behaviour cloning on {len(obs)} demo steps: MSE {bc.epoch_losses[0]:.4f} -> "
-                  f"{bc.epoch_losses[-1]:.4f} in {bc.seconds:.1f} s", flush=True)
+            print(
+                f"dexsafe: behaviour cloning on {len(obs)} demo steps: MSE {bc.epoch_losses[0]:.4f} -> "
+                f"{bc.epoch_losses[-1]:.4f} in {bc.seconds:.1f} s",
+                flush=True,
+            )
         _checkpoint(run_dir, learner, 0, samples, config)
 
     metrics = runs.MetricsLog(run_dir, completed=completed)
@@ -141,8 +151,14 @@ def train(
         cluster.connect(address, num_cpus=num_cpus)
         pool = RolloutPool(config)
     row: dict[str, Any] = {}
-    bar = tqdm(total=config.iterations, initial=completed, desc=config.name, unit="it", disable=not progress,
-               dynamic_ncols=True)
+    bar = tqdm(
+        total=config.iterations,
+        initial=completed,
+        desc=config.name,
+        unit="it",
+        disable=not progress,
+        dynamic_ncols=True,
+    )
     try:
         for i in range(completed, config.iterations):
             assert pool is not None
@@ -153,8 +169,15 @@ def train(
             update = learner.update(batch)
             t_learn = time.perf_counter() - t0 - t_sample
             samples += batch.num_steps
-            row = {"iteration": i, "samples": samples, **rollout_metrics(result, config), **update.to_log_dict(),
-                   "time/sampling": t_sample, "time/learner": t_learn, "time/iteration": t_sample + t_learn}
+            row = {
+                "iteration": i,
+                "samples": samples,
+                **rollout_metrics(result, config),
+                **update.to_log_dict(),
+                "time/sampling": t_sample,
+                "time/learner": t_learn,
+                "time/iteration": t_sample + t_learn,
+            }
             metrics.write(row)
             bar.update(1)
             bar.set_postfix_str(
@@ -175,9 +198,12 @@ def train(
         if pool is not None:
             pool.shutdown()
 
-    meta = learner.policy_metadata() | {"run": config.name, "seed": config.seed,
-                                        "constraint": config.constraint.model_dump(mode="json"),
-                                        "shield": config.shield.model_dump(mode="json")}
+    meta = learner.policy_metadata() | {
+        "run": config.name,
+        "seed": config.seed,
+        "constraint": config.constraint.model_dump(mode="json"),
+        "shield": config.shield.model_dump(mode="json"),
+    }
     runs.save_final_policy(run_dir, learner.numpy_params(), meta)
     if (run_dir / runs.METRICS_FILE).is_file():
         try:
@@ -186,8 +212,10 @@ def train(
             plot_training_curves(run_dir)
         except Exception as e:  # a figure must never cost a finished run
             log.warning("could not draw training curves: %s", e)
-    print(f"dexsafe: done: policy in {run_dir / runs.POLICY_FILE}; evaluate with: dexsafe eval {run_dir}",
-          flush=True)
+    print(
+        f"dexsafe: done: policy in {run_dir / runs.POLICY_FILE}; evaluate with: dexsafe eval {run_dir}",
+        flush=True,
+    )
     return TrainResult(run_dir, config.iterations, row)
 
 
@@ -211,13 +239,18 @@ def resolve_demos(config: RunConfig, run_dir: Path | None = None) -> DemoSet:
         demos = load_demos(path)
         print(f"dexsafe: {len(demos)} demonstrations from {path}", flush=True)
     else:
-        cached = cache_dir() / f"expert-v{EXPERT_DEMOS_VERSION}-n{config.demos.episodes}-s{config.demos.seed}.npz"
+        cached = (
+            cache_dir() / f"expert-v{EXPERT_DEMOS_VERSION}-n{config.demos.episodes}-s{config.demos.seed}.npz"
+        )
         try:
             demos = load_demos(cached)
             print(f"dexsafe: {len(demos)} scripted-expert demonstrations from the cache {cached}", flush=True)
         except (OSError, ValueError):
-            print(f"dexsafe: generating {config.demos.episodes} scripted-expert demonstrations (once; cached in "
-                  f"{cached.parent})", flush=True)
+            print(
+                f"dexsafe: generating {config.demos.episodes} scripted-expert demonstrations (once; cached in "
+                f"{cached.parent})",
+                flush=True,
+            )
             demos = generate_demos(config.demos.episodes, config.demos.seed, progress=True)
             cached.parent.mkdir(parents=True, exist_ok=True)
             save_demos(cached, demos)
@@ -228,15 +261,21 @@ def resolve_demos(config: RunConfig, run_dir: Path | None = None) -> DemoSet:
 
 def _config_digest_for_resume(config: RunConfig) -> str:
     """A digest of what the run learns (everything but length and sampling settings)."""
-    learned = config.model_dump(mode="json", exclude={"iterations", "checkpoint_every", "eval_episodes", "rollout"})
+    learned = config.model_dump(
+        mode="json", exclude={"iterations", "checkpoint_every", "eval_episodes", "rollout"}
+    )
     return hashlib.sha256(repr(sorted(learned.items())).encode()).hexdigest()[:16]
 
 
 def _checkpoint(run_dir: Path, learner: Learner, completed: int, samples: int, config: RunConfig) -> None:
     arrays, meta = learner.state_dict()
-    runs.save_checkpoint(run_dir, completed, arrays, meta,
-                         {"iteration": completed, "samples": samples,
-                          "config_digest": _config_digest_for_resume(config)})
+    runs.save_checkpoint(
+        run_dir,
+        completed,
+        arrays,
+        meta,
+        {"iteration": completed, "samples": samples, "config_digest": _config_digest_for_resume(config)},
+    )
 
 
 # -- evaluation --------------------------------------------------------------------------------------------
@@ -253,14 +292,19 @@ class EvalReport(NamedTuple):
 
     def summary(self) -> str:
         lo, hi = self.success_ci
-        return (f"{self.episodes} episodes (mean action): success {self.success_rate:.1f} % "
-                f"[95 % CI {lo:.1f}-{hi:.1f}], violations per episode {self.violations_per_episode:.2f} "
-                f"± {self.violations_ci:.2f}, violating steps {100 * self.violating_fraction_of_constrained:.2f} % "
-                f"of constrained steps")
+        return (
+            f"{self.episodes} episodes (mean action): success {self.success_rate:.1f} % "
+            f"[95 % CI {lo:.1f}-{hi:.1f}], violations per episode {self.violations_per_episode:.2f} "
+            f"± {self.violations_ci:.2f}, violating steps {100 * self.violating_fraction_of_constrained:.2f} % "
+            f"of constrained steps"
+        )
 
 
 def evaluate_params(
-    config: RunConfig, params: dict[str, np.ndarray], episodes: int, address: str | None = None,
+    config: RunConfig,
+    params: dict[str, np.ndarray],
+    episodes: int,
+    address: str | None = None,
     num_cpus: int | None = None,
 ) -> EvalReport:
     """Roll out the policy mean for `episodes` seeded evaluation episodes on the rollout service."""
@@ -286,7 +330,9 @@ def evaluate_params(
         violations_per_episode=mean_v,
         violations_ci=ci_v,
         violating_steps_per_episode=float(np.mean([r.violating_steps for r in recs])),
-        violating_fraction_of_constrained=sum(r.violating_steps for r in recs) / constrained if constrained else 0.0,
+        violating_fraction_of_constrained=sum(r.violating_steps for r in recs) / constrained
+        if constrained
+        else 0.0,
         cost_per_episode=float(np.mean([r.cost for r in recs])),
         shield=result.shield.metrics() if result.shield is not None else None,
     )

@@ -35,8 +35,9 @@ class ConstraintConfig(Frozen):
     active: Literal["until_lift", "while_on_table", "always"] = Field(
         "until_lift",
         description=(
-            "when the constraint is checked: until the ball first rises above lift_height (latched off after), "
-            "while the ball is at or below lift_height (the authors' code, re-arms if dropped), or always"
+            "when the constraint is checked: until the ball first rises above lift_height (latched off "
+            "after), while the ball is at or below lift_height (the authors' code, re-arms if dropped), or "
+            "always"
         ),
     )
     lift_height: float = Field(
@@ -58,12 +59,30 @@ class ShieldConfig(Frozen):
     margin: float = Field(
         0.005, ge=0, description="metres by which the polyhedron is shrunk inside the cylinder"
     )
-    solver: Literal["osqp", "qpsolvers", "closed_form"] = Field(
-        "osqp", description="persistent warm-started OSQP, qpsolvers (generic, slower) or the closed form"
+    solver: Literal["osqp", "qpsolvers", "closed_form", "enumerate"] = Field(
+        "osqp",
+        description=(
+            "persistent warm-started OSQP (the issue's choice), qpsolvers (generic, slower), closed_form "
+            "(exact dual active-set method, fastest) or enumerate (brute-force active sets: the test oracle, "
+            "ms per solve)"
+        ),
+    )
+    joints: Literal["translation", "arm"] = Field(
+        "translation",
+        description=(
+            "decision variables of the QP: the three translation actions (issue 6), or those plus the three "
+            "arm hinges ARRx/y/z (palm linearised in the hinge actions), which can also undo the policy's "
+            "rotations"
+        ),
     )
     qpsolvers_solver: str = Field("osqp", description="solver name passed to qpsolvers.solve_qp")
     weights: tuple[float, float, float] = Field(
         (1.0, 1.0, 1.0), strict=False, description="per-axis weights of the squared action change"
+    )
+    hinge_weights: tuple[float, float, float] = Field(
+        (1.0, 1.0, 1.0),
+        strict=False,
+        description="per-hinge weights of the squared action change (joints='arm' only)",
     )
     lead_time: float = Field(
         0.0,
@@ -77,6 +96,7 @@ class ShieldConfig(Frozen):
 
     @model_validator(mode="after")
     def _weights_positive(self) -> ShieldConfig:
-        if any(not w > 0 for w in self.weights):
-            raise ValueError(f"shield.weights must all be > 0, got {self.weights}")
+        for name in ("weights", "hinge_weights"):
+            if any(not w > 0 for w in getattr(self, name)):
+                raise ValueError(f"shield.{name} must all be > 0, got {getattr(self, name)}")
         return self

@@ -13,7 +13,7 @@ Every function takes one point (shape [3]) or a batch (shape [N, 3]); x_h and x_
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -87,6 +87,9 @@ class CylinderGeometry:
     t_min: float
     t_max: float
     axial: Axial = "normalized"
+    # Derived in __post_init__ (the axis length and direction), for the per-step fast path.
+    _length: float = field(init=False, repr=False, compare=False)
+    _unit: NDArray[np.float64] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         # Validates shapes and rejects a degenerate axis once, at construction.

@@ -57,7 +57,9 @@ def test_results_do_not_depend_on_worker_count_or_batch_shape(ray_cluster):
     params = _params()
     results = []
     for workers, envs in ((1, 4), (2, 2)):
-        pool = RolloutPool(load_config(None, [*TINY, f"rollout.num_workers={workers}", f"rollout.envs_per_worker={envs}"]))
+        pool = RolloutPool(
+            load_config(None, [*TINY, f"rollout.num_workers={workers}", f"rollout.envs_per_worker={envs}"])
+        )
         try:
             results.append(pool.run_iteration(params, iteration=3, num_episodes=6))
         finally:
@@ -87,12 +89,16 @@ def test_worker_os_exit_mid_iteration_loses_and_duplicates_nothing(ray_cluster):
 
 def test_worker_ray_kill_mid_iteration(ray_cluster):
     # 40 episodes of 200 steps take > 1 s on 2 cores, so a kill after 0.3 s lands while both workers are busy.
-    config = load_config(None, ["rollout.envs_per_worker=2", "rollout.num_workers=2", "rollout.timeout_s=120"])
+    config = load_config(
+        None, ["rollout.envs_per_worker=2", "rollout.num_workers=2", "rollout.timeout_s=120"]
+    )
     params = _params()
     pool = RolloutPool(config)
     holder = {}
     try:
-        thread = threading.Thread(target=lambda: holder.update(r=pool.run_iteration(params, 0, num_episodes=40)))
+        thread = threading.Thread(
+            target=lambda: holder.update(r=pool.run_iteration(params, 0, num_episodes=40))
+        )
         thread.start()
         time.sleep(0.3)
         ray.kill(pool.workers[1], no_restart=True)
@@ -208,15 +214,25 @@ def test_learner_sees_the_shielded_action():
 
 
 def test_train_with_shield_logs_shield_metrics(ray_cluster, tmp_path):
-    config = load_config("cpo_shield", ["iterations=1", "env.horizon=10", "rollout.episodes_per_iteration=4",
-                                        "rollout.envs_per_worker=2", "demos.episodes=2"])
+    config = load_config(
+        "cpo_shield",
+        [
+            "iterations=1",
+            "env.horizon=10",
+            "rollout.episodes_per_iteration=4",
+            "rollout.envs_per_worker=2",
+            "demos.episodes=2",
+        ],
+    )
     train(config, tmp_path / "shielded", progress=False)
     row = runs.read_metrics(tmp_path / "shielded")[0]
     assert float(row["shield/steps"]) > 0
     assert "shield/solve_us_p99" in row
 
 
-@pytest.mark.parametrize(("n", "workers", "size"), [(200, 2, 8), (7, 2, 3), (1, 2, 8), (13, 3, 2), (40, 2, 5)])
+@pytest.mark.parametrize(
+    ("n", "workers", "size"), [(200, 2, 8), (7, 2, 3), (1, 2, 8), (13, 3, 2), (40, 2, 5)]
+)
 def test_split_tasks_covers_each_episode_once_in_balanced_tasks(n, workers, size):
     from service.pool import split_tasks
 
