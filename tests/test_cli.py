@@ -1,0 +1,43 @@
+"""The command line end to end, with tiny budgets: these check that the commands run and what they write."""
+
+import numpy as np
+import pytest
+
+from service.cli import main
+from service.demos import load_demos
+
+pytestmark = pytest.mark.mujoco
+
+
+def test_demos_command_writes_a_loadable_seeded_file(tmp_path, capsys):
+    out = tmp_path / "demos.npz"
+    assert main(["demos", "--episodes", "2", "--out", str(out), "--seed", "3"]) == 0
+    assert "2 demonstrations" in capsys.readouterr().out
+    demos = load_demos(out)
+    assert len(demos) == 2 and all(ep.success for ep in demos)
+    again = tmp_path / "again.npz"
+    main(["demos", "--episodes", "2", "--out", str(again), "--seed", "3"])
+    np.testing.assert_array_equal(demos.flat()[1], load_demos(again).flat()[1])
+
+
+def test_demos_command_rejects_bad_arguments(tmp_path, capsys):
+    assert main(["demos", "--episodes", "0", "--out", str(tmp_path / "x.npz")]) == 2
+    assert "--episodes must be >= 1" in capsys.readouterr().err
+
+
+def test_rollout_command_reports_violations_and_success(capsys):
+    assert main(["rollout", "--episodes", "1", "--set", "env.horizon=20", "--policy", "zero"]) == 0
+    out = capsys.readouterr().out
+    assert "mean violating steps per episode" in out and "success" in out
+
+
+@pytest.mark.ray
+def test_train_uses_the_given_demo_file(ray_cluster, tmp_path):
+    demos = tmp_path / "given.npz"
+    main(["demos", "--episodes", "2", "--out", str(demos), "--seed", "7"])
+    run = tmp_path / "run"
+    args = ["train", "smoke", "--run-dir", str(run), "--demos", str(demos), "--no-progress",
+            "--set", "iterations=0"]
+    assert main(args) == 0
+    np.testing.assert_array_equal(load_demos(run / "demos.npz").flat()[0], load_demos(demos).flat()[0])
+    assert (run / "policy.safetensors").is_file()
