@@ -210,9 +210,13 @@ class ConstrainedRelocateEnv(gymnasium.Env[NDArray[np.float64], NDArray[np.float
         palm_ball, palm_target, ball_target = palm - ball, palm - target, ball - target
         # The observation of gymnasium-robotics' relocate (_get_obs): 30 hand joints, then the three offsets.
         obs = np.concatenate((data.qpos[:30], palm_ball, palm_target, ball_target))
-        goal_distance = _norm(ball_target)
+        # Distances in plain floats: math.hypot on 3 numbers is a tenth of a numpy norm's call overhead, and
+        # this runs at every step of every worker.
+        pbx, pby, pbz, ptx, pty, ptz, btx, bty, btz = obs[30:39].tolist()
+        goal_distance = math.hypot(btx, bty, btz)
         reward = _reward(
-            _norm(palm_ball), _norm(palm_target), goal_distance, float(ball[2]), self.constraint.lift_height
+            math.hypot(pbx, pby, pbz), math.hypot(ptx, pty, ptz), goal_distance, float(ball[2]),
+            self.constraint.lift_height,
         )
         success = goal_distance < GOAL_RADIUS
         self._success_steps += success

@@ -129,44 +129,41 @@ class RolloutRunner:
         act_buf = np.zeros((n, horizon, ACT_DIM), dtype=np.float32)
         rew_buf = np.zeros((n, horizon))
         cost_buf = np.zeros((n, horizon))
-        viol = np.zeros(n, dtype=np.int64)
-        viol_steps = np.zeros(n, dtype=np.int64)
-        constrained = np.zeros(n, dtype=np.int64)
         lengths = np.zeros(n, dtype=np.int64)
-        terminated = np.zeros(n, dtype=bool)
-        success = np.zeros(n, dtype=bool)
-        nonfinite = np.zeros(n, dtype=np.int64)
         last_obs = np.zeros((n, OBS_DIM), dtype=np.float32)
 
         current = np.zeros((n, OBS_DIM))
-        noise_rngs = []
+        noise = np.zeros((n, horizon, ACT_DIM), dtype=policy.dtype)
         for j, (env, k) in enumerate(zip(envs, indices, strict=True)):
             env_seed, noise_seed = episode_seeds(self.config.seed, iteration, k)
             current[j], _ = env.reset(seed=env_seed)
-            noise_rngs.append(np.random.default_rng(noise_seed))
+            if not deterministic:
+                # The episode's whole noise sequence at once, from its own generator: one call, not 200.
+                noise[j] = np.random.default_rng(noise_seed).standard_normal((horizon, ACT_DIM))
+        # Per-episode tallies as Python lists: numpy scalar updates cost more than the arithmetic.
+        viol, viol_steps, constrained = [0] * n, [0] * n, [0] * n
+        success, terminated, nonfinite = [False] * n, [False] * n, [0] * n
         active = list(range(n))
         total_steps = 0
+        t = 0
         while active:
-            mean = policy.mean(current[active])
-            if deterministic:
-                actions = mean
-            else:
-                noise = np.stack([noise_rngs[j].standard_normal(ACT_DIM) for j in active])
-                actions = mean + noise.astype(mean.dtype) * policy.std
+            actions = policy.mean(current[active])
+            if not deterministic:
+                actions += noise[active, t] * policy.std
             still_active = []
             for row, j in enumerate(active):
-                t = lengths[j]
                 obs_buf[j, t] = current[j]
                 obs, reward, term, trunc, info = envs[j].step(actions[row])
                 act_buf[j, t] = info.get("executed_action", actions[row])
                 rew_buf[j, t] = reward
                 cost_buf[j, t] = info["cost"]
-                viol[j] += info["violations"]
-                viol_steps[j] += info["violations"] > 0
+                v = info["violations"]
+                viol[j] += v
+                viol_steps[j] += v > 0
                 constrained[j] += info["constraint_active"]
-                lengths[j] = t + 1
                 current[j] = obs
                 if term or trunc or t + 1 >= horizon:
+                    lengths[j] = t + 1
                     terminated[j] = term
                     success[j] = info["episode_success"]
                     nonfinite[j] = info["nonfinite_actions"]
@@ -174,6 +171,7 @@ class RolloutRunner:
                 else:
                     still_active.append(j)
             total_steps += len(active)
+            t += 1
             if self._crash_after_steps is not None:
                 self._crash_after_steps -= len(active)
                 if self._crash_after_steps <= 0:

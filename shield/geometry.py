@@ -58,9 +58,7 @@ def cylinder_coordinates(
     return d, t
 
 
-def violation_count(
-    d: ArrayLike, t: ArrayLike, radius: float, t_min: float, t_max: float
-) -> NDArray[np.int64]:
+def violation_count(d: ArrayLike, t: ArrayLike, radius: float, t_min: float, t_max: float) -> NDArray[np.int64]:
     """Number of violated constraints (0, 1 or 2) per point: radial d > r, axial t outside [t_min, t_max].
 
     A point exactly on the rim (d == r) or on an end plane (t == t_min or t_max) is inside.
@@ -90,6 +88,8 @@ class CylinderGeometry:
     # Derived in __post_init__ (the axis length and direction), for the per-step fast path.
     _length: float = field(init=False, repr=False, compare=False)
     _unit: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+    _h: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    _u: tuple[float, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         # Validates shapes and rejects a degenerate axis once, at construction.
@@ -97,18 +97,22 @@ class CylinderGeometry:
         length = float(np.linalg.norm(self.x_b - self.x_h))
         object.__setattr__(self, "_length", length)
         object.__setattr__(self, "_unit", (self.x_b - self.x_h) / length)
+        object.__setattr__(self, "_h", tuple(np.asarray(self.x_h, dtype=np.float64).tolist()))
+        object.__setattr__(self, "_u", tuple(self._unit.tolist()))
 
     def point(self, x: NDArray[np.float64]) -> tuple[float, float]:
         """(d, t) of one point, fast: the per-step path of the environment.
 
         Same numbers as `cylinder_coordinates` (|a x b| / |a| is the length of b's rejection from the unit
-        axis), in a few small operations instead of a cross product: this runs at every environment step.
-        The rejection is formed explicitly: sqrt(|b|^2 - along^2) would lose ~1e-8 m to cancellation.
+        axis), in plain float arithmetic instead of numpy calls on 3-vectors: this runs at every environment
+        step. The rejection is formed explicitly: sqrt(|b|^2 - along^2) would lose ~1e-8 m to cancellation.
         """
-        rel = x - self.x_h
-        along = float(rel @ self._unit)
-        perp = rel - along * self._unit
-        d = math.sqrt(float(perp @ perp))
+        hx, hy, hz = self._h
+        ux, uy, uz = self._u
+        px, py, pz = x.tolist() if isinstance(x, np.ndarray) else (float(v) for v in x)
+        rx, ry, rz = px - hx, py - hy, pz - hz
+        along = rx * ux + ry * uy + rz * uz
+        d = math.hypot(rx - along * ux, ry - along * uy, rz - along * uz)
         t = along / self._length if self.axial == "normalized" else along
         return d, t
 
