@@ -3,6 +3,7 @@
     dexsafe train   [CONFIG] [--set key=value ...]    behaviour cloning, then CPO / TRPO / TRPO-RP
     dexsafe train --resume RUN_DIR                    continue an interrupted run from its last checkpoint
     dexsafe eval    RUN_DIR [--episodes 500]          success and violations of the final policy, 95 % CIs
+    dexsafe plot    RUN_DIR... [--paper-log CSV]      success and violations against samples (PNG)
     dexsafe demos   --episodes 25 --out FILE          scripted-expert demonstrations, seeded
     dexsafe rollout [CONFIG] [--set key=value ...]    constrained roll-outs of a simple policy
     dexsafe config  [CONFIG] [--set key=value ...]    print the resolved, validated configuration
@@ -38,18 +39,14 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="dexsafe", description=__doc__, formatter_class=argparse.RawTextHelpFormatter
-    )
+    parser = argparse.ArgumentParser(prog="dexsafe", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("train", help="train a policy (default preset: quickstart)")
     _add_config_args(p)
     p.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its last checkpoint")
     p.add_argument("--run-dir", help="where the run goes (default runs/NAME-TIMESTAMP)")
-    p.add_argument(
-        "--demos", help="demonstrations for behaviour cloning (.npz from `dexsafe demos`, DAPG .pickle)"
-    )
+    p.add_argument("--demos", help="demonstrations for behaviour cloning (.npz from `dexsafe demos`, DAPG .pickle)")
     _add_cluster_args(p)
 
     p = sub.add_parser("eval", help="evaluate a run's final policy (mean action)")
@@ -65,17 +62,24 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_cluster_args(p)
 
-    p = sub.add_parser(
-        "demos", help="write scripted-expert demonstrations (npz or safetensors, never pickle)"
+    p = sub.add_parser("plot", help="training curves of one or more runs, optionally against the authors' logs")
+    p.add_argument("run_dirs", nargs="+", help="run directories")
+    p.add_argument(
+        "--paper-log",
+        action="append",
+        default=[],
+        metavar="CSV",
+        help="an authors' log.csv to overlay (e.g. shared/reference/paper_logs/...); repeatable",
     )
+    p.add_argument("--out", default=None, help="output PNG (default: RUN_DIR/curves.png of the first run)")
+
+    p = sub.add_parser("demos", help="write scripted-expert demonstrations (npz or safetensors, never pickle)")
     p.add_argument("--episodes", type=int, default=25, help="successful episodes to keep (default 25)")
     p.add_argument("--out", required=True, help="output file, .npz or .safetensors")
     p.add_argument("--seed", type=int, default=0, help="seed of the episodes (default 0)")
     p.add_argument("--keep-failed", action="store_true", help="keep unsuccessful episodes too")
 
-    p = sub.add_parser(
-        "rollout", help="roll out a simple policy in the constrained task and report violations"
-    )
+    p = sub.add_parser("rollout", help="roll out a simple policy in the constrained task and report violations")
     _add_config_args(p)
     p.add_argument("--episodes", type=int, default=5, help="episodes to roll out (default 5)")
     p.add_argument(
@@ -92,12 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_cluster_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--address", default=None, help="Ray cluster to join (default: RAY_ADDRESS, else embedded)"
-    )
-    p.add_argument(
-        "--num-cpus", type=int, default=None, help="CPUs of the embedded Ray instance (default: all)"
-    )
+    p.add_argument("--address", default=None, help="Ray cluster to join (default: RAY_ADDRESS, else embedded)")
+    p.add_argument("--num-cpus", type=int, default=None, help="CPUs of the embedded Ray instance (default: all)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (logs only)")
 
 
@@ -147,6 +147,26 @@ def _merge_tree(config: RunConfig, update: dict) -> dict:
     from service.config import _merge
 
     return _merge(config.model_dump(mode="json"), update)
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from service.plots import plot_training_curves
+    from service.runs import METRICS_FILE
+
+    runs_ = [Path(d) for d in args.run_dirs]
+    for d in runs_:
+        if not (d / METRICS_FILE).is_file():
+            raise ConfigError(f"{d} has no {METRICS_FILE}: not a dexsafe run directory (or no iteration yet)")
+    for log in args.paper_log:
+        if not Path(log).is_file():
+            raise ConfigError(f"--paper-log {log}: no such file")
+    out = plot_training_curves(
+        runs_[0], runs_[1:], [Path(p) for p in args.paper_log], Path(args.out) if args.out else None
+    )
+    print(f"wrote {out}")
+    return 0
 
 
 def cmd_demos(args: argparse.Namespace) -> int:
@@ -212,9 +232,7 @@ def cmd_rollout(config: RunConfig, episodes: int, policy_name: str) -> int:
     policy = _policy(policy_name)
     rng = np.random.default_rng(config.seed)
     c = config.constraint
-    print(
-        f"constraint: r={c.radius} m, t in [{c.t_min}, {c.t_max}] ({c.axial}), c={c.penalty}, active {c.active}"
-    )
+    print(f"constraint: r={c.radius} m, t in [{c.t_min}, {c.t_max}] ({c.axial}), c={c.penalty}, active {c.active}")
     violations, successes, costs = [], [], []
     for k in tqdm(range(episodes), desc=f"rollout ({policy_name})", unit="ep", leave=False):
         obs, _ = env.reset(seed=config.seed + k)
@@ -245,6 +263,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_eval(args)
         if args.command == "demos":
             return cmd_demos(args)
+        if args.command == "plot":
+            return cmd_plot(args)
         if args.command == "config" and args.list:
             for path in sorted(CONFIG_DIR.glob("*.yaml")):
                 print(path.stem)
