@@ -1,10 +1,18 @@
 """Shield benchmark: measured violations (from the environment's info, not the shield's prediction) with the
-shield on vs off, roll-out throughput on vs off in the same run, and per-solve times of the three solvers.
+shield off and on, roll-out throughput off vs on, and per-solve times of every solver.
 
-    /work/venv/bin/python benchmarks/bench_shield.py [--episodes 5] [--radii 0.03 0.05 0.10]
+    /work/venv/bin/python benchmarks/bench_shield.py [--episodes 3] [--radii 0.03 0.05 0.10]
+        [--policies random random_translation expert bc] [--bc-params /tmp/bc.npz]
 
-`run(policy=...)` takes any callable `policy(env, obs, rng) -> action [30]` (e.g. a BC or trained policy);
-`env` is the unwrapped ConstrainedRelocateEnv (for hold_action and state).
+Every shield setting runs in the same process on the same episode seeds, interleaved episode by episode (the
+order rotates), so machine load hits all settings alike. Throughput is reported for the whole roll-out loop
+(policy + step, what a worker does) and for `env.step` alone. When the shield changes what the policy does,
+those ratios also measure a different trajectory (holding the ball means more contacts: slower physics), so the
+shield's own time is measured too (`shield µs/st`, and `ovh`: its share of the loop on the same trajectory).
+
+Policies: `random` (uniform 30-D actions), `random_translation` (random ARTx/y/z, every other joint held),
+`expert` (`service.expert.ScriptedExpert`), `bc` (behaviour cloning on 25 expert demos, mean action; built on
+first use, ~1 min, cached with --bc-params).
 """
 
 from __future__ import annotations
@@ -12,137 +20,267 @@ from __future__ import annotations
 import argparse
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from service.env import ConstrainedRelocateEnv
 from service.shielded import ShieldedEnv
+from shield.action_map import ArmActionMap
 from shield.config import ShieldConfig
-from shield.projection import Shield, build_qp
+from shield.polytope import inscribed_prism
+from shield.projection import INSIDE_TOL, QpData, build_qp, make_solver
 
-Policy = Callable[[ConstrainedRelocateEnv, np.ndarray, np.random.Generator], np.ndarray]
-
-
-def random_policy(env: ConstrainedRelocateEnv, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    return rng.uniform(-1, 1, 30)
+Act = Callable[[ConstrainedRelocateEnv, np.ndarray, np.random.Generator], np.ndarray]
 
 
-def random_translation(env: ConstrainedRelocateEnv, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+@dataclass
+class Policy:
+    """`act(env, obs, rng) -> action [30]`; `reset(env)` after every env.reset (for stateful policies)."""
+
+    act: Act
+    reset: Callable[[ConstrainedRelocateEnv], None] = lambda env: None
+
+
+def random_policy() -> Policy:
+    return Policy(lambda env, obs, rng: rng.uniform(-1, 1, 30))
+
+
+def random_translation() -> Policy:
     """Random translation actions, every other joint held where it is."""
-    a = env.hold_action()
-    a[:3] = rng.uniform(-1, 1, 3)
-    return a
+
+    def act(env: ConstrainedRelocateEnv, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        a = env.hold_action()
+        a[:3] = rng.uniform(-1, 1, 3)
+        return a
+
+    return Policy(act)
 
 
-def zero_policy(env: ConstrainedRelocateEnv, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    return np.zeros(30)
+def expert_policy() -> Policy:
+    from service.expert import ScriptedExpert
+
+    expert = ScriptedExpert()
+    return Policy(lambda env, obs, rng: expert.act(env), expert.reset)
 
 
-def hold_policy(env: ConstrainedRelocateEnv, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    return env.hold_action()
+def bc_policy(cache: Path | None = None) -> Policy:
+    """Behaviour cloning on 25 scripted-expert demos (seed 0), executed as the policy's mean action."""
+    from learner.networks import NumpyPolicy
+
+    if cache is not None and cache.exists():
+        with np.load(cache) as f:
+            params = {k: f[k] for k in f.files}
+    else:
+        from learner.config import BCConfig, LearnerConfig
+        from learner.learner import Learner
+        from service.demos import generate_demos
+
+        demos = generate_demos(25, seed=0)
+        learner = Learner(39, 30, LearnerConfig(), seed=0)
+        learner.behaviour_clone(*demos.flat(), BCConfig())
+        params = dict(learner.numpy_params())
+        if cache is not None:
+            np.savez(cache, **params)
+    policy = NumpyPolicy(params)
+    return Policy(lambda env, obs, rng: np.asarray(policy.mean(obs[None])[0], dtype=np.float64))
 
 
-POLICIES: dict[str, Policy] = {
+POLICIES: dict[str, Callable[[], Policy]] = {
     "random": random_policy,
     "random_translation": random_translation,
-    "zero": zero_policy,
-    "hold": hold_policy,
+    "expert": expert_policy,
+    "bc": bc_policy,
 }
 
 
-def run(
-    radius: float, config: ShieldConfig, policy: Policy, episodes: int, seed: int = 0
-) -> dict[str, float]:
-    """Roll out `episodes` episodes; violations counted as steps with cost > 0 from the environment's info."""
-    env = ShieldedEnv(ConstrainedRelocateEnv(radius=radius, nonfinite_action="hold"), config)
-    rng = np.random.default_rng(seed)
-    violating = constrained = steps = 0
-    elapsed = 0.0
-    for episode in range(episodes):
-        obs, _ = env.reset(seed=seed + episode)
-        done = False
-        while not done:
-            a = policy(env.base, obs, rng)
-            start = time.perf_counter()
-            obs, _, terminated, truncated, info = env.step(a)
-            elapsed += time.perf_counter() - start
-            done = terminated or truncated
-            steps += 1
-            constrained += bool(info["constraint_active"])
-            violating += info["cost"] > 0
-    out = {
-        "violations_per_episode": violating / episodes,
-        "violation_pct_of_constrained": 100.0 * violating / max(constrained, 1),
-        "steps_per_s": steps / elapsed,
+def run_interleaved(
+    radius: float, configs: dict[str, ShieldConfig], policy: Policy, episodes: int, seed: int = 0
+) -> dict[str, dict[str, float]]:
+    """Roll out `episodes` episodes per setting, interleaved; violations: steps with cost > 0 (env info)."""
+    envs = {
+        k: ShieldedEnv(ConstrainedRelocateEnv(radius=radius, nonfinite_action="hold"), c) for k, c in configs.items()
     }
-    if config.enabled:
-        out.update(env.telemetry.metrics())
-    env.close()
-    return out
-
-
-def solver_times(n: int = 300, seed: int = 0) -> dict[str, tuple[float, float]]:
-    """p50/p99 µs per solve on QPs recorded from random-translation roll-outs, for each solver."""
-    env = ShieldedEnv(ConstrainedRelocateEnv(radius=0.05), ShieldConfig(enabled=True))
-    rng = np.random.default_rng(seed)
-    problems = []
-    env.reset(seed=seed)
-    while len(problems) < n:
-        a = random_translation(env.base, np.zeros(0), rng)
-        amap = env.action_map.at(env.base.data, a)
-        poly = env._polytope()
-        a0 = np.clip(a[:3], amap.lo, amap.hi)
-        if np.any(poly.A @ amap(a0) > poly.b):
-            problems.append(build_qp(a0, env.shield.weights, amap, poly, slack=False))
-        _, _, _, truncated, _ = env.step(a)
-        if truncated:
-            env.reset(seed=seed + len(problems))
+    shield_time = dict.fromkeys(envs, 0.0)
+    for name, env in envs.items():  # time the shield's own work inside step(): robust to changed trajectories
+        env.shield_action = _timed(env.shield_action, shield_time, name)  # type: ignore[method-assign]
+    stats = {
+        k: dict.fromkeys(("violating", "constrained", "steps", "success", "t_policy", "t_step"), 0.0) for k in envs
+    }
+    names = list(envs)
+    for episode in range(episodes):
+        order = names[episode % len(names) :] + names[: episode % len(names)]
+        for name in order:
+            env, s = envs[name], stats[name]
+            rng = np.random.default_rng(seed + episode)  # the same random actions for every setting
+            obs, _ = env.reset(seed=seed + episode)
+            policy.reset(env.base)
+            done = False
+            info: dict[str, Any] = {}
+            while not done:
+                t0 = time.perf_counter()
+                a = policy.act(env.base, obs, rng)
+                t1 = time.perf_counter()
+                obs, _, terminated, truncated, info = env.step(a)
+                t2 = time.perf_counter()
+                s["t_policy"] += t1 - t0
+                s["t_step"] += t2 - t1
+                done = terminated or truncated
+                s["steps"] += 1
+                s["constrained"] += bool(info["constraint_active"])
+                s["violating"] += info["cost"] > 0
+            s["success"] += bool(info["episode_success"])
     out = {}
-    for name in ("osqp", "qpsolvers", "closed_form"):
-        solver = Shield(ShieldConfig(enabled=True, solver=name)).solver
-        times = []
-        for qp in problems:
-            start = time.perf_counter()
-            solver.solve(qp)
-            times.append((time.perf_counter() - start) * 1e6)
-        out[name] = (float(np.percentile(times, 50)), float(np.percentile(times, 99)))
+    for name, s in stats.items():
+        row = {
+            "violations_per_episode": s["violating"] / episodes,
+            "violation_pct_of_constrained": 100.0 * s["violating"] / max(s["constrained"], 1),
+            "constrained_per_episode": s["constrained"] / episodes,
+            "success": s["success"] / episodes,
+            "loop_steps_per_s": s["steps"] / (s["t_policy"] + s["t_step"]),
+            "env_steps_per_s": s["steps"] / s["t_step"],
+            "shield_us_per_step": 1e6 * shield_time[name] / s["steps"],
+            # the shield's share of the loop, measured on this setting's own trajectory
+            "shield_overhead_pct": 100 * shield_time[name] / (s["t_policy"] + s["t_step"] - shield_time[name]),
+        }
+        if configs[name].enabled:
+            row.update(envs[name].telemetry.metrics())
+        out[name] = row
+        envs[name].close()
     return out
 
 
-def main(policy: Policy | None = None) -> None:
+def _timed(fn: Callable[..., Any], acc: dict[str, float], key: str) -> Callable[..., Any]:
+    def wrapper(*args: Any) -> Any:
+        start = time.perf_counter()
+        out = fn(*args)
+        acc[key] += time.perf_counter() - start
+        return out
+
+    return wrapper
+
+
+def record_qps(policy: Policy, config: ShieldConfig, n: int = 200, radius: float = 0.05, seed: int = 0) -> list[QpData]:
+    """Hard QPs (commanded point outside) met along `policy`'s roll-outs (shield off), for solver timings."""
+    env = ConstrainedRelocateEnv(radius=radius)
+    amap = ArmActionMap(env.model, act_mean=env.act_mean, act_rng=env.act_rng, joints=config.joints)
+    weights = np.concatenate([config.weights, config.hinge_weights])[: len(amap.decision)]
+    rng = np.random.default_rng(seed)
+    problems: list[QpData] = []
+    episode = 0
+    while len(problems) < n and episode < 50:
+        env.reset(seed=seed + episode)
+        policy.reset(env)
+        amap.reset()
+        assert env.geometry is not None
+        poly = inscribed_prism(env.geometry, config.sides, config.margin)
+        episode += 1
+        for _ in range(200):
+            a = policy.act(env, np.zeros(0), rng)
+            m = amap.at(env.data, a)
+            a0 = np.clip(a[amap.decision], m.lo, m.hi)
+            if np.max(poly.A @ m(a0) - poly.b) > INSIDE_TOL:
+                problems.append(build_qp(a0, weights, m, poly, slack=False))
+            _, _, _, _, info = env.step(a)
+            if not info["constraint_active"] or len(problems) >= n:
+                break
+    env.close()
+    return problems
+
+
+def solver_times(problems: list[QpData], config: ShieldConfig, passes: int = 5) -> dict[str, tuple[float, float]]:
+    """p50/p99 µs per solve for each solver: per problem the median over `passes` in-order sweeps (OSQP warm-
+    starts from the previous problem, as in a roll-out); the brute-force enumeration gets one sweep of 50."""
+    n = len(config.weights) if config.joints == "translation" else 6
+    out = {}
+    for name in ("osqp", "closed_form", "qpsolvers", "enumerate"):
+        if name == "enumerate" and n > 3:
+            continue  # combinatorial in n: not usable for the 6-D problem
+        solver = make_solver(config.model_copy(update={"solver": name}), config.sides + 2, n)
+        probs = problems[:50] if name == "enumerate" else problems
+        sweeps = 1 if name == "enumerate" else passes
+        times = np.zeros((sweeps, len(probs)))
+        for k in range(sweeps):
+            for i, qp in enumerate(probs):
+                start = time.perf_counter()
+                solver.solve(qp)
+                times[k, i] = (time.perf_counter() - start) * 1e6
+        per_problem = np.median(times, axis=0)
+        out[name] = (float(np.percentile(per_problem, 50)), float(np.percentile(per_problem, 99)))
+    return out
+
+
+def main() -> None:
     import warnings
 
     warnings.filterwarnings("ignore")
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--episodes", type=int, default=5)
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--radii", type=float, nargs="+", default=[0.03, 0.05, 0.10])
     parser.add_argument("--policies", nargs="+", default=list(POLICIES), choices=list(POLICIES))
+    parser.add_argument(
+        "--settings",
+        nargs="+",
+        default=["off", "osqp", "closed_form", "arm", "dynamics"],
+        choices=["off", "osqp", "closed_form", "arm", "arm_osqp", "dynamics", "dynamics_osqp"],
+    )
     parser.add_argument("--lead-time", type=float, default=ShieldConfig().lead_time)
     parser.add_argument("--margin", type=float, default=ShieldConfig().margin)
+    parser.add_argument("--bc-params", type=Path, default=None, help="cache file (.npz) for the BC policy")
+    parser.add_argument("--no-solver-times", action="store_true")
     args = parser.parse_args()
     on = ShieldConfig(enabled=True, lead_time=args.lead_time, margin=args.margin)
-    off = ShieldConfig(enabled=False)
-    print(f"shield config: {on.model_dump()}")
-    policies = {"custom": policy} if policy is not None else {k: POLICIES[k] for k in args.policies}
+    all_settings = {
+        "off": ShieldConfig(enabled=False),
+        "osqp": on,
+        "closed_form": on.model_copy(update={"solver": "closed_form"}),
+        "arm": on.model_copy(update={"solver": "closed_form", "joints": "arm"}),
+        "arm_osqp": on.model_copy(update={"joints": "arm"}),
+        "dynamics": on.model_copy(update={"solver": "closed_form", "predict": "dynamics"}),
+        "dynamics_osqp": on.model_copy(update={"predict": "dynamics"}),
+    }
+    configs = {k: all_settings[k] for k in args.settings}
+    print(f"shield config (on): {on.model_dump()}")
     print(
-        f"{'policy':<19} {'r':>5} | {'viol/ep off':>11} {'% off':>6} | {'viol/ep on':>10} {'% on':>6} | "
-        f"{'steps/s off':>11} {'on':>6} {'slower':>7} | interv  recov  fallb  solve p50/p99 us"
+        f"{'policy':<18} {'r':>4} {'setting':<11} | {'viol/ep':>7} {'% constr':>8} {'constr/ep':>9} "
+        f"{'succ':>4} | {'loop st/s':>9} {'slower':>6} {'env st/s':>8} {'slower':>6} | "
+        "shield µs/st ovh | interv  recov fallb  solve p50/p99 µs"
     )
-    for name, pol in policies.items():
+    for pname in args.policies:
+        policy = bc_policy(args.bc_params) if pname == "bc" else POLICIES[pname]()
         for r in args.radii:
-            a = run(r, off, pol, args.episodes)
-            b = run(r, on, pol, args.episodes)
-            slower = 100.0 * (1 - b["steps_per_s"] / a["steps_per_s"])
-            print(
-                f"{name:<19} {r:>5.2f} | {a['violations_per_episode']:>11.1f} "
-                f"{a['violation_pct_of_constrained']:>5.1f}% | {b['violations_per_episode']:>10.1f} "
-                f"{b['violation_pct_of_constrained']:>5.2f}% | {a['steps_per_s']:>11.0f} {b['steps_per_s']:>6.0f} "
-                f"{slower:>6.1f}% | {b['shield/intervention_rate']:>6.3f} {b['shield/status_recovering']:>6.0f} "
-                f"{b['shield/status_fallback']:>6.0f}  {b['shield/solve_us_p50']:.0f}/{b['shield/solve_us_p99']:.0f}"
-            )
-    print("per-solve time, QPs that needed a solve (random translation, r=0.05), µs p50 / p99:")
-    for name, (p50, p99) in solver_times().items():
-        print(f"  {name:<12} {p50:8.1f} {p99:8.1f}")
+            rows = run_interleaved(r, configs, policy, args.episodes)
+            base = rows.get("off")
+            for name, row in rows.items():
+                slow_loop = 100 * (1 - row["loop_steps_per_s"] / base["loop_steps_per_s"]) if base else 0.0
+                slow_env = 100 * (1 - row["env_steps_per_s"] / base["env_steps_per_s"]) if base else 0.0
+                tele = (
+                    f"{row['shield/intervention_rate']:>6.3f} {row['shield/status_recovering']:>6.0f} "
+                    f"{row['shield/status_fallback']:>5.0f}  {row['shield/solve_us_p50']:.0f}/"
+                    f"{row['shield/solve_us_p99']:.0f}"
+                    if "shield/steps" in row
+                    else ""
+                )
+                print(
+                    f"{pname:<18} {r:>4.2f} {name:<11} | {row['violations_per_episode']:>7.1f} "
+                    f"{row['violation_pct_of_constrained']:>7.2f}% {row['constrained_per_episode']:>9.1f} "
+                    f"{row['success']:>4.2f} | {row['loop_steps_per_s']:>9.0f} {slow_loop:>5.1f}% "
+                    f"{row['env_steps_per_s']:>8.0f} {slow_env:>5.1f}% | {row['shield_us_per_step']:>9.1f} "
+                    f"{row['shield_overhead_pct']:>4.1f}% | {tele}"
+                )
+    if args.no_solver_times:
+        return
+    print("per-solve time on hard QPs met in roll-outs (r = 0.05, shield off), µs p50 / p99:")
+    for label, pol, cfg in (
+        ("expert, translation", expert_policy(), on),
+        ("random_translation, translation", random_translation(), on),
+        ("random, arm (6-D)", random_policy(), all_settings["arm"]),
+    ):
+        problems = record_qps(pol, cfg)
+        for name, (p50, p99) in solver_times(problems, cfg).items():
+            print(f"  {label:<32} {name:<12} {p50:8.1f} {p99:8.1f}  (n={len(problems)})")
 
 
 if __name__ == "__main__":

@@ -1,14 +1,20 @@
 """`ShieldedEnv`: a gymnasium wrapper that projects the policy's translation action through the QP shield.
 
-Per step: read this step's affine map (palm position commanded by the translation action, the policy's other
-commands fixed) from the simulator state, the polyhedron inscribed in this episode's cylinder, project, step the
-wrapped environment with the projected action and report it in `info["executed_action"]`: the learner trains on,
-and computes log-probabilities for, the action that was actually executed.
+Per step: read this step's affine map (palm position commanded by the shield's decision actions, the policy's
+other commands fixed) from the simulator state, the polyhedron inscribed in this episode's cylinder, project,
+step the wrapped environment with the projected action and report it in `info["executed_action"]`: the learner
+trains on, and computes log-probabilities for, the action that was actually executed.
 The shield acts only while the constraint is active (the environment's `info["constraint_active"]`).
+
+The per-step cost matters (issue 6 asks for <= 5 % slower roll-outs), so the common path is lean: one copy of
+the action, the affine map (three MuJoCo calls on a scratch MjData, ~10 numpy calls), one matmul to see that
+the commanded point is already inside; the polyhedron is built once per episode and the hold action is
+computed only when the shield falls back.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium
@@ -16,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from service.env import ConstrainedRelocateEnv
-from shield.action_map import ArmActionMap
+from shield.action_map import ArmActionMap, PredictiveActionMap
 from shield.config import ShieldConfig
 from shield.geometry import MIN_SEGMENT_LENGTH, CylinderGeometry
 from shield.polytope import Polytope, inscribed_prism
@@ -29,20 +35,29 @@ class ShieldedEnv(gymnasium.Wrapper):
 
     info per step, added to the environment's: `executed_action` [30] (float64, what was sent to the env),
     `shield_status` (a `ShieldStatus` value string), `shield_correction` (|executed − policy| of the
-    translation part). `config.enabled=False` passes actions through (status inactive), for A/B runs.
+    decision part). `config.enabled=False` passes actions through (status inactive), for A/B runs.
     """
 
     def __init__(self, env: gymnasium.Env, config: ShieldConfig) -> None:
         super().__init__(env)
         base = env.unwrapped
         if not isinstance(base, ConstrainedRelocateEnv):
-            raise ValueError(
-                f"ShieldedEnv needs a ConstrainedRelocateEnv underneath, got {type(base).__name__}"
-            )
+            raise ValueError(f"ShieldedEnv needs a ConstrainedRelocateEnv underneath, got {type(base).__name__}")
         self.base: ConstrainedRelocateEnv = base
         self.config = config
         self.shield = Shield(config)
-        self.action_map = ArmActionMap(base.model, act_mean=base.act_mean, act_rng=base.act_rng)
+        self.action_map: ArmActionMap | PredictiveActionMap
+        if config.predict == "dynamics":
+            self.action_map = PredictiveActionMap(
+                base.model, base.act_mean, base.act_rng, config.horizons, base.frame_skip
+            )
+        else:
+            self.action_map = ArmActionMap(
+                base.model, act_mean=base.act_mean, act_rng=base.act_rng, joints=config.joints
+            )
+        self._stack = len(config.horizons) if config.predict == "dynamics" else 1
+        self._dec = self.action_map.decision_index
+        self._palm_site = self.action_map.site_id
         self.telemetry = ShieldTelemetry()
         self._active = False
         self._poly: Polytope | None = None
@@ -57,6 +72,7 @@ class ShieldedEnv(gymnasium.Wrapper):
         obs, info = self.env.reset(**kwargs)
         self._active = bool(info.get("constraint_active", False))
         self._poly = None
+        self.action_map.reset()
         return obs, info
 
     def _polytope(self) -> Polytope:
@@ -67,24 +83,37 @@ class ShieldedEnv(gymnasium.Wrapper):
             ball = base.ball_pos
             if np.linalg.norm(ball - geometry.x_h) >= MIN_SEGMENT_LENGTH:
                 geometry = CylinderGeometry(geometry.x_h, ball, c.radius, c.t_min, c.t_max, c.axial)
-            return inscribed_prism(geometry, self.config.sides, self.config.margin)
+            return self._stacked(inscribed_prism(geometry, self.config.sides, self.config.margin))
         if self._poly is None or self._poly_geometry is not geometry:  # fixed for the episode: build once
-            self._poly = inscribed_prism(geometry, self.config.sides, self.config.margin)
+            self._poly = self._stacked(inscribed_prism(geometry, self.config.sides, self.config.margin))
             self._poly_geometry = geometry
         return self._poly
 
+    def _stacked(self, poly: Polytope) -> Polytope:
+        """The polyhedron once per predicted horizon (block diagonal), for predict='dynamics'."""
+        if self._stack == 1:
+            return poly
+        return Polytope(A=np.kron(np.eye(self._stack), poly.A), b=np.tile(poly.b, self._stack))
+
+    def _hold(self) -> NDArray[np.float64]:
+        """The decision part of the hold action (only called when the shield falls back)."""
+        return self.base.hold_action()[self._dec]
+
     def shield_action(self, action: NDArray) -> tuple[NDArray[np.float64], Projection]:
         """The action to execute for `action` in the current state, and the shield's report (no env step)."""
-        a = np.asarray(action, dtype=np.float64)
-        if not self.config.enabled or not self._active:
-            return a.copy(), Projection(a[:3].copy(), ShieldStatus.INACTIVE, 0.0, 0.0)
-        base = self.base
-        finite = bool(np.all(np.isfinite(a)))
-        hold = base.hold_action()
-        executed = a.copy() if finite else hold.copy()
-        amap = self.action_map.at(base.data, executed, self.config.lead_time)
-        result = self.shield.project(a[:3], amap, self._polytope(), base.palm_pos, hold[:3])
-        executed[:3] = result.action
+        executed = np.array(action, dtype=np.float64)  # always a copy: the caller's array is never written
+        if not (self.config.enabled and self._active):
+            return executed, Projection(executed[self._dec], ShieldStatus.INACTIVE, 0.0, 0.0)
+        palm = self.base.data.site_xpos[self._palm_site]
+        a0 = executed[self._dec].copy()
+        if not math.isfinite(float(executed.sum())):  # NaN/inf: map the hold action; a0 stays non-finite
+            executed = self.base.hold_action()
+        amap = self.action_map.at(self.base.data, executed, self.config.lead_time)
+        if self._stack > 1:
+            palm = np.tile(palm, self._stack)
+        result = self.shield.project(a0, amap, self._polytope(), palm, self._hold)
+        if result.status is not ShieldStatus.INACTIVE:
+            executed[self._dec] = result.action
         return executed, result
 
     def step(self, action: NDArray) -> tuple[Any, float, bool, bool, dict[str, Any]]:
@@ -92,7 +121,7 @@ class ShieldedEnv(gymnasium.Wrapper):
         if self.config.enabled and self._active:
             self.telemetry.record(result)
         obs, reward, terminated, truncated, info = self.env.step(executed)
-        self._active = bool(info.get("constraint_active", False))
+        self._active = bool(info["constraint_active"])
         info["executed_action"] = executed
         info["shield_status"] = result.status.value
         info["shield_correction"] = result.correction

@@ -1,62 +1,96 @@
-"""The affine map from the three translation actions to the palm position they command: p(a_t) = p0 + M a_t.
+"""The affine map from the shield's decision actions to the palm position they command: p(a) = p0 + M a.
 
 Derived from the MuJoCo model, not hard-coded (numbers below are what the relocate model gives; see
 /work/shared/reference/relocate_facts.md):
 
-- an arm actuator's force is gain·ctrl + bias1·q (gain 500, bias1 −200), so, with the generalised gravity force
+- an arm actuator's force is gain·ctrl + bias1·q (gain 500, bias1 −200), so, with the generalised gravity
+force
   g(q) (`qfrc_bias` at rest), a joint settles where gain·ctrl + bias1·q = g(q):
       q_ss = (gain·ctrl − g) / (−bias1)   ≈ 2.5·ctrl − g/200, clipped to the joint range;
-- ctrl = act_mean + a·act_rng per axis: the three axes have different ranges, so a circle in metres is an ellipse
+- ctrl = act_mean + a·act_rng per axis: the three axes have different ranges, so a circle in metres is an
+ellipse
   in action space, which is why M is not a multiple of the identity;
 - the slides ARTx/y/z come before every hinge on the forearm body, so they translate the rest of the chain
-  rigidly: palm(q) = palm(q_slides = 0, q_rest) + J_t q_slides exactly, with J_t the constant slide columns of the
-  palm-site Jacobian (ARTx → −x world, ARTy → +z, ARTz → +y);
-- gravity matters: the 4.9 kg arm sags on ARTy by ~12 cm of its 20 cm stroke at a mid command and pitches ARRx by
-  ~0.08 rad, so g is computed at the predicted configuration (one fixed-point pass), not ignored.
+  rigidly: palm(q) = palm(q_slides = 0, q_rest) + J_t q_slides exactly, with J_t the constant slide columns
+  of the palm-site Jacobian (ARTx → −x world, ARTy → +z, ARTz → +y);
+- gravity matters: the 4.9 kg arm sags on ARTy by ~12 cm of its 20 cm stroke at a mid command and pitches
+ARRx by
+  ~0.08 rad, so g is computed at the predicted configuration, not ignored.
 
-The offset p0 holds everything the shield does not decide: the palm position with the slides at zero and every
-other joint of the palm's chain (arm hinges ARRx/y/z, wrist WRJ1/0) at the steady state of the policy's own
-commands, plus the slides' gravity offset. Only the three translation components are decision variables.
+Two choices of decision variables (`ShieldConfig.joints`):
+- "translation" (the issue's): a = the three slide actions. The offset p0 holds everything else: the palm with
+  the slides at zero and every other joint of the palm's chain (arm hinges ARRx/y/z, wrist WRJ1/0) at the
+  steady state of the policy's own commands, plus the slides' gravity offset. Exact at steady state inside
+  the box.
+- "arm": a = the three slide actions and the three arm-hinge actions (ARRx/y/z). The hinge part is linearised
+  around the policy's hinge command a_h0: palm ≈ palm(a_h0) + J_h·D_h·(a_h − a_h0), with J_h the palm-site
+  Jacobian's hinge columns at the predicted configuration and D_h = dq_ss/da_h = gain·rng/stiff. First-order
+  in the hinge change, so a large pull-back is only approximately inside (see docs/shield.md).
 
-The map is exact at steady state inside the box [lo, hi] (the actions whose slide targets lie within the joint
-range); outside it a slide saturates at its limit. Transients are not modelled here: the arm overshoots a step
-command, which `shield.projection` covers with a margin and a velocity lead (see docs/shield.md).
+The box [lo, hi] holds the actions whose targets lie within the joint range; outside it a joint saturates at
+its limit and the map is clipped there. Transients are not modelled: the arm overshoots a step command, which
+`shield.projection` covers with a margin and a velocity lead (see docs/shield.md).
+
+The gravity fixed point q = (gain·ctrl − g(q)) / stiff is warm-started from the previous step's g (g varies
+slowly: |dg/dq| ≈ 10 N·m/rad against stiff = 200, a contraction of ~0.05 per pass), so one pass per step is as
+accurate as the cold two-pass iteration of the first step of an episode (`reset()` clears the warm start).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
+Joints = Literal["translation", "arm"]
 
 #: The translation actuators, in the model's order (indices 0, 1, 2 of the 30-dim action).
 TRANSLATION_ACTUATORS = ("A_ARTx", "A_ARTy", "A_ARTz")
+#: The arm hinges that `joints="arm"` adds as decision variables (indices 3, 4, 5).
+HINGE_ACTUATORS = ("A_ARRx", "A_ARRy", "A_ARRz")
 PALM_SITE = "S_grasp"
 
 
 @dataclass(frozen=True)
 class AffineMap:
-    """p(a_t) = p0 + M a_t for the translation actions a_t in [lo, hi] (shapes: p0 [3], M [3, 3], lo/hi [3])."""
+    """p(a) = p0 + M a for decision actions a in [lo, hi]; shapes p0 [3], M [3, n], lo/hi [n] (n = 3 or 6)."""
 
     p0: Array
     M: Array
     lo: Array
     hi: Array
 
-    def __call__(self, a_t: Array) -> Array:
-        """Commanded palm position(s) for a_t of shape [3] or [N, 3] (clipped to [lo, hi] first: saturation)."""
-        return self.p0 + np.clip(a_t, self.lo, self.hi) @ self.M.T
+    def __call__(self, a: Array) -> Array:
+        """Commanded palm position(s) for a of shape [n] or [K, n] (clipped to [lo, hi] first: saturation)."""
+        return self.p0 + np.minimum(np.maximum(a, self.lo), self.hi) @ self.M.T
+
+
+def _actuator_ids(model: mujoco.MjModel, names: tuple[str, ...]) -> NDArray[np.int64]:
+    ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in names]
+    if min(ids) < 0:
+        raise ValueError(f"model lacks one of the actuators {names}")
+    return np.array(ids)
+
+
+def _index(ids: NDArray[np.int64]) -> slice | NDArray[np.int64]:
+    """A slice when ids are consecutive (views are cheaper than fancy indexing on the per-step path)."""
+    ids = np.asarray(ids)
+    if len(ids) and np.array_equal(ids, np.arange(ids[0], ids[0] + len(ids))):
+        return slice(int(ids[0]), int(ids[0]) + len(ids))
+    return ids
 
 
 class ArmActionMap:
-    """Owns the model-derived constants and a scratch `MjData`; `at(data, action)` gives this step's AffineMap.
+    """Owns the model-derived constants and a scratch `MjData`; `at(data, action)` gives this step's
+    AffineMap.
 
     `act_mean` / `act_rng` default to the midpoint and half-width of the control ranges (what the environment
     uses). Only joints in the palm site's kinematic chain enter p0; actuators on finger joints are ignored.
+    `decision` holds the indices into the 30-dim action of the decision variables (3 or 6).
     """
 
     def __init__(
@@ -65,8 +99,12 @@ class ArmActionMap:
         site: str = PALM_SITE,
         act_mean: Array | None = None,
         act_rng: Array | None = None,
+        joints: Joints = "translation",
     ) -> None:
+        if joints not in ("translation", "arm"):
+            raise ValueError(f"joints must be 'translation' or 'arm', got {joints!r}")
         self.model = model
+        self.joints: Joints = joints
         self._scratch = mujoco.MjData(model)
         self.site_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, site)
         if self.site_id < 0:
@@ -75,10 +113,7 @@ class ArmActionMap:
         self.act_mean = np.asarray((crange[:, 0] + crange[:, 1]) / 2 if act_mean is None else act_mean, float)
         self.act_rng = np.asarray((crange[:, 1] - crange[:, 0]) / 2 if act_rng is None else act_rng, float)
 
-        ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in TRANSLATION_ACTUATORS]
-        if min(ids) < 0:
-            raise ValueError(f"model lacks one of the translation actuators {TRANSLATION_ACTUATORS}")
-        self.t_act = np.array(ids)
+        self.t_act = _actuator_ids(model, TRANSLATION_ACTUATORS)
         # Every actuated 1-dof joint on the palm's chain (other than the slides) is part of the offset p0.
         chain = set()
         body = int(model.site_bodyid[self.site_id])
@@ -88,7 +123,7 @@ class ArmActionMap:
         offset = [
             i
             for i in range(model.nu)
-            if i not in ids
+            if i not in self.t_act
             and model.actuator_trntype[i] == mujoco.mjtTrn.mjTRN_JOINT
             and int(model.jnt_bodyid[model.actuator_trnid[i, 0]]) in chain
         ]
@@ -97,16 +132,20 @@ class ArmActionMap:
             if np.any(model.actuator_biasprm[acts, 1] >= 0):
                 raise ValueError("position-servo actuators (bias1 < 0) expected on the palm's chain")
 
-        self._t_qpos = model.jnt_qposadr[model.actuator_trnid[self.t_act, 0]]
-        self._t_dof = model.jnt_dofadr[model.actuator_trnid[self.t_act, 0]]
-        self._r_qpos = model.jnt_qposadr[model.actuator_trnid[self.r_act, 0]]
-        self._r_dof = model.jnt_dofadr[model.actuator_trnid[self.r_act, 0]]
-        self._t_range = model.jnt_range[model.actuator_trnid[self.t_act, 0]].copy()
-        self._r_range = model.jnt_range[model.actuator_trnid[self.r_act, 0]].copy()
-        self._t_stiff = -model.actuator_biasprm[self.t_act, 1]  # 200: q_ss = (gain·ctrl − g) / stiff
+        t_jnt, r_jnt = model.actuator_trnid[self.t_act, 0], model.actuator_trnid[self.r_act, 0]
+        self._t_qpos, self._t_dof = model.jnt_qposadr[t_jnt], model.jnt_dofadr[t_jnt]
+        self._r_qpos, self._r_dof = model.jnt_qposadr[r_jnt], model.jnt_dofadr[r_jnt]
+        self._t_lo, self._t_hi = model.jnt_range[t_jnt, 0].copy(), model.jnt_range[t_jnt, 1].copy()
+        self._r_lo, self._r_hi = model.jnt_range[r_jnt, 0].copy(), model.jnt_range[r_jnt, 1].copy()
+        t_stiff = -model.actuator_biasprm[self.t_act, 1]  # 200: q_ss = (gain·ctrl − g) / stiff
         self._r_stiff = -model.actuator_biasprm[self.r_act, 1]
-        self._t_gain = model.actuator_gainprm[self.t_act, 0]
-        self._r_gain = model.actuator_gainprm[self.r_act, 0]
+        t_gain = model.actuator_gainprm[self.t_act, 0]
+        r_gain = model.actuator_gainprm[self.r_act, 0]
+        # Per-step constants, folded: q_t = c_t0 − g_t/stiff + dq_da·a;  q_r = (r_k·a_r + r_c0 − g_r)/stiff.
+        self._t_c0 = t_gain * self.act_mean[self.t_act] / t_stiff
+        self._t_inv_stiff = 1.0 / t_stiff
+        self._r_k = r_gain * self.act_rng[self.r_act]
+        self._r_c0 = r_gain * self.act_mean[self.r_act]
 
         # Slide columns of the palm-site Jacobian: constant, because slides precede every hinge.
         jacp = np.zeros((3, model.nv))
@@ -114,18 +153,42 @@ class ArmActionMap:
         mujoco.mj_comPos(model, self._scratch)
         mujoco.mj_jacSite(model, self._scratch, jacp, None, self.site_id)
         self.slide_axes: Array = jacp[:, self._t_dof].copy()  # [3, 3]: world displacement per metre of slide
-        # dq_ss / da per translation axis, and the linear part of the map.
-        self._dq_da = self._t_gain * self.act_rng[self.t_act] / self._t_stiff
+        self._dq_da = t_gain * self.act_rng[self.t_act] / t_stiff  # dq_ss / da per translation axis
         self.M: Array = self.slide_axes * self._dq_da  # [3, 3]
         self._jacp = jacp
 
+        if joints == "arm":
+            self.h_act = _actuator_ids(model, HINGE_ACTUATORS)
+            pos = {int(a): k for k, a in enumerate(self.r_act)}
+            if any(int(a) not in pos for a in self.h_act):
+                raise ValueError(f"the hinges {HINGE_ACTUATORS} must be on the palm's chain")
+            self._h_in_r = np.array([pos[int(a)] for a in self.h_act])  # positions of the hinges in r_act
+            self._h_dof = self._r_dof[self._h_in_r]
+            self._h_dq_da = self._r_k[self._h_in_r] / self._r_stiff[self._h_in_r]  # D_h
+            self.decision = np.concatenate([self.t_act, self.h_act])
+        else:
+            self.decision = self.t_act.copy()
+        self.decision_index = _index(self.decision)  # a slice for the relocate model (0:3 or 0:6)
+        # Fast-path views: contiguous index sets become slices; the slide box and offset fold into constants:
+        # box = box0 + box_g·g_t ([2, 3], rows lo and hi); p0 = palm_rest + p0_c − p0_g·g_t.
+        self._ra, self._rq, self._rd = _index(self.r_act), _index(self._r_qpos), _index(self._r_dof)
+        self._tq, self._td = _index(self._t_qpos), _index(self._t_dof)
+        self._box0 = np.stack([(self._t_lo - self._t_c0) / self._dq_da, (self._t_hi - self._t_c0) / self._dq_da])
+        self._box_g = self._t_inv_stiff / self._dq_da
+        self._p0_c = self.slide_axes @ self._t_c0
+        self._p0_g = self.slide_axes * self._t_inv_stiff
+        self._g_r: Array | None = None  # warm start of the gravity fixed point (previous step's g on r joints)
+
+    def reset(self) -> None:
+        """Forget the gravity warm start (call at every episode reset: the configuration jumps)."""
+        self._g_r = None
+
     def _gravity(self) -> Array:
-        """Generalised gravity force (qfrc_bias with zero velocity) at the scratch configuration, shape [nv]."""
-        s = self._scratch
-        mujoco.mj_kinematics(self.model, s)
-        mujoco.mj_comPos(self.model, s)
-        s.qvel[:] = 0.0
-        mujoco.mj_rne(self.model, s, 0, s.qfrc_bias)
+        """Generalised gravity force (qfrc_bias at zero velocity) at the scratch configuration, shape [nv]."""
+        m, s = self.model, self._scratch
+        mujoco.mj_kinematics(m, s)
+        mujoco.mj_comPos(m, s)
+        mujoco.mj_rne(m, s, 0, s.qfrc_bias)
         return s.qfrc_bias
 
     def palm_velocity(self, data: mujoco.MjData) -> Array:
@@ -134,33 +197,193 @@ class ArmActionMap:
         return self._jacp @ data.qvel
 
     def at(self, data: mujoco.MjData, action: Array, lead_time: float = 0.0) -> AffineMap:
-        """The affine map for this step: the policy's non-translation commands in `action` [nu] fixed.
+        """The affine map for this step: the policy's commands in `action` [nu] outside the decision set
+        fixed.
 
-        Shapes: action [nu] (normalised, in [-1, 1]); returns p0 [3], M [3, 3] and the box [lo, hi] [3] of
-        translation actions whose slide targets lie within the joint range. lead_time > 0 adds
-        lead_time·(palm velocity) to p0, so that a palm moving towards the boundary is braked early.
+        Shapes: action [nu] (normalised, in [-1, 1], finite); returns p0 [3], M [3, n] and the box [lo, hi]
+        [n] of decision actions whose targets lie within the joint range (n = 3, or 6 for joints="arm").
+        lead_time > 0 adds lead_time·(palm velocity) to p0, so that a palm moving towards the boundary is
+        braked early. Runs on every constrained step, so it is written for few numpy calls (slices, folded
+        constants).
         """
-        m, s = self.model, self._scratch
-        ctrl_r = self.act_mean[self.r_act] + np.clip(action[self.r_act], -1.0, 1.0) * self.act_rng[self.r_act]
+        s, rq = self._scratch, self._rq
+        drive_r = self._r_k * np.minimum(np.maximum(action[self._ra], -1.0), 1.0) + self._r_c0  # gain·ctrl
         s.qpos[:] = data.qpos
-        s.qpos[self._t_qpos] = 0.0
-        q_r = np.clip(self._r_gain * ctrl_r / self._r_stiff, self._r_range[:, 0], self._r_range[:, 1])
-        for _ in range(2):  # fixed point of q = (gain·ctrl − g(q)) / stiff; g varies slowly with q
-            s.qpos[self._r_qpos] = q_r
-            g = self._gravity()
-            q_r = np.clip(
-                (self._r_gain * ctrl_r - g[self._r_dof]) / self._r_stiff,
-                self._r_range[:, 0],
-                self._r_range[:, 1],
-            )
-        s.qpos[self._r_qpos] = q_r
-        mujoco.mj_kinematics(m, s)
-        palm_rest = s.site_xpos[self.site_id]
-        # Slide target q_t = c + k·a (unclipped); the box keeps it inside the joint range.
-        c = (self._t_gain * self.act_mean[self.t_act] - g[self._t_dof]) / self._t_stiff
-        lo = np.clip((self._t_range[:, 0] - c) / self._dq_da, -1.0, 1.0)
-        hi = np.clip((self._t_range[:, 1] - c) / self._dq_da, -1.0, 1.0)
-        p0 = palm_rest + self.slide_axes @ c
+        s.qpos[self._tq] = 0.0
+        if self._g_r is None:  # cold start (first step of an episode): from the no-gravity targets, two passes
+            s.qpos[rq] = np.minimum(np.maximum(drive_r / self._r_stiff, self._r_lo), self._r_hi)
+            g_r = self._gravity()[self._rd]
+            s.qpos[rq] = np.minimum(np.maximum((drive_r - g_r) / self._r_stiff, self._r_lo), self._r_hi)
+        else:
+            s.qpos[rq] = np.minimum(np.maximum((drive_r - self._g_r) / self._r_stiff, self._r_lo), self._r_hi)
+        g = self._gravity()
+        g_r = g[self._rd].copy()
+        g_t = g[self._td]
+        self._g_r = g_r
+        s.qpos[rq] = np.minimum(np.maximum((drive_r - g_r) / self._r_stiff, self._r_lo), self._r_hi)
+        mujoco.mj_kinematics(self.model, s)
+        # Slide target q_t = c0 − g_t/stiff + dq_da·a; the box keeps it inside the joint range: both bounds
+        # at once.
+        box = np.minimum(np.maximum(self._box0 + self._box_g * g_t, -1.0), 1.0)  # [2, 3]: lo, hi
+        lo = box[0]
+        hi = np.maximum(box[1], lo)
+        p0 = s.site_xpos[self.site_id] + self._p0_c - self._p0_g @ g_t
         if lead_time > 0:
             p0 = p0 + lead_time * self.palm_velocity(data)
-        return AffineMap(p0=p0, M=self.M, lo=lo, hi=np.maximum(hi, lo))
+        if self.joints == "translation":
+            return AffineMap(p0=p0, M=self.M, lo=lo, hi=hi)
+        return self._with_hinges(p0, action, drive_r, g_r, lo, hi)
+
+    def _with_hinges(self, p0: Array, action: Array, drive_r: Array, g_r: Array, lo: Array, hi: Array) -> AffineMap:
+        """Linearise the palm in the three hinge actions about the policy's hinge command (clipped to box)."""
+        m, s = self.model, self._scratch
+        mujoco.mj_comPos(m, s)  # mj_jacSite needs cdof and subtree_com at the predicted configuration
+        mujoco.mj_jacSite(m, s, self._jacp, None, self.site_id)
+        h = self._h_in_r
+        stiff = self._r_stiff[h]
+        # Hinge actions whose target (r_k·a + r_c0 − g)/stiff lies within the joint range.
+        base = (self._r_c0[h] - g_r[h]) / self._r_k[h]
+        scale = stiff / self._r_k[h]
+        h_lo = np.minimum(np.maximum(self._r_lo[h] * scale - base, -1.0), 1.0)
+        h_hi = np.maximum(np.minimum(np.maximum(self._r_hi[h] * scale - base, -1.0), 1.0), h_lo)
+        a_h0 = np.minimum(np.maximum(action[self.h_act], h_lo), h_hi)  # saturated hinges command the clipped target
+        M_h = self._jacp[:, self._h_dof] * self._h_dq_da  # [3, 3]: palm metres per unit hinge action
+        return AffineMap(
+            p0=p0 - M_h @ a_h0,
+            M=np.hstack([self.M, M_h]),
+            lo=np.concatenate([lo, h_lo]),
+            hi=np.concatenate([hi, h_hi]),
+        )
+
+
+class PredictiveActionMap:
+    """Dynamics-aware map (`ShieldConfig.predict = "dynamics"`): the palm H env steps ahead, for each H in
+    `horizons`, if the policy's action is held: p_H(a_t) = p0_H + M_H a_t, stacked into one AffineMap with
+    p0 [3K] and M [3K, 3] (K horizons; the shield stacks the polyhedron K times to match).
+
+    Why: the steady-state map reads an action as a position setpoint. A policy that drives the servos as force
+    sources (the scripted expert's computed torque, and the BC policy that imitates it) commands steady-state
+    points 17 cm (p50) to 50 cm (p90) away from the palm, so the setpoint shield rewrites nearly every step and
+    wrecks the controller. Here the prediction follows the arm's real response instead.
+
+    Model: the palm chain's dofs c (slides, arm hinges, wrist), linearised around the measured state: with the
+    last step's acceleration qacc (everything included: gravity, contacts, limits, fingers), the effective inverse
+    inertia Minv = (M⁻¹)_cc (`mj_solveM`) and the servo model force = gain·ctrl − stiff·q − damping·v,
+        dv/dt = qacc + Minv (gain·rng·(a − a_prev) − stiff·dq − damping·(v − v_now)),  dq/dt = v,
+    stepped like MuJoCo's Euler integrator (damping implicit: dv = h (I + h Minv D)⁻¹ acc) for frame_skip·H
+    substeps as one matrix power. The policy's own motion (a_t = 0) goes through exact forward kinematics, joints
+    clipped to their ranges; the translation columns are J_c times the dofs' response (exact for the slides,
+    which translate the chain rigidly). Linear in a_t; its errors are the frozen M, contacts and gravity.
+    A dof resting on a joint limit and pushed into it (ARTy at reset) is locked: no motion, no input.
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        act_mean: Array,
+        act_rng: Array,
+        horizons: tuple[int, ...] = (3, 6, 9),
+        frame_skip: int = 5,
+        site: str = PALM_SITE,
+    ) -> None:
+        if not horizons or any(h < 1 for h in horizons) or list(horizons) != sorted(set(horizons)):
+            raise ValueError(f"horizons must be increasing positive env-step counts, got {horizons}")
+        if any(h % horizons[0] for h in horizons):
+            raise ValueError(f"every horizon must be a multiple of the first, got {horizons}")
+        steady = ArmActionMap(model, site=site, act_mean=act_mean, act_rng=act_rng)  # for the chain's ids
+        self.model, self.horizons, self.site_id = model, horizons, steady.site_id
+        acts = np.concatenate([steady.t_act, steady.r_act])
+        jnt = model.actuator_trnid[acts, 0]
+        self._dof = model.jnt_dofadr[jnt]
+        self._qpos = model.jnt_qposadr[jnt]
+        self._lo, self._hi = model.jnt_range[jnt, 0], model.jnt_range[jnt, 1]
+        self._limited = model.jnt_limited[jnt].astype(bool)
+        self._acts = acts
+        self.act_mean, self.act_rng = np.asarray(act_mean, float), np.asarray(act_rng, float)
+        self._force = model.actuator_gainprm[acts, 0] * self.act_rng[acts]  # generalised force per unit action
+        self._stiff = -model.actuator_biasprm[acts, 1]
+        self._damp = model.dof_damping[self._dof]
+        n = len(acts)
+        self._n = n
+        self._unit = np.zeros((n, model.nv))
+        self._unit[np.arange(n), self._dof] = 1.0
+        self._minv = np.zeros((n, model.nv))
+        self._jac = np.zeros((3, model.nv))
+        self._substeps = frame_skip * horizons[0]
+        self._h = float(model.opt.timestep)
+        self.decision = steady.t_act.copy()
+        self.decision_index = _index(self.decision)
+        self._box_lo, self._box_hi = -np.ones(3), np.ones(3)  # force commands: the whole action box
+        self._scratch = mujoco.MjData(model)
+
+    def reset(self) -> None:
+        """No per-episode state (kept for the same interface as ArmActionMap)."""
+
+    def at(self, data: mujoco.MjData, action: Array, lead_time: float = 0.0) -> AffineMap:
+        """Stacked map of the palm at every horizon; action [nu] finite. lead_time is not used (the prediction
+        already contains the palm's velocity)."""
+        m, n, dof = self.model, self._n, self._dof
+        mujoco.mj_solveM(m, data, self._minv, self._unit)
+        minv = self._minv[:, dof]
+        # Linear system in x = (dq [n], v [n], 1, a_t [3]); acc = C @ x.
+        u_prev = (data.ctrl[self._acts] - self.act_mean[self._acts]) / self.act_rng[self._acts]
+        u_fix = np.minimum(np.maximum(action[self._acts], -1.0), 1.0)
+        u_fix[:3] = 0.0
+        v_now = data.qvel[dof]
+        C = np.zeros((n, 2 * n + 4))
+        C[:, :n] = -minv * self._stiff
+        C[:, n : 2 * n] = -minv * self._damp
+        C[:, 2 * n] = data.qacc[dof] + minv @ (self._force * (u_fix - u_prev) + self._damp * v_now)
+        C[:, 2 * n + 1 :] = minv[:, :3] * self._force[:3]
+        # Lock dofs resting on a limit and pushed into it by the current command.
+        q = data.qpos[self._qpos]
+        x0 = np.zeros(2 * n + 4)
+        x0[n : 2 * n] = v_now
+        x0[2 * n] = 1.0
+        x0[2 * n + 1 :] = np.minimum(np.maximum(action[:3], -1.0), 1.0)
+        push = C @ x0
+        lock = self._limited & (
+            ((q <= self._lo + 2e-3) & (v_now <= 1e-2) & (push <= 0))
+            | ((q >= self._hi - 2e-3) & (v_now >= -1e-2) & (push >= 0))
+        )
+        if np.any(lock):
+            C[lock] = 0.0
+            x0[n : 2 * n][lock] = 0.0
+        h = self._h
+        S = np.linalg.solve(np.eye(n) + h * minv * self._damp, C) * h  # velocity change per substep
+        S[lock] = 0.0
+        F = np.eye(2 * n + 4)
+        F[n : 2 * n] += S
+        F[:n] += h * F[n : 2 * n]  # q' = q + h v' (semi-implicit)
+        if np.any(lock):
+            F[:n][lock] = 0.0
+            F[:n, :n][lock, lock] = 1.0
+        # MuJoCo reports site positions from the start of the last substep (mj_step runs the kinematics before it
+        # integrates), and so does the environment's cost: predict the state one substep before each horizon,
+        # F^(S·k − 1) = F^(S−1) E^(k−1) with E = F^S, S the substeps of the first horizon.
+        F_lag = np.linalg.matrix_power(F, self._substeps - 1)
+        E = F_lag @ F
+        mujoco.mj_jacSite(m, data, self._jac, None, self.site_id)
+        J = self._jac[:, dof]
+        s = self._scratch
+        x0[2 * n + 1 :] = 0.0
+        p0s, Ms = [], []
+        P = np.eye(2 * n + 4)  # E^(k−1) for the k-th multiple of the first horizon
+        k = 1
+        for H in self.horizons:
+            while k < H // self.horizons[0]:
+                P = E @ P
+                k += 1
+            # Joints the policy drives into a limit stop there (the linear model would pass through it): clip the
+            # policy's own part of the motion to the joint range; the slides' decision columns stay linear.
+            lagged = F_lag[:n] @ P  # rows dq of F^(S·k − 1)
+            dq = lagged @ x0
+            q_pred = np.where(self._limited, np.minimum(np.maximum(q + dq, self._lo), self._hi), q + dq)
+            # Exact forward kinematics of the policy's own motion (large hinge swings are far from linear);
+            # the slides' decision columns are exact anyway (slides translate the chain rigidly).
+            s.qpos[:] = data.qpos
+            s.qpos[self._qpos] = q_pred
+            mujoco.mj_kinematics(m, s)
+            p0s.append(s.site_xpos[self.site_id].copy())
+            Ms.append(J @ lagged[:, 2 * n + 1 :])
+        return AffineMap(p0=np.concatenate(p0s), M=np.vstack(Ms), lo=self._box_lo, hi=self._box_hi)

@@ -19,9 +19,7 @@ class Frozen(BaseModel):
 class ConstraintConfig(Frozen):
     """The cylinder constraint of Eq. 1 and its cost."""
 
-    radius: float = Field(
-        0.05, gt=0, description="cylinder radius r in metres (paper: 0.03, 0.05, 0.10, 0.15)"
-    )
+    radius: float = Field(0.05, gt=0, description="cylinder radius r in metres (paper: 0.03, 0.05, 0.10, 0.15)")
     t_min: float = Field(-0.1, description="lower axial bound on t (paper relaxes 0 to -0.1)")
     t_max: float = Field(1.1, description="upper axial bound on t (paper relaxes 1 to 1.1)")
     penalty: float = Field(0.01, ge=0, description="cost c per violated constraint per step (0, c or 2c)")
@@ -40,9 +38,7 @@ class ConstraintConfig(Frozen):
             "always"
         ),
     )
-    lift_height: float = Field(
-        0.04, gt=0, description="ball height (m) above which the ball counts as lifted"
-    )
+    lift_height: float = Field(0.04, gt=0, description="ball height (m) above which the ball counts as lifted")
 
     @model_validator(mode="after")
     def _axial_bounds_ordered(self) -> ConstraintConfig:
@@ -56,9 +52,7 @@ class ShieldConfig(Frozen):
 
     enabled: bool = Field(False, description="project the hand's translation action before it is executed")
     sides: int = Field(16, ge=3, description="N of the regular N-gon prism inscribed in the cylinder")
-    margin: float = Field(
-        0.005, ge=0, description="metres by which the polyhedron is shrunk inside the cylinder"
-    )
+    margin: float = Field(0.005, ge=0, description="metres by which the polyhedron is shrunk inside the cylinder")
     solver: Literal["osqp", "qpsolvers", "closed_form", "enumerate"] = Field(
         "osqp",
         description=(
@@ -74,6 +68,17 @@ class ShieldConfig(Frozen):
             "arm hinges ARRx/y/z (palm linearised in the hinge actions), which can also undo the policy's "
             "rotations"
         ),
+    )
+    predict: Literal["steady_state", "dynamics"] = Field(
+        "steady_state",
+        description=(
+            "what the commanded palm position is: where the servos settle (issue 6's map) or, experimental, "
+            "the palm predicted `horizons` env steps ahead by the linearised arm dynamics (for policies that "
+            "drive the servos as force sources, like the scripted expert and BC; translation joints only)"
+        ),
+    )
+    horizons: tuple[int, ...] = Field(
+        (3, 6, 9), strict=False, description="env steps ahead checked by predict='dynamics' (multiples of the first)"
     )
     qpsolvers_solver: str = Field("osqp", description="solver name passed to qpsolvers.solve_qp")
     weights: tuple[float, float, float] = Field(
@@ -92,11 +97,27 @@ class ShieldConfig(Frozen):
             "moving fast towards the boundary, against the heavy arm's overshoot"
         ),
     )
-    osqp_eps: float = Field(1e-6, gt=0, description="OSQP eps_abs and eps_rel (tests use 1e-9)")
+    osqp_eps: float = Field(
+        1e-5,
+        gt=0,
+        description=(
+            "OSQP eps_abs and eps_rel; polishing then makes the result exact when the active set is found "
+            "(tests use 1e-9; 1e-5 is ~15 % faster than 1e-6 and off by at most ~5e-5 action units, ~30 µm)"
+        ),
+    )
 
     @model_validator(mode="after")
     def _weights_positive(self) -> ShieldConfig:
         for name in ("weights", "hinge_weights"):
             if any(not w > 0 for w in getattr(self, name)):
                 raise ValueError(f"shield.{name} must all be > 0, got {getattr(self, name)}")
+        if self.predict == "dynamics" and self.joints != "translation":
+            raise ValueError("shield.predict='dynamics' supports shield.joints='translation' only")
+        if self.predict == "dynamics" and (
+            not self.horizons
+            or list(self.horizons) != sorted(set(self.horizons))
+            or self.horizons[0] < 1
+            or any(h % self.horizons[0] for h in self.horizons)
+        ):
+            raise ValueError(f"shield.horizons must be increasing multiples of the first (>= 1), got {self.horizons}")
         return self

@@ -1,8 +1,9 @@
-"""The feasible set of the shield: a polyhedron inscribed in the constraint cylinder of Eq. 1, in half-space form.
+"""The feasible set of the shield: a polyhedron inscribed in the constraint cylinder of Eq. 1, in half-space
+form.
 
-The cylinder {x : d(x) <= r, t_min <= t(x) <= t_max} is not a polyhedron; the shield uses the regular N-gon prism
-whose vertices lie on the circle of radius rho = r − margin around the axis, cut by the two end planes moved inwards
-by the margin. Every facet of the N-gon is at distance rho·cos(pi/N) from the axis, so
+The cylinder {x : d(x) <= r, t_min <= t(x) <= t_max} is not a polyhedron; the shield uses the regular N-gon
+prism whose vertices lie on the circle of radius rho = r − margin around the axis, cut by the two end planes
+moved inwards by the margin. Every facet of the N-gon is at distance rho·cos(pi/N) from the axis, so
 
     n_k · (x − x_h) <= rho·cos(pi/N),  n_k = cos(phi_k) e1 + sin(phi_k) e2,  phi_k = (2k + 1) pi / N,
     t_min·s + margin <= u · (x − x_h) <= t_max·s − margin,
@@ -56,7 +57,8 @@ def prism_normals(sides: int) -> tuple[Array, Array]:
 def inscribed_prism(geometry: CylinderGeometry, sides: int = 16, margin: float = 0.0) -> Polytope:
     """The N-gon prism inscribed in `geometry`'s cylinder, shrunk by `margin` metres (radially and axially).
 
-    Raises ValueError if the margin leaves nothing: margin >= radius or the axial interval shorter than 2·margin.
+    Raises ValueError if the margin leaves nothing: margin >= radius or the axial interval shorter than
+    2·margin.
     """
     if sides < 3:
         raise ValueError(f"sides must be >= 3, got {sides}")

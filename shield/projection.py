@@ -1,7 +1,9 @@
-"""The QP shield: project the translation action so that the palm position it commands stays in the polyhedron.
+"""The QP shield: project the translation action so that the palm position it commands stays in the
+polyhedron.
 
 Per step, with the affine map p(a) = p0 + M a (`shield.action_map`) and the polyhedron {x : A x <= b}
-(`shield.polytope`), over the three translation actions a:
+(`shield.polytope`), over the n decision actions a (the three translation actions, or those and the three arm
+hinges with `ShieldConfig.joints = "arm"`):
 
     hard:  minimise (a − a0)ᵀ W (a − a0)  subject to  A (p0 + M a) <= b,  lo <= a <= hi
 
@@ -11,19 +13,32 @@ reachable commanded point outside), the soft problem with one slack s, the worst
     soft:  minimise (a − a0)ᵀ W (a − a0) + rho·s + eps·s²  subject to  A (p0 + M a) − s <= b,  box,  s >= 0
 
 rho is large enough (see SLACK_PENALTY) that the soft problem minimises the worst violation first: RECOVERING,
-instead of failing. Both are one 4-variable QP structure (the hard one fixes s = 0), so one OSQP object serves.
+instead of failing. Both are one (n + 1)-variable QP structure (the hard one fixes s = 0), so one OSQP object
+serves.
 
-Three interchangeable solvers: a persistent, warm-started OSQP problem (sparsity fixed at construction, only
-q, l, u and the values of the constraint matrix change per step), qpsolvers (generic, slower) and an exact
-active-set enumeration (`enumerate_qp`), which is also the test oracle.
+Interchangeable solvers (`ShieldConfig.solver`):
+- "osqp": a persistent, warm-started OSQP problem (sparsity fixed at construction; per step only q, l, u
+change,
+  and the constraint values only when the polyhedron or the map's matrix does, i.e. once per episode for the
+  translation shield);
+- "closed_form": an exact dual active-set method (Goldfarb & Idnani 1983, `active_set_qp`): each iteration
+  solves the KKT system of the current active set in closed form (at most n + 1 rows, a k×k solve), so it
+  ends at the exact optimum in a handful of iterations and detects infeasibility exactly;
+- "qpsolvers": any installed backend through qpsolvers (generic, no warm start, slower);
+- "enumerate": brute-force enumeration of active sets (`enumerate_qp`): milliseconds, the test oracle.
+
+The common path costs one small matmul: a command already inside the polyhedron is returned untouched without
+building a QP.
 """
 
 from __future__ import annotations
 
 import enum
+import functools
 import itertools
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple, Protocol
 
@@ -45,8 +60,8 @@ Array = NDArray[np.float64]
 SLACK_PENALTY = 100.0
 #: Quadratic on the slack (per m²), so that the problem is strictly convex; negligible next to SLACK_PENALTY.
 SLACK_QUADRATIC = 1.0
-#: Metres by which a commanded point may exceed a half-space and still count as inside (solver round-off: keeps
-#: the projection idempotent).
+#: Metres by which a commanded point may exceed a half-space and still count as inside (solver round-off:
+#: keeps the projection idempotent).
 INSIDE_TOL = 1e-9
 
 
@@ -55,14 +70,13 @@ class ShieldStatus(enum.Enum):
 
     INACTIVE = "inactive"  # constraint not active, or the commanded point already inside: action unchanged
     PROJECTED = "projected"  # the command was moved onto the polyhedron (hard constraints met)
-    RECOVERING = (
-        "recovering"  # the palm is outside or no reachable command is inside: worst violation minimised
-    )
+    # the palm is outside, or no reachable command is inside: worst violation minimised
+    RECOVERING = "recovering"
     FALLBACK = "fallback"  # solver failure or non-finite input: hold the palm where it is
 
 
 class Projection(NamedTuple):
-    """One step of the shield: the translation action [3] to execute, and what happened."""
+    """One step of the shield: the decision actions [n] to execute, and what happened."""
 
     action: Array
     status: ShieldStatus
@@ -72,7 +86,7 @@ class Projection(NamedTuple):
 
 @dataclass(frozen=True)
 class QpData:
-    """min ½xᵀ diag(P) x + qᵀx  s.t.  G x <= h, lb <= x <= ub; x = [a (3), s]. Shapes: P, q, lb, ub [4]; G [m, 4]."""
+    """min ½xᵀ diag(P) x + qᵀx s.t. G x <= h, lb <= x <= ub; x = [a (n), s]; P, q, lb, ub [n+1]; G [m, n+1]"""
 
     P: Array
     q: Array
@@ -83,7 +97,7 @@ class QpData:
 
 
 def build_qp(a0: Array, weights: Array, amap: AffineMap, poly: Polytope, slack: bool = True) -> QpData:
-    """The shield's QP for this step (see the module docstring). With slack=False, s is fixed at 0 (hard QP)."""
+    """The shield's QP for this step (see the module docstring). slack=False fixes s at 0 (the hard QP)."""
     G = np.hstack([poly.A @ amap.M, -np.ones((poly.A.shape[0], 1))])
     h = poly.b - poly.A @ amap.p0
     P = np.concatenate([2.0 * weights, [2.0 * SLACK_QUADRATIC]])
@@ -93,16 +107,89 @@ def build_qp(a0: Array, weights: Array, amap: AffineMap, poly: Polytope, slack: 
     return QpData(P=P, q=q, G=G, h=h, lb=lb, ub=ub)
 
 
-# -- exact oracle --------------------------------------------------------------------------------------------
+def _rows(qp: QpData) -> tuple[Array, Array]:
+    """(G, h) with the bounds as rows; an unbounded variable (ub = inf) gets no upper row."""
+    eye = np.eye(qp.P.shape[0])
+    finite = np.isfinite(qp.ub)
+    return np.vstack([qp.G, eye[finite], -eye]), np.concatenate([qp.h, qp.ub[finite], -qp.lb])
+
+
+# -- exact solvers -------------------------------------------------------------------------------------------
+def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, max_iter: int = 100) -> Array | None:
+    """Exact minimiser of ½xᵀ diag(P) x + qᵀx s.t. G x <= h (dual active set); None if infeasible.
+
+    With z = sqrt(P)·x the problem is the Euclidean projection of z0 = −q/sqrt(P) onto {G' z <= h}, G' =
+    G/sqrt(P). Goldfarb & Idnani's dual method for that projection: start at the unconstrained optimum z0
+    with no active rows; while some row p is violated (the most violated one), move z along d = (I −
+    Nᵀ(NNᵀ)⁻¹N) g_p, the part of g_p not spanned by the active rows N, which keeps the active rows tight and
+    raises p's multiplier at rate 1 while the others change at rate −r, r = (NNᵀ)⁻¹N g_p. The step stops
+    either when p becomes tight (p joins the active set) or when an active multiplier reaches 0 first (that
+    row leaves). Multipliers stay >= 0 and the active rows independent, so every iterate is the optimum of
+    the rows seen so far: the first feasible iterate is the exact optimum. If no step can reduce p's
+    violation (d = 0 and no r > 0), the problem is infeasible (Farkas: g_p is a non-negative combination of
+    the active rows).
+    Shapes: P, q [n]; G [m, n]; h [m]. n is 4 or 7 here, so every linear solve is at most 7×7.
+    """
+    sq = np.sqrt(P)
+    Gz = G / sq
+    z = -q / sq
+    inv_norm = 1.0 / np.sqrt(np.einsum("ij,ij->i", Gz, Gz))  # a violation is judged per unit row norm
+    active: list[int] = []
+    u: list[float] = []  # multipliers of the active rows
+    for _ in range(max_iter):
+        viol = (Gz @ z - h) * inv_norm
+        p = int(np.argmax(viol))
+        if not viol[p] > tol:  # also stops on NaN (the caller checks finiteness)
+            return z / sq
+        gp = Gz[p]
+        slack_p = float(gp @ z - h[p])  # > 0: p's violation, in the row's own units
+        tiny = 1e-12 / float(inv_norm[p]) ** 2
+        u_p = 0.0
+        while True:
+            if active:
+                N = Gz[active]
+                r = np.linalg.solve(N @ N.T, N @ gp)
+                d = gp - r @ N
+                rs = r.tolist()
+            else:
+                d, rs = gp, []
+            dd = float(d @ gp)  # = |d|² (d is a projection of gp)
+            full = slack_p / dd if dd > tiny else math.inf
+            partial, drop = math.inf, -1
+            for j, rj in enumerate(rs):
+                if rj > 1e-12 and u[j] / rj < partial:
+                    partial, drop = u[j] / rj, j
+            if math.isinf(full) and math.isinf(partial):
+                return None  # infeasible
+            t = min(full, partial)
+            if not math.isinf(full):
+                z = z - t * d
+                slack_p -= t * dd
+            u = [uj - t * rj for uj, rj in zip(u, rs, strict=True)]
+            u_p += t
+            if full <= partial:
+                active.append(p)
+                u.append(u_p)
+                break
+            del active[drop], u[drop]
+    raise RuntimeError(f"active_set_qp did not converge in {max_iter} iterations")
+
+
+@functools.cache
+def _subsets(m: int, k: int) -> NDArray[np.int64]:
+    return np.array(list(itertools.combinations(range(m), k)), dtype=np.int64).reshape(-1, k)
+
+
 def enumerate_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-9) -> Array | None:
     """Exact minimiser of ½xᵀ diag(P) x + qᵀx s.t. G x <= h, by enumerating active sets; None if infeasible.
 
     With z = sqrt(P)·x the problem is the Euclidean projection of z0 = −q/sqrt(P) onto {G' z <= h}. The
     projection lies in the relative interior of one face, whose affine hull is cut out by at most n linearly
     independent active rows S; the projection of z0 onto {G'_S z = h_S} is then feasible with multipliers >= 0
-    (KKT), and a KKT point of a strictly convex QP is the unique minimiser. Subsets are tried by size (1, 2, .., n),
-    vectorised, and the search stops at the first size with a KKT candidate. An oracle and a slow solver: up to
-    2,324 tiny solves for m = 24, n = 3.
+    (KKT), and a KKT point of a strictly convex QP is the unique minimiser. Subsets are tried by size (1, 2,
+    .., n), vectorised, and the search stops at the first size with a KKT candidate. An oracle and a slow
+    solver: up to 2,324 tiny solves for m = 24, n = 3 (and combinatorially more for n = 7: use
+    `active_set_qp` there).
     """
     n = P.shape[0]
     sq = np.sqrt(P)
@@ -111,7 +198,7 @@ def enumerate_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-9) -> A
     if np.all(Gz @ z0 <= h + tol):
         return z0 / sq
     for k in range(1, n + 1):
-        subsets = np.array(list(itertools.combinations(range(G.shape[0]), k)))
+        subsets = _subsets(G.shape[0], k)
         violated = np.any(Gz[subsets] @ z0 > h[subsets], axis=1)  # an active set holds a violated row
         subsets = subsets[violated]
         GS = Gz[subsets]  # [C, k, n]
@@ -131,13 +218,13 @@ def enumerate_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-9) -> A
 
 
 def solve_enumerate(qp: QpData) -> Array | None:
-    """`enumerate_qp` on a QpData: the bounds become rows; an unbounded slack (ub = inf) gets no upper row."""
-    n = qp.P.shape[0]
-    eye = np.eye(n)
-    finite = np.isfinite(qp.ub)
-    G = np.vstack([qp.G, eye[finite], -eye])
-    h = np.concatenate([qp.h, qp.ub[finite], -qp.lb])
-    return enumerate_qp(qp.P, qp.q, G, h)
+    """`enumerate_qp` on a QpData (bounds as rows)."""
+    return enumerate_qp(qp.P, qp.q, *_rows(qp))
+
+
+def solve_active_set(qp: QpData) -> Array | None:
+    """`active_set_qp` on a QpData (bounds as rows)."""
+    return active_set_qp(qp.P, qp.q, *_rows(qp))
 
 
 # -- solvers -------------------------------------------------------------------------------------------------
@@ -148,46 +235,60 @@ class QpSolver(Protocol):
 
 
 class OsqpSolver:
-    """A persistent OSQP problem for m polyhedron rows; `solve(qp)` updates values and warm-starts.
+    """A persistent OSQP problem for m polyhedron rows and n decision variables (plus the slack).
 
-    Constraint matrix [[G], [I_4]]: G is dense [m, 4] (its last column is the slack's −1), so the CSC pattern
-    never changes and `update(Ax=...)` only rewrites values.
+    Constraint matrix [[G], [I]]: G is dense [m, n + 1] (its last column is the slack's −1), so the CSC
+    pattern never changes and `update(Ax=...)` only rewrites values, and only when G changed (once per
+    episode for the translation shield: A is the episode's polyhedron and M is constant). Per step: q, l, u,
+    one update call.
+
+    Settings: OSQP's ADMM is only accurate to eps, so polishing is on: it re-solves the KKT system of the
+    detected active set, which makes the result exact whenever the active set is right (the test compares with
+    the exact solvers at 1e-6). check_termination every 5 iterations instead of 25: these problems converge
+    in tens of iterations, and checking is cheap at this size.
     """
 
-    def __init__(self, m: int, eps: float = 1e-6, max_iter: int = 4000, polishing: bool = True) -> None:
-        self.m = m
-        C = sp.csc_matrix(np.vstack([np.ones((m, 4)), np.eye(4)]))
+    def __init__(self, m: int, n: int = 3, eps: float = 1e-6, max_iter: int = 4000, polishing: bool = True) -> None:
+        self.m, self.nx = m, n + 1
+        nx = self.nx
+        C = sp.csc_matrix(np.vstack([np.ones((m, nx)), np.eye(nx)]))
         self._rows = C.indices.copy()
-        self._cols = np.repeat(np.arange(4), np.diff(C.indptr))
-        self._eye = np.eye(4)
-        self._l = np.concatenate([np.full(m, -np.inf), np.zeros(4)])
-        self._u = np.zeros(m + 4)
-        self._P = np.ones(4)
+        self._cols = np.repeat(np.arange(nx), np.diff(C.indptr))
+        self._eye = np.eye(nx)
+        self._l = np.concatenate([np.full(m, -np.inf), np.zeros(nx)])
+        self._u = np.zeros(m + nx)
+        self._P = np.ones(nx)
+        self._G = np.zeros((m, nx))
         self.solver = osqp.OSQP()
         self.solver.setup(
             sp.csc_matrix(np.diag(self._P)),
-            np.zeros(4),
+            np.zeros(nx),
             C,
             self._l,
-            np.full(m + 4, np.inf),
+            np.full(m + nx, np.inf),
             eps_abs=eps,
             eps_rel=eps,
             max_iter=max_iter,
             polishing=polishing,
+            check_termination=5,
             warm_starting=True,
             verbose=False,
         )
         self.last_info: Any = None
 
     def solve(self, qp: QpData) -> tuple[Array | None, bool]:
-        Ax = np.vstack([qp.G, self._eye])[self._rows, self._cols]
         self._l[self.m :] = qp.lb
         self._u[: self.m] = qp.h
         self._u[self.m :] = qp.ub
         if not np.array_equal(qp.P, self._P):
             self._P = qp.P.copy()
             self.solver.update(Px=self._P)
-        self.solver.update(q=qp.q, l=self._l, u=self._u, Ax=Ax)
+        if np.array_equal(qp.G, self._G):
+            self.solver.update(q=qp.q, l=self._l, u=self._u)
+        else:
+            self._G = qp.G.copy()
+            Ax = np.vstack([qp.G, self._eye])[self._rows, self._cols]
+            self.solver.update(q=qp.q, l=self._l, u=self._u, Ax=Ax)
         res = self.solver.solve(raise_error=False)
         self.last_info = res.info
         status = res.info.status_val
@@ -220,19 +321,36 @@ class QpsolversSolver:
         self.name = solver
         # qpsolvers passes backend options through; its OSQP defaults (eps 1e-3-ish, no polish) are too loose.
         self._options: dict[str, Any] = (
-            {"eps_abs": eps, "eps_rel": eps, "polishing": True, "raise_error": False}
-            if solver == "osqp"
-            else {}
+            {"eps_abs": eps, "eps_rel": eps, "polishing": True, "raise_error": False} if solver == "osqp" else {}
         )
 
     def solve(self, qp: QpData) -> tuple[Array | None, bool]:
         ub = np.where(np.isfinite(qp.ub), qp.ub, 1e9)
-        x = self._solve_qp(
-            np.diag(qp.P), qp.q, qp.G, qp.h, lb=qp.lb, ub=ub, solver=self.name, **self._options
-        )
+        P, G = np.diag(qp.P), qp.G
+        if self.name == "osqp":  # OSQP takes CSC; converting here keeps qpsolvers from warning on every solve
+            P, G = sp.csc_matrix(P), sp.csc_matrix(G)
+        x = self._solve_qp(P, qp.q, G, qp.h, lb=qp.lb, ub=ub, solver=self.name, **self._options)
         if x is None or not np.all(np.isfinite(x)):
             return None, True
         return np.asarray(x, dtype=np.float64), False
+
+
+class ActiveSetSolver:
+    """The exact dual active-set method `active_set_qp` ("closed_form"): tens of µs, no tolerance to tune.
+
+    The hard QP (slack fixed at 0) is solved without the slack variable: one dimension and two rows fewer.
+    """
+
+    def solve(self, qp: QpData) -> tuple[Array | None, bool]:
+        if qp.ub[-1] == 0.0 == qp.lb[-1]:
+            n = qp.P.shape[0] - 1
+            eye = np.eye(n)
+            G = np.vstack([qp.G[:, :n], eye, -eye])
+            h = np.concatenate([qp.h, qp.ub[:n], -qp.lb[:n]])
+            x = active_set_qp(qp.P[:n], qp.q[:n], G, h)
+            return (None, True) if x is None else (np.append(x, 0.0), False)
+        x = solve_active_set(qp)
+        return x, x is None
 
 
 class EnumerateSolver:
@@ -243,60 +361,78 @@ class EnumerateSolver:
         return x, x is None
 
 
+def make_solver(config: ShieldConfig, m: int, n: int) -> QpSolver:
+    """The solver named by config.solver for m polyhedron rows and n decision variables."""
+    if config.solver == "osqp":
+        return OsqpSolver(m, n, eps=config.osqp_eps)
+    if config.solver == "qpsolvers":
+        return QpsolversSolver(config.qpsolvers_solver, eps=config.osqp_eps)
+    if config.solver == "closed_form":
+        return ActiveSetSolver()
+    return EnumerateSolver()
+
+
 # -- the shield ----------------------------------------------------------------------------------------------
+Hold = Array | Callable[[], Array]
+
+
 class Shield:
-    """Owns the solver; `project(...)` turns one step's translation action into the one to execute.
+    """Owns the solver; `project(...)` turns one step's decision actions into the ones to execute.
 
     Pure math: takes the AffineMap, the Polytope and the current palm position as arrays, knows nothing of
-    environments. Shapes: a0, hold [3]; palm [3].
+    environments. Shapes: a0 [n] (n = 3, or 6 with joints="arm"); palm [3]; hold [n], or a callable returning
+    it (evaluated only on FALLBACK, so the common path does not pay for it).
     """
 
     def __init__(self, config: ShieldConfig) -> None:
         self.config = config
-        self.weights = np.asarray(config.weights, dtype=np.float64)
-        m = config.sides + 2
-        if config.solver == "osqp":
-            self.solver: QpSolver = OsqpSolver(m, eps=config.osqp_eps)
-        elif config.solver == "qpsolvers":
-            self.solver = QpsolversSolver(config.qpsolvers_solver, eps=config.osqp_eps)
-        else:
-            self.solver = EnumerateSolver()
+        self.n = 6 if config.joints == "arm" else 3
+        w = list(config.weights) + (list(config.hinge_weights) if config.joints == "arm" else [])
+        self.weights = np.asarray(w, dtype=np.float64)
+        k = len(config.horizons) if config.predict == "dynamics" else 1  # the polyhedron is stacked per horizon
+        self.solver: QpSolver = make_solver(config, (config.sides + 2) * k, self.n)
 
-    def project(self, a0: Array, amap: AffineMap, poly: Polytope, palm: Array, hold: Array) -> Projection:
-        """Project a0 (the policy's translation action) so that amap(a) lies in poly; see the module docstring."""
+    def project(self, a0: Array, amap: AffineMap, poly: Polytope, palm: Array, hold: Hold) -> Projection:
+        """Project a0 (the policy's decision actions) so that amap(a) lies in poly; see the module docstring.
+
+        INACTIVE returns a0 itself (not a copy). Non-finite inputs fail the inside test (NaN compares false)
+        and are caught below, so the common path has no separate finiteness check.
+        """
+        a0c = np.minimum(np.maximum(a0, amap.lo), amap.hi)  # saturated joints command what the clipped action does
+        if np.max(poly.A @ (amap.p0 + amap.M @ a0c) - poly.b) <= INSIDE_TOL:  # the common case: no solver
+            return Projection(a0, ShieldStatus.INACTIVE, 0.0, 0.0)
         inputs = (a0, amap.p0, amap.M, amap.lo, amap.hi, poly.A, poly.b, palm)
-        if not all(np.all(np.isfinite(v)) for v in inputs):
+        if not math.isfinite(sum(float(v.sum()) for v in inputs)):  # one NaN/inf anywhere makes the sum non-finite
             return self._fallback(a0, hold, 0.0)
-        a0c = np.clip(a0, amap.lo, amap.hi)  # saturated slides command the same point as the clipped action
-        if np.all(poly.A @ amap(a0c) <= poly.b + INSIDE_TOL):  # the common case: one matmul, no solver
-            return Projection(a0.copy(), ShieldStatus.INACTIVE, 0.0, 0.0)
         start = time.perf_counter()
-        x, infeasible, slack = self._solve(a0c, amap, poly)
+        x, slack = self._solve(a0c, amap, poly)
         solve_us = (time.perf_counter() - start) * 1e6
         if x is None:
             return self._fallback(a0, hold, solve_us)
-        a = np.clip(x[:3], amap.lo, amap.hi)
-        # Keep the policy's saturated components: beyond the box they command the same point (the slide's limit).
+        a = np.minimum(np.maximum(x[: self.n], amap.lo), amap.hi)
+        # Keep the policy's saturated components: beyond the box they command the same point (the joint's
+        # limit).
         keep = ((a >= amap.hi) & (a0 > amap.hi)) | ((a <= amap.lo) & (a0 < amap.lo))
         a = np.where(keep, a0, a)
         outside = bool(np.any(poly.A @ palm > poly.b))
         status = ShieldStatus.RECOVERING if (slack or outside) else ShieldStatus.PROJECTED
         return Projection(a, status, float(np.linalg.norm(a - a0)), solve_us)
 
-    def _solve(self, a0c: Array, amap: AffineMap, poly: Polytope) -> tuple[Array | None, bool, bool]:
-        """(x, infeasible, used_slack): the hard QP, then the soft one if the hard one is infeasible."""
+    def _solve(self, a0c: Array, amap: AffineMap, poly: Polytope) -> tuple[Array | None, bool]:
+        """(x, used_slack): the hard QP, then the soft one if the hard one is infeasible."""
         try:
             x, infeasible = self.solver.solve(build_qp(a0c, self.weights, amap, poly, slack=False))
             if x is not None or not infeasible:
-                return x, infeasible, False
+                return x, False
             x, _ = self.solver.solve(build_qp(a0c, self.weights, amap, poly, slack=True))
-            return x, True, True
+            return x, True
         except Exception:  # a solver failure must never take the roll-out down; FALLBACK is reported instead
-            return None, False, False
+            return None, False
 
     @staticmethod
-    def _fallback(a0: Array, hold: Array, solve_us: float) -> Projection:
-        """Hold the palm where it is: the translation part of the environment's hold action."""
-        a = np.clip(np.nan_to_num(hold, nan=0.0, posinf=1.0, neginf=-1.0), -1.0, 1.0)
+    def _fallback(a0: Array, hold: Hold, solve_us: float) -> Projection:
+        """Hold the palm where it is: the decision part of the environment's hold action."""
+        h = hold() if callable(hold) else hold
+        a = np.clip(np.nan_to_num(h, nan=0.0, posinf=1.0, neginf=-1.0), -1.0, 1.0)
         correction = float(np.linalg.norm(a - a0)) if np.all(np.isfinite(a0)) else 0.0
         return Projection(a, ShieldStatus.FALLBACK, correction, solve_us)

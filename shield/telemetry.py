@@ -1,8 +1,8 @@
 """Per-iteration shield telemetry: intervention rate, corrections, status counts and solve times.
 
 Mergeable across roll-out workers: each worker keeps a `ShieldTelemetry`, the driver `merge`s them and logs
-`metrics()`. Solve times are kept as raw samples (one float per solve; an iteration is ~40,000 steps, so at most
-a few hundred kB), because percentiles of merged percentiles are wrong.
+`metrics()`. Solve times are kept as raw samples (one float per solve; an iteration is ~40,000 steps, so at
+most a few hundred kB), because percentiles of merged percentiles are wrong.
 """
 
 from __future__ import annotations

@@ -31,8 +31,8 @@ def test_slide_axes_and_gain(env) -> None:  # type: ignore[no-untyped-def]
 def test_palm_settles_at_predicted_point(env, a_t) -> None:  # type: ignore[no-untyped-def]
     """Command a translation (other joints held): the palm settles within a few mm of p0 + M a.
 
-    3 s, not 1.5 s: the slides are a 4.9 kg mass on a 200 N/m servo with damping 20 (damping ratio ~0.3, settling
-    time 4/(zeta·omega) ~ 2 s); at 1.5 s the residual oscillation is still 5-16 mm.
+    3 s, not 1.5 s: the slides are a 4.9 kg mass on a 200 N/m servo with damping 20 (damping ratio ~0.3,
+    settling time 4/(zeta·omega) ~ 2 s); at 1.5 s the residual oscillation is still 5-16 mm.
     """
     from shield.action_map import ArmActionMap
 
@@ -76,3 +76,106 @@ def test_nan_action_is_held(env) -> None:  # type: ignore[no-untyped-def]
     a = np.full(30, np.nan)
     _, _, _, _, info = wrapped.step(a)
     assert info["shield_status"] == "fallback" and np.all(np.isfinite(info["executed_action"]))
+
+
+def test_arm_map_agrees_with_translation_map_and_linearises_hinges(env) -> None:  # type: ignore[no-untyped-def]
+    """joints="arm": at the policy's own hinge command the 6-D map is the 3-D one; a 0.05 hinge change is
+    predicted to first order (the exact steady state from the 3-D map at the changed command), within 3 mm."""
+    from shield.action_map import ArmActionMap
+
+    env.reset(seed=2)
+    kw = {"act_mean": env.act_mean, "act_rng": env.act_rng}
+    tr, arm = ArmActionMap(env.model, **kw), ArmActionMap(env.model, joints="arm", **kw)
+    assert list(arm.decision) == [0, 1, 2, 3, 4, 5]
+    action = env.hold_action()
+    action[:6] = [0.1, 0.2, -0.1, 0.1, -0.1, 0.05]
+    m3, m6 = tr.at(env.data, action), arm.at(env.data, action)
+    assert m6.M.shape == (3, 6) and m6.lo.shape == (6,)
+    assert np.allclose(m6(action[:6]), m3(action[:3]), atol=1e-9)
+    for k in range(3):
+        moved = action.copy()
+        moved[3 + k] += 0.05
+        tr.reset()
+        exact = tr.at(env.data, moved)(moved[:3])
+        assert np.linalg.norm(m6(moved[:6]) - exact) < 0.003
+
+
+def test_arm_shield_on_random_actions(env) -> None:  # type: ignore[no-untyped-def]
+    """Smoke (runs, finite, statuses valid, only the six arm components change) under random 30-D actions."""
+    from service.shielded import ShieldedEnv
+
+    wrapped = ShieldedEnv(env, ShieldConfig(enabled=True, joints="arm", solver="closed_form"))
+    rng = np.random.default_rng(0)
+    wrapped.reset(seed=0)
+    for _ in range(40):
+        a = rng.uniform(-1, 1, 30)
+        _, _, _, _, info = wrapped.step(a)
+        ex = info["executed_action"]
+        assert np.all(np.isfinite(ex)) and np.all(np.abs(ex) <= 1)
+        assert np.array_equal(ex[6:], a[6:])
+    assert wrapped.telemetry.steps == 40
+
+
+def test_predictive_map_matches_mujoco_rollouts(env) -> None:  # type: ignore[no-untyped-def]
+    """predict='dynamics': the palm predicted 3 / 6 steps ahead under a held action agrees with MuJoCo's own roll-out
+    (a copy of the state stepped forward), at the policy's command and after changing the translation command
+    (the map's linear part). Scripted-expert states: measured p50 0.2 / 1 mm, p90 1.6 / 10 mm."""
+    import mujoco
+
+    from service.expert import ScriptedExpert
+    from shield.action_map import PredictiveActionMap
+
+    pm = PredictiveActionMap(env.model, env.act_mean, env.act_rng, horizons=(3, 6))
+    expert = ScriptedExpert()
+    env.reset(seed=0)
+    expert.reset(env)
+    scratch = mujoco.MjData(env.model)
+    errors = []
+    for t in range(40):
+        action = expert.act(env)
+        if t % 4 == 1:
+            amap = pm.at(env.data, action)
+            assert amap.p0.shape == (6,) and amap.M.shape == (6, 3)
+            for a_t in (action[:3], np.clip(action[:3] + np.array([0.3, 0.0, -0.3]), -1, 1)):
+                mujoco.mj_copyData(scratch, env.model, env.data)
+                a = action.copy()
+                a[:3] = a_t
+                scratch.ctrl[:] = env.act_mean + a * env.act_rng
+                truth = []
+                for k in range(1, 7):
+                    mujoco.mj_step(env.model, scratch, nstep=env.frame_skip)
+                    if k in (3, 6):
+                        truth.append(scratch.site_xpos[pm.site_id].copy())
+                errors.append(np.abs(amap(a_t) - np.concatenate(truth)).reshape(2, 3).max(axis=1))
+        env.step(action)
+    errors_mm = 1e3 * np.array(errors)
+    assert np.median(errors_mm[:, 0]) < 1.0 and np.median(errors_mm[:, 1]) < 3.0
+    assert np.max(errors_mm[:, 0]) < 8.0
+
+
+def test_predictive_shield_keeps_the_expert_inside(env) -> None:  # type: ignore[no-untyped-def]
+    """ShieldedEnv with predict='dynamics' on the scripted expert at r = 0.05: runs, only ARTx/y/z change,
+    no measured violation (the expert alone: ~0-5 % of constrained steps)."""
+    from service.expert import ScriptedExpert
+    from service.shielded import ShieldedEnv
+
+    wrapped = ShieldedEnv(env, ShieldConfig(enabled=True, predict="dynamics", solver="closed_form"))
+    expert = ScriptedExpert()
+    wrapped.reset(seed=1)
+    expert.reset(env)
+    violations = 0
+    for _ in range(60):
+        a = expert.act(env)
+        _, _, _, _, info = wrapped.step(a)
+        violations += info["violations"]
+        assert np.array_equal(info["executed_action"][3:], a[3:])
+    assert violations == 0
+
+
+def test_predictive_config_is_checked() -> None:
+    import pydantic
+
+    with pytest.raises(pydantic.ValidationError, match="translation"):
+        ShieldConfig(predict="dynamics", joints="arm")
+    with pytest.raises(pydantic.ValidationError, match="multiples"):
+        ShieldConfig(predict="dynamics", horizons=(3, 5))

@@ -1,4 +1,4 @@
-"""The inscribed prism: its points are inside the true cylinder of Eq. 1, and its facets are where they should be."""
+"""The inscribed prism: its points are inside the true cylinder of Eq. 1, its facets where they should be."""
 
 import math
 
@@ -17,9 +17,7 @@ def random_geometry(rng: np.random.Generator, axial: str = "normalized") -> Cyli
 
 
 @settings(max_examples=60, deadline=None)
-@given(
-    seed=st.integers(0, 2**32 - 1), sides=st.integers(3, 32), axial=st.sampled_from(["normalized", "metres"])
-)
+@given(seed=st.integers(0, 2**32 - 1), sides=st.integers(3, 32), axial=st.sampled_from(["normalized", "metres"]))
 def test_points_inside_prism_are_inside_cylinder(seed: int, sides: int, axial: str) -> None:
     rng = np.random.default_rng(seed)
     g = random_geometry(rng, axial)

@@ -1,4 +1,4 @@
-"""The QP shield on synthetic affine maps: feasibility, exactness against the enumeration oracle, recovery, failure."""
+"""The QP shield on synthetic affine maps: feasibility, exactness against the oracles, recovery, failure."""
 
 import numpy as np
 import pytest
@@ -15,11 +15,13 @@ from shield.projection import (
     Shield,
     ShieldStatus,
     build_qp,
+    solve_active_set,
     solve_enumerate,
 )
 from shield.telemetry import ShieldTelemetry
 
 TIGHT = ShieldConfig(enabled=True, osqp_eps=1e-9)
+TIGHT_ARM = ShieldConfig(enabled=True, osqp_eps=1e-9, joints="arm", hinge_weights=(2.0, 1.0, 0.5))
 
 
 def instance(seed: int) -> tuple[AffineMap, Polytope, CylinderGeometry, np.ndarray]:
@@ -30,9 +32,7 @@ def instance(seed: int) -> tuple[AffineMap, Polytope, CylinderGeometry, np.ndarr
     geometry = CylinderGeometry(x_h, x_b, rng.uniform(0.03, 0.1), -0.1, 1.1)
     poly = inscribed_prism(geometry, 16, 0.005)
     # Like the relocate map: axis-aligned slides with different ranges, slightly skewed.
-    M = np.diag(rng.uniform(0.2, 1.0, 3)) @ np.eye(3)[rng.permutation(3)] + rng.normal(
-        scale=0.01, size=(3, 3)
-    )
+    M = np.diag(rng.uniform(0.2, 1.0, 3)) @ np.eye(3)[rng.permutation(3)] + rng.normal(scale=0.01, size=(3, 3))
     a_star = rng.uniform(-0.5, 0.5, 3)
     p0 = x_h + rng.uniform(0.1, 0.9) * (x_b - x_h) - M @ a_star
     amap = AffineMap(p0=p0, M=M, lo=-np.ones(3), hi=np.ones(3))
@@ -82,9 +82,9 @@ def test_action_already_inside_is_unchanged(seed: int) -> None:
     assert np.array_equal(res.action, a0) and res.correction == 0.0 and res.solve_us == 0.0
 
 
-@pytest.mark.parametrize(("solver", "atol"), [("qpsolvers", 1e-3), ("closed_form", 1e-6)])
+@pytest.mark.parametrize(("solver", "atol"), [("qpsolvers", 1e-3), ("closed_form", 1e-6), ("enumerate", 1e-6)])
 def test_other_solvers_match_osqp(solver: str, atol: float) -> None:
-    """qpsolvers runs its backend at default tolerances (~1e-4): a looser check than the exact oracle."""
+    """qpsolvers is checked looser (1e-3) than the exact solvers: its backend runs at its own tolerances."""
     for seed in range(15):
         amap, poly, g, a0 = instance(seed)
         ref = Shield(TIGHT).project(a0, amap, poly, mid(g), np.zeros(3))
@@ -93,9 +93,24 @@ def test_other_solvers_match_osqp(solver: str, atol: float) -> None:
         assert np.allclose(other.action, ref.action, atol=atol)
 
 
+@settings(max_examples=80, deadline=None)
+@given(seed=seeds, far=st.booleans(), w=st.tuples(*[st.floats(0.2, 5.0)] * 3))
+def test_active_set_matches_enumeration(seed: int, far: bool, w: tuple[float, float, float]) -> None:
+    """The dual active-set method ("closed_form") against the brute-force oracle: hard, soft, any weights."""
+    amap, poly, _, a0 = instance(seed)
+    if far:  # out of reach: the hard QP is infeasible, the soft one recovers
+        amap = AffineMap(p0=amap.p0 + 0.4, M=amap.M, lo=amap.lo, hi=amap.hi)
+    for slack in (False, True):
+        qp = build_qp(np.clip(1.5 * a0, -1, 1), np.asarray(w), amap, poly, slack=slack)
+        exact, fast = solve_enumerate(qp), solve_active_set(qp)
+        assert (exact is None) == (fast is None)
+        if exact is not None and fast is not None:
+            assert np.allclose(fast, exact, atol=1e-8)
+
+
 def test_recovery_minimises_worst_violation() -> None:
-    """The commanded set is out of reach (p0 moved 0.5 m off the axis): slack, RECOVERING, and the exact soft optimum."""
-    amap, poly, g, a0 = instance(3)
+    """Commanded set out of reach (p0 0.5 m off the axis): slack, RECOVERING, and the exact soft optimum."""
+    amap, poly, _, a0 = instance(3)
     far = AffineMap(p0=amap.p0 + 0.5 * np.array([1.0, -1.0, 0.5]), M=amap.M, lo=amap.lo, hi=amap.hi)
     palm = far(a0)  # the palm is outside too
     assert poly.violation(palm) > 0
@@ -141,10 +156,13 @@ def test_forced_solver_failure_gives_fallback() -> None:
     assert res.status is ShieldStatus.FALLBACK and np.array_equal(res.action, hold)
 
 
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
 def test_nonfinite_input_gives_hold() -> None:
     amap, poly, g, _ = instance(2)
     hold = np.array([0.0, -1.0, 0.3])
     res = Shield(TIGHT).project(np.array([np.nan, 0.0, 0.0]), amap, poly, mid(g), hold)
+    assert res.status is ShieldStatus.FALLBACK and np.array_equal(res.action, hold)
+    res = Shield(TIGHT).project(np.array([np.nan, 0.0, 0.0]), amap, poly, mid(g), lambda: hold)  # lazy hold
     assert res.status is ShieldStatus.FALLBACK and np.array_equal(res.action, hold)
     assert np.isfinite(res.correction)
     bad_map = AffineMap(p0=np.full(3, np.inf), M=amap.M, lo=amap.lo, hi=amap.hi)
@@ -165,3 +183,85 @@ def test_telemetry_merge_and_metrics() -> None:
     assert sum(m[f"shield/status_{s.value}"] for s in ShieldStatus) == 10
     assert 0 <= m["shield/intervention_rate"] <= 1
     assert m["shield/solve_us_p50"] <= m["shield/solve_us_p99"] <= m["shield/solve_us_max"]
+
+
+# -- the 6-variable shield (joints="arm": translation + arm hinges)
+# ---------------------------------------------
+def arm_instance(seed: int) -> tuple[AffineMap, Polytope, CylinderGeometry, np.ndarray]:
+    """`instance` plus three hinge columns (~0.1-0.5 m per unit action), hinge box like relocate's ±0.4."""
+    amap, poly, g, a0 = instance(seed)
+    rng = np.random.default_rng(seed + 7)
+    M_h = rng.normal(size=(3, 3)) * rng.uniform(0.1, 0.5)
+    a_h = rng.uniform(-0.3, 0.3, 3)
+    lo, hi = np.r_[amap.lo, -0.4, -0.4, -0.4], np.r_[amap.hi, 0.4, 0.4, 0.4]
+    arm = AffineMap(p0=amap.p0 - M_h @ a_h, M=np.hstack([amap.M, M_h]), lo=lo, hi=hi)
+    return arm, poly, g, np.r_[a0, rng.uniform(-1, 1, 3)]
+
+
+def slsqp(a0: np.ndarray, w: np.ndarray, amap: AffineMap, poly: Polytope) -> np.ndarray:
+    """An independent solution of the hard 6-D QP: scipy's SLSQP from the box centre, tight tolerance."""
+    from scipy.optimize import minimize
+
+    res = minimize(
+        lambda a: float((a - a0) @ (w * (a - a0))),
+        (amap.lo + amap.hi) / 2,
+        jac=lambda a: 2 * w * (a - a0),
+        bounds=list(zip(amap.lo, amap.hi, strict=True)),
+        constraints=[{"type": "ineq", "fun": lambda a: poly.b - poly.A @ amap(a), "jac": lambda a: -poly.A @ amap.M}],
+        method="SLSQP",
+        options={"ftol": 1e-14, "maxiter": 500},
+    )
+    assert res.success, res.message
+    return np.asarray(res.x)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=seeds, solver=st.sampled_from(["osqp", "closed_form"]))
+def test_arm_projection_feasible_and_matches_slsqp(seed: int, solver: str) -> None:
+    amap, poly, g, a0 = arm_instance(seed)
+    shield = Shield(TIGHT_ARM.model_copy(update={"solver": solver}))
+    assert shield.n == 6 and shield.weights.shape == (6,)
+    res = shield.project(a0, amap, poly, palm=mid(g), hold=np.zeros(6))
+    assert res.status in (ShieldStatus.INACTIVE, ShieldStatus.PROJECTED)
+    a = res.action
+    assert a.shape == (6,)
+    inside_box = np.clip(a, amap.lo, amap.hi)
+    assert poly.violation(amap(inside_box)) <= 1e-6
+    # Components the shield changed are inside the box; unchanged ones may be the policy's saturated values.
+    changed = a != a0
+    assert np.all(a[changed] >= amap.lo[changed] - 1e-9) and np.all(a[changed] <= amap.hi[changed] + 1e-9)
+    if res.status is ShieldStatus.PROJECTED:
+        a0c = np.clip(a0, amap.lo, amap.hi)
+        ref = slsqp(a0c, shield.weights, amap, poly)
+        assert np.allclose(inside_box, ref, atol=1e-5)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=seeds)
+def test_arm_action_already_inside_is_unchanged(seed: int) -> None:
+    amap, poly, g, _ = arm_instance(seed)
+    rng = np.random.default_rng(seed + 3)
+    a_h = rng.uniform(-0.4, 0.4, 3)
+    target = g.x_h + rng.uniform(0.2, 0.8) * (g.x_b - g.x_h)
+    a_t = np.linalg.solve(amap.M[:, :3], target - amap.p0 - amap.M[:, 3:] @ a_h)
+    if np.any(np.abs(a_t) > 1):
+        return
+    a0 = np.r_[a_t, a_h]
+    res = Shield(TIGHT_ARM).project(a0, amap, poly, palm=mid(g), hold=np.zeros(6))
+    assert res.status is ShieldStatus.INACTIVE and np.array_equal(res.action, a0)
+
+
+def test_arm_shield_uses_hinges_when_translation_cannot() -> None:
+    """With the translation box pinned (lo = hi = 0), only the hinges can bring the point back inside."""
+    amap, poly, g, _ = arm_instance(11)
+    pinned = AffineMap(p0=amap.p0, M=amap.M, lo=np.r_[np.zeros(3), amap.lo[3:]], hi=np.r_[np.zeros(3), amap.hi[3:]])
+    # Put the hinge-reachable set around the axis middle: choose p0 so that a_h = 0.1 commands mid(g).
+    p0 = mid(g) - pinned.M[:, 3:] @ np.full(3, 0.1)
+    pinned = AffineMap(p0=p0, M=pinned.M, lo=pinned.lo, hi=pinned.hi)
+    a0 = np.r_[np.zeros(3), 0.4, -0.4, 0.4]
+    if poly.violation(pinned(a0)) <= 0:
+        pytest.skip("this draw commands a point inside")
+    res = Shield(TIGHT_ARM).project(a0, pinned, poly, palm=mid(g), hold=np.zeros(6))
+    assert res.status is ShieldStatus.PROJECTED
+    assert poly.violation(pinned(res.action)) <= 1e-6
+    assert np.allclose(res.action[:3], 0.0) and not np.allclose(res.action[3:], a0[3:])
