@@ -234,10 +234,11 @@ def main() -> None:
     on = ShieldConfig(enabled=True, lead_time=args.lead_time, margin=args.margin)
     all_settings = {
         "off": ShieldConfig(enabled=False),
-        "osqp": on,
-        "closed_form": on.model_copy(update={"solver": "closed_form"}),
-        "arm": on.model_copy(update={"solver": "closed_form", "joints": "arm"}),
-        "arm_osqp": on.model_copy(update={"joints": "arm"}),
+        # "osqp" / "closed_form": the steady-state map of issue 6; "dynamics*": the default predictive map.
+        "osqp": on.model_copy(update={"predict": "steady_state"}),
+        "closed_form": on.model_copy(update={"solver": "closed_form", "predict": "steady_state"}),
+        "arm": on.model_copy(update={"solver": "closed_form", "joints": "arm", "predict": "steady_state"}),
+        "arm_osqp": on.model_copy(update={"joints": "arm", "predict": "steady_state"}),
         "dynamics": on.model_copy(update={"solver": "closed_form", "predict": "dynamics"}),
         "dynamics_osqp": on.model_copy(update={"predict": "dynamics"}),
     }

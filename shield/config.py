@@ -69,12 +69,12 @@ class ShieldConfig(Frozen):
             "rotations"
         ),
     )
-    predict: Literal["steady_state", "dynamics"] = Field(
-        "steady_state",
+    predict: Literal["dynamics", "steady_state"] = Field(
+        "dynamics",
         description=(
-            "what the commanded palm position is: where the servos settle (issue 6's map) or, experimental, "
-            "the palm predicted `horizons` env steps ahead by the linearised arm dynamics (for policies that "
-            "drive the servos as force sources, like the scripted expert and BC; translation joints only)"
+            "what the shield keeps inside: the palm predicted `horizons` env steps ahead by the arm's linearised "
+            "dynamics (default: it holds BC and expert policies at 0 % violations, benchmarks/bench_shield.py), "
+            "or the point the servos would settle at (issue 6's steady-state map; needed for joints='arm')"
         ),
     )
     horizons: tuple[int, ...] = Field(

@@ -104,7 +104,7 @@ def test_arm_shield_on_random_actions(env) -> None:  # type: ignore[no-untyped-d
     """Smoke (runs, finite, statuses valid, only the six arm components change) under random 30-D actions."""
     from service.shielded import ShieldedEnv
 
-    wrapped = ShieldedEnv(env, ShieldConfig(enabled=True, joints="arm", solver="closed_form"))
+    wrapped = ShieldedEnv(env, ShieldConfig(enabled=True, joints="arm", predict="steady_state", solver="closed_form"))
     rng = np.random.default_rng(0)
     wrapped.reset(seed=0)
     for _ in range(40):
