@@ -28,24 +28,29 @@ def _raw_worker(steps: int) -> float:
 
     from service.env import ConstrainedRelocateEnv
 
+    # Episodes like (d)'s: a reset every 200 steps (not timed), a new random control every step (not timed);
+    # only mj_step itself is on the clock.
     env = ConstrainedRelocateEnv()
-    env.reset(seed=0)
     model, data = env.model, env.data
     rng = np.random.default_rng(0)
-    start = time.perf_counter()
+    ctrls = env.act_mean + rng.normal(0.0, 0.6, (200, 30)).clip(-1, 1) * env.act_rng
+    seconds = 0.0
     for k in range(steps):
         if k % 200 == 0:
-            data.ctrl[:] = env.act_mean + rng.uniform(-1, 1, 30) * env.act_rng
+            env.reset(seed=k)
+        data.ctrl[:] = ctrls[k % 200]
+        start = time.perf_counter()
         mujoco.mj_step(model, data, nstep=env.frame_skip)
-    return time.perf_counter() - start
+        seconds += time.perf_counter() - start
+    return seconds
 
 
 def physics_limit(steps: int, cores: int) -> float:
+    # Each process times its own stepping loop (not its start-up and imports); the limit is the sum of rates.
+    per_process = steps // cores
     with mp.get_context("spawn").Pool(cores) as pool:
-        start = time.perf_counter()
-        pool.map(_raw_worker, [steps // cores] * cores)
-        wall = time.perf_counter() - start
-    return steps / wall
+        seconds = pool.map(_raw_worker, [per_process] * cores)
+    return sum(per_process / s for s in seconds)
 
 
 def _policy():

@@ -88,6 +88,16 @@ def bc_policy(cache: Path | None = None) -> Policy:
     return Policy(lambda env, obs, rng: np.asarray(policy.mean(obs[None])[0], dtype=np.float64))
 
 
+def trained_policy(path: Path) -> Policy:
+    """A trained dexsafe policy (`RUN_DIR/policy.safetensors`), executed as its mean action."""
+    from learner.networks import NumpyPolicy
+    from learner.policy_io import load_policy
+
+    params, _ = load_policy(path)
+    policy = NumpyPolicy(params)
+    return Policy(lambda env, obs, rng: np.asarray(policy.mean(obs[None])[0], dtype=np.float64))
+
+
 POLICIES: dict[str, Callable[[], Policy]] = {
     "random": random_policy,
     "random_translation": random_translation,
@@ -219,7 +229,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--radii", type=float, nargs="+", default=[0.03, 0.05, 0.10])
-    parser.add_argument("--policies", nargs="+", default=list(POLICIES), choices=list(POLICIES))
+    parser.add_argument("--policies", nargs="+", default=list(POLICIES), choices=[*POLICIES, "trained"])
+    parser.add_argument("--policy-file", type=Path, default=None, help="policy.safetensors for --policies trained")
     parser.add_argument(
         "--settings",
         nargs="+",
@@ -250,7 +261,12 @@ def main() -> None:
         "shield µs/st ovh | interv  recov fallb  solve p50/p99 µs"
     )
     for pname in args.policies:
-        policy = bc_policy(args.bc_params) if pname == "bc" else POLICIES[pname]()
+        if pname == "trained":
+            if args.policy_file is None:
+                parser.error("--policies trained needs --policy-file RUN_DIR/policy.safetensors")
+            policy = trained_policy(args.policy_file)
+        else:
+            policy = bc_policy(args.bc_params) if pname == "bc" else POLICIES[pname]()
         for r in args.radii:
             rows = run_interleaved(r, configs, policy, args.episodes)
             base = rows.get("off")

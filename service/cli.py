@@ -106,7 +106,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     from service import runs
     from service.config import apply_override, build_config
-    from service.train import check_resume_overrides, train
+    from service.train import check_resume_overrides, default_run_dir, train
 
     if args.resume:
         if args.config is not None:
@@ -122,17 +122,22 @@ def cmd_train(args: argparse.Namespace) -> int:
             runs.write_config(run_dir, config)
     else:
         config = load_config(args.config or "quickstart", args.overrides)
-        run_dir = Path(args.run_dir) if args.run_dir else None
+        run_dir = Path(args.run_dir) if args.run_dir else default_run_dir(config)
         if args.demos:
             config = build_config(_merge_tree(config, {"demos": {"source": args.demos}}))
-    result = train(
-        config,
-        run_dir,
-        resume=bool(args.resume),
-        address=args.address,
-        num_cpus=args.num_cpus,
-        progress=not args.no_progress,
-    )
+    try:
+        result = train(
+            config,
+            run_dir,
+            resume=bool(args.resume),
+            address=args.address,
+            num_cpus=args.num_cpus,
+            progress=not args.no_progress,
+        )
+    except (TimeoutError, RuntimeError) as e:  # the rollout service gave up: checkpoints are intact
+        print(f"dexsafe: training stopped: {e}", file=sys.stderr)
+        print(f"dexsafe: continue from the last checkpoint with: dexsafe train --resume {run_dir}", file=sys.stderr)
+        return 1
     row = result.final_row
     if row:
         print(

@@ -106,6 +106,14 @@ class ConstrainedRelocateEnv(gymnasium.Env[NDArray[np.float64], NDArray[np.float
         self._target_site = self._inner.target_obj_site_id
         self._ball_body = self._inner.obj_body_id
 
+        # Views into MjData, made once: MjData's attribute access builds a new numpy view on every call, and
+        # step() reads these every step. MjData's arrays never move, so the views stay valid.
+        self._ctrl = self.data.ctrl
+        self._palm_view = self.data.site_xpos[self._palm_site]
+        self._ball_view = self.data.xpos[self._ball_body]
+        self._target_view = self.data.site_xpos[self._target_site]
+        self._hand_qpos = self.data.qpos[: self.model.nq - 6]  # the 30 hand joints; the ball's 6 come last
+
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_DIM,), dtype=np.float64)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=np.float32)
         self.dt = self.model.opt.timestep * self.frame_skip
@@ -198,18 +206,16 @@ class ConstrainedRelocateEnv(gymnasium.Env[NDArray[np.float64], NDArray[np.float
             a = self.hold_action()
             self._nonfinite += 1
         # np.minimum/np.maximum: the same as np.clip for finite input, at a third of its call overhead.
-        self.data.ctrl[:] = self.act_mean + np.minimum(np.maximum(a, -1.0), 1.0) * self.act_rng
+        self._ctrl[:] = self.act_mean + np.minimum(np.maximum(a, -1.0), 1.0) * self.act_rng
         # Same integration as gymnasium's MujocoEnv.do_simulation, minus mj_rnePostConstraint, which only
         # feeds force sensors that this task does not have.
         mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
         self._t += 1
 
-        data = self.data
-        palm, ball = data.site_xpos[self._palm_site].copy(), data.xpos[self._ball_body].copy()
-        target = data.site_xpos[self._target_site]
+        palm, ball, target = self._palm_view.copy(), self._ball_view.copy(), self._target_view
         palm_ball, palm_target, ball_target = palm - ball, palm - target, ball - target
         # The observation of gymnasium-robotics' relocate (_get_obs): 30 hand joints, then the three offsets.
-        obs = np.concatenate((data.qpos[:30], palm_ball, palm_target, ball_target))
+        obs = np.concatenate((self._hand_qpos, palm_ball, palm_target, ball_target))
         # Distances in plain floats: math.hypot on 3 numbers is a tenth of a numpy norm's call overhead, and
         # this runs at every step of every worker.
         pbx, pby, pbz, ptx, pty, ptz, btx, bty, btz = obs[30:39].tolist()

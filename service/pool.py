@@ -25,6 +25,7 @@ from ray.exceptions import GetTimeoutError, RayActorError, RayError
 
 from service.config import RunConfig
 from service.rollout import EpisodeRecord, RolloutRunner, TaskResult
+from shield.telemetry import ShieldTelemetry
 
 log = logging.getLogger(__name__)
 
@@ -55,7 +56,7 @@ class IterationResult(NamedTuple):
     seconds: float
     worker_failures: int
     episodes_rerun: int
-    shield: Any  # merged shield telemetry, or None
+    shield: ShieldTelemetry | None  # merged over all tasks; None without the shield
 
 
 class _Task(NamedTuple):

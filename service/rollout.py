@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import gymnasium
 import numpy as np
@@ -20,6 +20,7 @@ from learner.batch import Episode
 from learner.networks import NumpyPolicy
 from service.config import RunConfig
 from service.env import ACT_DIM, OBS_DIM, ConstrainedRelocateEnv
+from shield.telemetry import ShieldTelemetry
 
 #: The "iteration" index of evaluation episodes: a seed stream no training iteration uses.
 EVAL_STREAM = 2**31 - 1
@@ -53,7 +54,7 @@ class TaskResult(NamedTuple):
     records: list[EpisodeRecord]
     steps: int
     seconds: float
-    shield: dict[str, Any] | None
+    shield: ShieldTelemetry | None  # merged over the runner's environments; None without the shield
 
 
 def make_env(config: RunConfig) -> gymnasium.Env:
@@ -206,7 +207,7 @@ class RolloutRunner:
             )
         return records, total_steps
 
-    def _shield_telemetry(self) -> dict[str, Any] | None:
+    def _shield_telemetry(self) -> ShieldTelemetry | None:
         """Shield statistics since the last call, merged over this runner's environments (None: no shield)."""
         if not self.config.shield.enabled:
             return None

@@ -106,12 +106,16 @@ def train(
     run_dir = Path(run_dir) if run_dir is not None else default_run_dir(config)
     if resume:
         completed, ckpt = runs.latest_checkpoint(run_dir)
-        arrays, learner_meta, trainer_state = runs.load_checkpoint(ckpt)
+        try:
+            arrays, learner_meta, trainer_state = runs.load_checkpoint(ckpt)
+        except runs.CheckpointError as e:
+            earlier = [p.name for _, p in runs.list_checkpoints(run_dir)[:-1]]
+            hint = f"; move it away to resume from {earlier[-1]}" if earlier else ""
+            raise runs.CheckpointError(f"{e}{hint}") from None
     else:
         if run_dir.exists() and any(run_dir.iterdir()):
             raise ConfigError(
-                f"run directory {run_dir} exists and is not empty: resume it with --resume "
-                "or choose another --run-dir"
+                f"run directory {run_dir} exists and is not empty: resume it with --resume or choose another --run-dir"
             )
         run_dir.mkdir(parents=True, exist_ok=True)
         runs.write_config(run_dir, config)
@@ -239,9 +243,7 @@ def resolve_demos(config: RunConfig, run_dir: Path | None = None) -> DemoSet:
         demos = load_demos(path)
         print(f"dexsafe: {len(demos)} demonstrations from {path}", flush=True)
     else:
-        cached = (
-            cache_dir() / f"expert-v{EXPERT_DEMOS_VERSION}-n{config.demos.episodes}-s{config.demos.seed}.npz"
-        )
+        cached = cache_dir() / f"expert-v{EXPERT_DEMOS_VERSION}-n{config.demos.episodes}-s{config.demos.seed}.npz"
         try:
             demos = load_demos(cached)
             print(f"dexsafe: {len(demos)} scripted-expert demonstrations from the cache {cached}", flush=True)
@@ -261,9 +263,7 @@ def resolve_demos(config: RunConfig, run_dir: Path | None = None) -> DemoSet:
 
 def _config_digest_for_resume(config: RunConfig) -> str:
     """A digest of what the run learns (everything but length and sampling settings)."""
-    learned = config.model_dump(
-        mode="json", exclude={"iterations", "checkpoint_every", "eval_episodes", "rollout"}
-    )
+    learned = config.model_dump(mode="json", exclude={"iterations", "checkpoint_every", "eval_episodes", "rollout"})
     return hashlib.sha256(repr(sorted(learned.items())).encode()).hexdigest()[:16]
 
 
@@ -330,9 +330,7 @@ def evaluate_params(
         violations_per_episode=mean_v,
         violations_ci=ci_v,
         violating_steps_per_episode=float(np.mean([r.violating_steps for r in recs])),
-        violating_fraction_of_constrained=sum(r.violating_steps for r in recs) / constrained
-        if constrained
-        else 0.0,
+        violating_fraction_of_constrained=sum(r.violating_steps for r in recs) / constrained if constrained else 0.0,
         cost_per_episode=float(np.mean([r.cost for r in recs])),
         shield=result.shield.metrics() if result.shield is not None else None,
     )

@@ -53,12 +53,13 @@ class ShieldConfig(Frozen):
     enabled: bool = Field(False, description="project the hand's translation action before it is executed")
     sides: int = Field(16, ge=3, description="N of the regular N-gon prism inscribed in the cylinder")
     margin: float = Field(0.005, ge=0, description="metres by which the polyhedron is shrunk inside the cylinder")
-    solver: Literal["osqp", "qpsolvers", "closed_form", "enumerate"] = Field(
-        "osqp",
+    solver: Literal["closed_form", "osqp", "qpsolvers", "enumerate"] = Field(
+        "closed_form",
         description=(
-            "persistent warm-started OSQP (the issue's choice), qpsolvers (generic, slower), closed_form "
-            "(exact dual active-set method, fastest) or enumerate (brute-force active sets: the test oracle, "
-            "ms per solve)"
+            "closed_form: exact dual active-set method (Goldfarb-Idnani), the default because it is exact and, "
+            "on the 3-horizon predictive QP, ~10x faster than OSQP (benchmarks/bench_shield.py); osqp: one "
+            "persistent warm-started OSQP object per environment; qpsolvers: any installed solver "
+            "(qpsolvers_solver), rebuilt per call; enumerate: brute-force active sets, the test oracle"
         ),
     )
     joints: Literal["translation", "arm"] = Field(
