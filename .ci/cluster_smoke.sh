@@ -5,6 +5,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 export PATH="$PWD/.venv/bin:$PATH" RAY_USAGE_STATS_ENABLED=0
 work=$(mktemp -d)
+export DEXSAFE_CACHE="$work/cache"  # generated demonstrations stay in the scratch folder
 trap 'deploy/local_cluster.sh stop >/dev/null 2>&1 || true; rm -rf "$work"' EXIT
 
 deploy/local_cluster.sh start 2 >"$work/head.log" 2>&1 || { cat "$work/head.log"; exit 1; }
