@@ -26,16 +26,13 @@ from service.config import CONFIG_DIR, ConfigError, RunConfig, config_to_yaml, l
 Policy = Callable[[np.ndarray, np.random.Generator], np.ndarray]
 
 
+def _add_set_arg(p: argparse.ArgumentParser, help: str) -> None:
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help=help)
+
+
 def _add_config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", nargs="?", default=None, help="preset name in configs/ or a YAML file")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override one key, for example --set constraint.radius=0.03 (repeatable)",
-    )
+    _add_set_arg(p, "override one key, for example --set constraint.radius=0.03 (repeatable)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -50,16 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_cluster_args(p)
 
     p = sub.add_parser("eval", help="evaluate a run's final policy (mean action)")
-    p.add_argument("run_dir", help="a run directory (or a policy .safetensors file with --config)")
+    p.add_argument("run_dir", help="a run directory")
     p.add_argument("--episodes", type=int, default=None, help="episodes (default: the run's eval_episodes)")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="evaluate under other settings, e.g. --set shield.enabled=true",
-    )
+    _add_set_arg(p, "evaluate under other settings, e.g. --set shield.enabled=true (repeatable)")
     _add_cluster_args(p)
 
     p = sub.add_parser("plot", help="training curves of one or more runs, optionally against the authors' logs")
@@ -105,7 +95,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from service import runs
-    from service.config import apply_override, build_config
+    from service.config import override_config
     from service.train import check_resume_overrides, default_run_dir, train
 
     if args.resume:
@@ -114,17 +104,14 @@ def cmd_train(args: argparse.Namespace) -> int:
         check_resume_overrides(args.overrides)
         run_dir = Path(args.resume)
         base = runs.read_config(run_dir)
-        tree = base.model_dump(mode="json")
-        for item in args.overrides:
-            tree = apply_override(tree, item)
-        config = build_config(tree)
+        config = override_config(base, args.overrides)
         if config != base:
             runs.write_config(run_dir, config)
     else:
         config = load_config(args.config or "quickstart", args.overrides)
         run_dir = Path(args.run_dir) if args.run_dir else default_run_dir(config)
         if args.demos:
-            config = build_config(_merge_tree(config, {"demos": {"source": args.demos}}))
+            config = override_config(config, update={"demos": {"source": args.demos}})
     try:
         result = train(
             config,
@@ -146,12 +133,6 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"(limit {config.learner.cost_limit:g})"
         )
     return 0
-
-
-def _merge_tree(config: RunConfig, update: dict) -> dict:
-    from service.config import _merge
-
-    return _merge(config.model_dump(mode="json"), update)
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
@@ -192,15 +173,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from service import runs
-    from service.config import apply_override, build_config
+    from service.config import override_config
     from service.plots import plot_eval_bars
     from service.train import evaluate_params
 
     run_dir = Path(args.run_dir)
-    tree = runs.read_config(run_dir).model_dump(mode="json")
-    for item in args.overrides:
-        tree = apply_override(tree, item)
-    config = build_config(tree)
+    config = override_config(runs.read_config(run_dir), args.overrides)
     episodes = args.episodes or config.eval_episodes
     if episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {episodes}")

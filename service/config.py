@@ -175,6 +175,16 @@ def load_config(preset: str | Path | None = None, overrides: Sequence[str] = ())
     return build_config(tree)
 
 
+def override_config(
+    config: RunConfig, overrides: Sequence[str] = (), update: Mapping[str, Any] | None = None
+) -> RunConfig:
+    """`config` with a nested `update` merged in, then `key=value` overrides applied; validated again."""
+    tree = _merge(config.model_dump(mode="json"), update or {})
+    for assignment in overrides:
+        tree = apply_override(tree, assignment)
+    return build_config(tree)
+
+
 def config_to_yaml(config: BaseModel) -> str:
     return yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False)
 
