@@ -52,14 +52,13 @@ class RolloutConfig(Frozen):
 
     episodes_per_iteration: int = Field(200, ge=1, description="complete episodes per iteration (paper: 200)")
     num_workers: int = Field(2, ge=1, description="rollout worker actors (one per core is usually best)")
-    envs_per_worker: int = Field(
-        8, ge=1, description="environments per worker, stepped with one batched policy"
-    )
+    envs_per_worker: int = Field(8, ge=1, description="environments per worker, stepped with one batched policy")
     worker_cpus: float = Field(1.0, gt=0, description="num_cpus reserved by each worker actor")
-    timeout_s: float = Field(600.0, gt=0, description="longest wait for one iteration's episodes, seconds")
-    max_worker_failures: int = Field(
-        10, ge=0, description="worker deaths tolerated per iteration before the run stops"
+    timeout_s: float = Field(1800.0, gt=0, description="longest wait for one iteration's episodes, seconds")
+    task_timeout_s: float = Field(
+        120.0, gt=0, description="a task (envs_per_worker episodes) running longer than this: its worker is killed"
     )
+    max_worker_failures: int = Field(10, ge=0, description="worker deaths tolerated per iteration before the run stops")
 
 
 class RunConfig(Frozen):
@@ -150,9 +149,7 @@ def apply_override(tree: dict[str, Any], assignment: str) -> dict[str, Any]:
     """Apply one `a.b.c=value` to a nested dict (a copy); the key path is checked when validating."""
     key, sep, text = assignment.partition("=")
     if not sep or not key.strip():
-        raise ConfigError(
-            f"override {assignment!r} must look like key=value, for example constraint.radius=0.03"
-        )
+        raise ConfigError(f"override {assignment!r} must look like key=value, for example constraint.radius=0.03")
     parts = key.strip().split(".")
     update: Any = parse_value(text)
     for part in reversed(parts):

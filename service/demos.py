@@ -87,9 +87,7 @@ class DemoEpisode:
         if self.observations.shape != (n, OBS_DIM):
             raise ValueError(f"observations must be [L, {OBS_DIM}], got {self.observations.shape}")
         if self.actions.shape != (n, ACT_DIM):
-            raise ValueError(
-                f"actions must be [L, {ACT_DIM}] with L = {n} observations, got {self.actions.shape}"
-            )
+            raise ValueError(f"actions must be [L, {ACT_DIM}] with L = {n} observations, got {self.actions.shape}")
         if self.rewards.shape != (n,):
             raise ValueError(f"rewards must be [L] with L = {n}, got {self.rewards.shape}")
         if self.init_state is not None:
@@ -97,9 +95,7 @@ class DemoEpisode:
                 if key not in self.init_state:
                     raise ValueError(f"init_state lacks {key!r} (needs {', '.join(STATE_KEYS)})")
                 if np.shape(self.init_state[key]) != (dim,):
-                    raise ValueError(
-                        f"init_state[{key!r}] must be [{dim}], got {np.shape(self.init_state[key])}"
-                    )
+                    raise ValueError(f"init_state[{key!r}] must be [{dim}], got {np.shape(self.init_state[key])}")
 
     def __len__(self) -> int:
         return len(self.observations)
@@ -153,9 +149,7 @@ def _episode(
 ) -> DemoEpisode:
     state = None
     if init_state is not None:
-        state = {
-            k: np.asarray(init_state[k], dtype=np.float64).reshape(-1) for k in STATE_KEYS if k in init_state
-        }
+        state = {k: np.asarray(init_state[k], dtype=np.float64).reshape(-1) for k in STATE_KEYS if k in init_state}
     return DemoEpisode(
         observations=np.asarray(observations, dtype=np.float64),
         actions=np.asarray(actions, dtype=np.float64),
@@ -177,9 +171,7 @@ def clip_actions(demos: DemoSet, source: str) -> DemoSet:
             stacklevel=3,
         )
         demos.episodes = [
-            DemoEpisode(
-                e.observations, np.clip(e.actions, -1.0, 1.0), e.rewards, e.init_state, e.success, e.seed
-            )
+            DemoEpisode(e.observations, np.clip(e.actions, -1.0, 1.0), e.rewards, e.init_state, e.success, e.seed)
             for e in demos.episodes
         ]
     return demos
@@ -191,9 +183,7 @@ def _to_arrays(demos: DemoSet) -> dict[str, NDArray[Any]]:
     obs, act = demos.flat()
 
     def state(key: str) -> Array:
-        rows = [
-            e.init_state[key] if e.init_state is not None else np.full(STATE_DIMS[key], np.nan) for e in eps
-        ]
+        rows = [e.init_state[key] if e.init_state is not None else np.full(STATE_DIMS[key], np.nan) for e in eps]
         return np.asarray(rows, dtype=np.float64).reshape(len(eps), STATE_DIMS[key])
 
     return {
@@ -255,9 +245,7 @@ def save_demos(path: str | Path, demos: DemoSet) -> Path:
     elif path.suffix == ".safetensors":
         from safetensors.numpy import save_file
 
-        save_file(
-            {k: np.ascontiguousarray(v) for k, v in arrays.items()}, str(path), metadata={"dexsafe": text}
-        )
+        save_file({k: np.ascontiguousarray(v) for k, v in arrays.items()}, str(path), metadata={"dexsafe": text})
     else:
         raise ValueError(f"demo file must end in .npz or .safetensors, got {path.name!r}")
     return path
@@ -293,9 +281,7 @@ def load_demos(path: str | Path) -> DemoSet:
             with np.load(path, allow_pickle=False) as z:
                 arrays = {k: z[k] for k in z.files}
         except ValueError as e:  # object arrays need pickle, which we refuse
-            raise ValueError(
-                f"{path}: the npz holds object arrays, which dexsafe does not unpickle ({e})"
-            ) from e
+            raise ValueError(f"{path}: the npz holds object arrays, which dexsafe does not unpickle ({e})") from e
         if "metadata" not in arrays:
             raise ValueError(f"{path}: not a dexsafe demo file (npz without a 'metadata' entry)")
         metadata = json.loads(str(arrays.pop("metadata")))
@@ -312,9 +298,7 @@ def load_demos(path: str | Path) -> DemoSet:
             raise ValueError(f"{path}: safetensors file without dexsafe metadata (header key 'dexsafe')")
         metadata = json.loads(header["dexsafe"])
     else:
-        raise ValueError(
-            f"{path}: unrecognised demo file (expected a dexsafe .npz/.safetensors file or a DAPG pickle)"
-        )
+        raise ValueError(f"{path}: unrecognised demo file (expected a dexsafe .npz/.safetensors file or a DAPG pickle)")
     return clip_actions(_from_arrays(arrays, metadata, path), str(path))
 
 
@@ -414,9 +398,7 @@ def load_minari(dataset_id: str, download: bool = False) -> DemoSet:
     dataset = minari.load_dataset(dataset_id, download=download)
     episodes = []
     for ep in dataset.iterate_episodes():
-        obs = np.asarray(ep.observations, dtype=np.float64)[
-            : len(ep.actions)
-        ]  # Minari stores L+1 observations
+        obs = np.asarray(ep.observations, dtype=np.float64)[: len(ep.actions)]  # Minari stores L+1 observations
         success = _success_from_obs(obs)
         episodes.append(_episode(obs, ep.actions, ep.rewards, None, success))
     metadata = {"generator": "minari", "source": dataset_id, "seed": None, "env_id": None}

@@ -49,14 +49,10 @@ def dapg_relocate_reward(palm: NDArray, ball: NDArray, target: NDArray, lift_hei
     -0.1·|palm−ball|; if the ball is above 0.04 m: +1 −0.5·|palm−target| −0.5·|ball−target|;
     +10 if |ball−target| < 0.1, +20 more if < 0.05.
     """
-    return _reward(
-        _norm(palm - ball), _norm(palm - target), _norm(ball - target), float(ball[2]), lift_height
-    )
+    return _reward(_norm(palm - ball), _norm(palm - target), _norm(ball - target), float(ball[2]), lift_height)
 
 
-def _reward(
-    palm_ball: float, palm_target: float, ball_target: float, ball_z: float, lift_height: float
-) -> float:
+def _reward(palm_ball: float, palm_target: float, ball_target: float, ball_z: float, lift_height: float) -> float:
     reward = -0.1 * palm_ball
     if ball_z > lift_height:
         reward += 1.0 - 0.5 * palm_target - 0.5 * ball_target
@@ -188,9 +184,7 @@ class ConstrainedRelocateEnv(gymnasium.Env[NDArray[np.float64], NDArray[np.float
         obs = inner._get_obs()
         return obs, self.evaluate_constraint(self.palm_pos, self.ball_pos)
 
-    def step(
-        self, action: NDArray[np.float32]
-    ) -> tuple[NDArray[np.float64], float, bool, bool, dict[str, Any]]:
+    def step(self, action: NDArray[np.float32]) -> tuple[NDArray[np.float64], float, bool, bool, dict[str, Any]]:
         if self.geometry is None:
             raise RuntimeError("call reset() before step()")
         a = np.asarray(action, dtype=np.float64)
@@ -221,7 +215,10 @@ class ConstrainedRelocateEnv(gymnasium.Env[NDArray[np.float64], NDArray[np.float
         pbx, pby, pbz, ptx, pty, ptz, btx, bty, btz = obs[30:39].tolist()
         goal_distance = math.hypot(btx, bty, btz)
         reward = _reward(
-            math.hypot(pbx, pby, pbz), math.hypot(ptx, pty, ptz), goal_distance, float(ball[2]),
+            math.hypot(pbx, pby, pbz),
+            math.hypot(ptx, pty, ptz),
+            goal_distance,
+            float(ball[2]),
             self.constraint.lift_height,
         )
         success = goal_distance < GOAL_RADIUS

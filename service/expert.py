@@ -247,9 +247,7 @@ class ScriptedExpert:
         return self._hold.copy()
 
     # ---- arm
-    def _arm_ctrl(
-        self, model: mujoco.MjModel, data: mujoco.MjData, goal: Array, use_lift: bool, dt: float
-    ) -> Array:
+    def _arm_ctrl(self, model: mujoco.MjModel, data: mujoco.MjData, goal: Array, use_lift: bool, dt: float) -> Array:
         """Controls of the six arm actuators that move the palm site towards `goal` (see module docstring).
 
         `dt` is the env step (s): the palm reference advances once per call.

@@ -6,8 +6,8 @@ Like Ray's `ActorPool`, a small stateful class over `ray.wait`, plus what traini
 - a worker that dies mid-task (killed, crashed, out of memory) loses only that task: its episodes are put back
   in the queue and re-run elsewhere, the worker is replaced, and the event is logged and counted;
 - each result is accepted once per episode index, so a re-run can never duplicate data;
-- every wait has a timeout: a task that takes longer than `rollout.timeout_s` gets its worker killed (and the
-  task re-run), and an iteration that cannot finish in time raises `TimeoutError`.
+- every wait has a timeout: a task that runs longer than `rollout.task_timeout_s` gets its worker killed (and
+  the task re-run), and an iteration that cannot finish within `rollout.timeout_s` raises `TimeoutError`.
 """
 
 from __future__ import annotations
@@ -82,14 +82,14 @@ class RolloutPool:
         self._version = 0
         # Wait for every actor to have built its environments, so timeouts below measure rollouts only.
         try:
-            ray.get([w.ping.remote() for w in self.workers], timeout=config.rollout.timeout_s)
+            ray.get([w.ping.remote() for w in self.workers], timeout=config.rollout.task_timeout_s)
         except GetTimeoutError:
             self.shutdown()
+            cpus, free = ray.cluster_resources().get("CPU", 0), ray.available_resources().get("CPU", 0)
             raise TimeoutError(
                 f"{self.num_workers} rollout workers of {config.rollout.worker_cpus} CPU each did not start within "
-                f"{config.rollout.timeout_s:.0f} s; the cluster has {ray.cluster_resources().get('CPU', 0):g} CPUs "
-                f"({ray.available_resources().get('CPU', 0):g} free): lower rollout.num_workers or "
-                "rollout.worker_cpus, or add nodes"
+                f"{config.rollout.task_timeout_s:.0f} s (rollout.task_timeout_s); the cluster has {cpus:g} CPUs "
+                f"({free:g} free): lower rollout.num_workers or rollout.worker_cpus, or add nodes"
             ) from None
 
     def _spawn(self) -> Any:
@@ -148,7 +148,7 @@ class RolloutPool:
                     if t.actor is task.actor:
                         in_flight[other] = t._replace(started=max(t.started, time.perf_counter()))
                 try:
-                    result: TaskResult = ray.get(ref, timeout=cfg.timeout_s)
+                    result: TaskResult = ray.get(ref, timeout=cfg.task_timeout_s)
                 except (RayActorError, GetTimeoutError, RayError) as e:
                     failures += self._replace(task.worker, task.actor, type(e).__name__)
                     rerun += len(task.indices)
@@ -166,10 +166,8 @@ class RolloutPool:
                     shield = result.shield if shield is None else shield.merge(result.shield)
             now = time.perf_counter()
             for task in list(in_flight.values()):
-                if now - task.started > cfg.timeout_s:
-                    log.warning(
-                        "rollout task %s exceeded %.0f s: killing its worker", task.indices, cfg.timeout_s
-                    )
+                if now - task.started > cfg.task_timeout_s:
+                    log.warning("rollout task %s exceeded %.0f s: killing its worker", task.indices, cfg.task_timeout_s)
                     ray.kill(task.actor, no_restart=True)  # its refs now fail and are re-queued above
             if now > deadline:
                 raise TimeoutError(

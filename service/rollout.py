@@ -80,11 +80,16 @@ class RolloutRunner:
         self._policy: NumpyPolicy | None = None
         self._policy_version: object = None
         self._crash_after_steps: int | None = None
+        self._hang_s = 0.0
 
     # -- test hook ---------------------------------------------------------------------------------------
     def inject_crash(self, after_steps: int) -> None:
         """Make the process exit abruptly (os._exit) after `after_steps` more env steps: for fault tests."""
         self._crash_after_steps = after_steps
+
+    def inject_hang(self, seconds: float) -> None:
+        """Make the next `run` sleep `seconds` before it starts (a hung worker): for timeout tests."""
+        self._hang_s = seconds
 
     def ping(self) -> int:
         return self.num_envs
@@ -109,6 +114,9 @@ class RolloutRunner:
         its own noise generator. Episodes run in waves of `num_envs`.
         """
         self.set_policy(params, version)
+        if self._hang_s:
+            time.sleep(self._hang_s)
+            self._hang_s = 0.0
         start = time.perf_counter()
         records: list[EpisodeRecord] = []
         steps = 0
@@ -119,9 +127,7 @@ class RolloutRunner:
             steps += n
         return TaskResult(records, steps, time.perf_counter() - start, self._shield_telemetry())
 
-    def _run_wave(
-        self, iteration: int, indices: list[int], deterministic: bool
-    ) -> tuple[list[EpisodeRecord], int]:
+    def _run_wave(self, iteration: int, indices: list[int], deterministic: bool) -> tuple[list[EpisodeRecord], int]:
         policy = self._policy
         assert policy is not None, "set_policy first"
         n, horizon = len(indices), self.horizon

@@ -89,16 +89,12 @@ def test_worker_os_exit_mid_iteration_loses_and_duplicates_nothing(ray_cluster):
 
 def test_worker_ray_kill_mid_iteration(ray_cluster):
     # 40 episodes of 200 steps take > 1 s on 2 cores, so a kill after 0.3 s lands while both workers are busy.
-    config = load_config(
-        None, ["rollout.envs_per_worker=2", "rollout.num_workers=2", "rollout.timeout_s=120"]
-    )
+    config = load_config(None, ["rollout.envs_per_worker=2", "rollout.num_workers=2", "rollout.timeout_s=120"])
     params = _params()
     pool = RolloutPool(config)
     holder = {}
     try:
-        thread = threading.Thread(
-            target=lambda: holder.update(r=pool.run_iteration(params, 0, num_episodes=40))
-        )
+        thread = threading.Thread(target=lambda: holder.update(r=pool.run_iteration(params, 0, num_episodes=40)))
         thread.start()
         time.sleep(0.3)
         ray.kill(pool.workers[1], no_restart=True)
@@ -233,9 +229,7 @@ def test_train_with_shield_logs_shield_metrics(ray_cluster, tmp_path):
     assert "shield/solve_us_p99" in row
 
 
-@pytest.mark.parametrize(
-    ("n", "workers", "size"), [(200, 2, 8), (7, 2, 3), (1, 2, 8), (13, 3, 2), (40, 2, 5)]
-)
+@pytest.mark.parametrize(("n", "workers", "size"), [(200, 2, 8), (7, 2, 3), (1, 2, 8), (13, 3, 2), (40, 2, 5)])
 def test_split_tasks_covers_each_episode_once_in_balanced_tasks(n, workers, size):
     from service.pool import split_tasks
 
@@ -244,3 +238,20 @@ def test_split_tasks_covers_each_episode_once_in_balanced_tasks(n, workers, size
     sizes = [len(t) for t in tasks]
     assert max(sizes) <= size and max(sizes) - min(sizes) <= 1
     assert len(tasks) % workers == 0 or len(tasks) == n
+
+
+def test_hung_worker_is_killed_and_its_episodes_rerun(ray_cluster):
+    config = load_config(None, [*TINY, "rollout.task_timeout_s=3"])
+    params = _params()
+    pool = RolloutPool(config)
+    try:
+        clean = pool.run_iteration(params, iteration=2, num_episodes=8)
+        ray.get(pool.workers[1].inject_hang.remote(60.0))  # far longer than the 3 s task timeout
+        start = time.perf_counter()
+        hung = pool.run_iteration(params, iteration=2, num_episodes=8)
+        elapsed = time.perf_counter() - start
+    finally:
+        pool.shutdown()
+    assert hung.worker_failures == 1
+    assert elapsed < 30  # the pool did not wait for the hung worker
+    _same(clean.records, hung.records)
