@@ -36,6 +36,7 @@ def test_bad_constraint_kwargs_rejected():
         service.ConstrainedRelocateEnv(radus=0.03)
 
 
+@pytest.mark.filterwarnings("ignore:.*Box observation space m.*:UserWarning")
 def test_check_env_passes():
     e = gymnasium.make(ENV_ID)
     # Rendering needs an OpenGL context, which a headless CI box does not have.
