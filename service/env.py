@@ -123,15 +123,15 @@ class ConstrainedRelocateEnv(gymnasium.Env[NDArray[np.float64], NDArray[np.float
     # -- state -----------------------------------------------------------------------------------------
     @property
     def palm_pos(self) -> NDArray[np.float64]:
-        return self.data.site_xpos[self._palm_site].copy()
+        return self._palm_view.copy()
 
     @property
     def ball_pos(self) -> NDArray[np.float64]:
-        return self.data.xpos[self._ball_body].copy()
+        return self._ball_view.copy()
 
     @property
     def target_pos(self) -> NDArray[np.float64]:
-        return self.data.site_xpos[self._target_site].copy()
+        return self._target_view.copy()
 
     @property
     def elapsed_steps(self) -> int:
