@@ -34,17 +34,16 @@ TASKS_PER_WORKER = 2
 
 
 def split_tasks(n: int, workers: int, max_size: int) -> list[tuple[int, ...]]:
-    """Episodes 0..n-1 as consecutive tasks of at most `max_size`, their count a multiple of `workers`.
+    """Episodes 0..n-1 as consecutive tasks of at most `max_size`, shrinking towards the end.
 
-    Sizes differ by at most one, so the workers finish together: 200 episodes on 2 workers of 8 environments
-    make 26 tasks of 7-8 episodes, not 25 of 8 (where one worker would idle for the whole last task).
+    Guided self-scheduling: each task takes ceil(remaining / (2 * workers)) episodes, capped at `max_size`, so
+    the first tasks fill every environment of a worker and the last ones are single episodes. When the queue
+    runs dry, the worker still busy has at most a small task left, not a full one (with equal tasks of 8
+    episodes, one of two workers idled for half a task per iteration on average: ~4 % of 2 cores).
     """
-    per_worker = -(-n // (workers * max_size))  # ceil
-    count = min(n, workers * per_worker)
-    base, extra = divmod(n, count)
     tasks, start = [], 0
-    for t in range(count):
-        size = base + (t < extra)
+    while start < n:
+        size = min(max_size, -(-(n - start) // (2 * workers)))
         tasks.append(tuple(range(start, start + size)))
         start += size
     return tasks

@@ -230,14 +230,21 @@ def test_train_with_shield_logs_shield_metrics(ray_cluster, tmp_path):
 
 
 @pytest.mark.parametrize(("n", "workers", "size"), [(200, 2, 8), (7, 2, 3), (1, 2, 8), (13, 3, 2), (40, 2, 5)])
-def test_split_tasks_covers_each_episode_once_in_balanced_tasks(n, workers, size):
+def test_split_tasks_covers_each_episode_once_in_shrinking_tasks(n, workers, size):
     from service.pool import split_tasks
 
     tasks = split_tasks(n, workers, size)
     assert [k for t in tasks for k in t] == list(range(n))
     sizes = [len(t) for t in tasks]
-    assert max(sizes) <= size and max(sizes) - min(sizes) <= 1
-    assert len(tasks) % workers == 0 or len(tasks) == n
+    assert max(sizes) <= size and sizes == sorted(sizes, reverse=True) and sizes[-1] == 1
+
+
+def test_split_tasks_worked_by_hand():
+    from service.pool import split_tasks
+
+    # 40 episodes, 2 workers, 5 envs: ceil(r / 4) capped at 5 -> 5 x 5 (r = 40..20), then r = 15: 4, 11: 3,
+    # 8: 2, 6: 2, 4: 1, 3: 1, 2: 1, 1: 1.
+    assert [len(t) for t in split_tasks(40, 2, 5)] == [5, 5, 5, 5, 5, 4, 3, 2, 2, 1, 1, 1, 1]
 
 
 def test_hung_worker_is_killed_and_its_episodes_rerun(ray_cluster):
