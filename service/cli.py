@@ -16,6 +16,7 @@ CONFIG is a preset name from configs/ (`dexsafe config --list`) or a YAML file; 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable, Sequence
 
@@ -258,7 +259,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         if args.command == "rollout":
             return cmd_rollout(config, args.episodes, args.policy)
-    except (ConfigError, FileNotFoundError) as e:
+    except (ValueError, OSError) as e:
+        # Bad input (config, files, checkpoints, demonstrations) is a message, not a traceback; set
+        # DEXSAFE_DEBUG=1 to see where it came from.
+        if os.environ.get("DEXSAFE_DEBUG"):
+            raise
         print(f"dexsafe: {e}", file=sys.stderr)
         return 2
     raise AssertionError(f"unhandled command {args.command}")

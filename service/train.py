@@ -24,7 +24,7 @@ from learner.batch import Batch
 from learner.learner import Learner
 from service import runs
 from service.config import ConfigError, RunConfig
-from service.demos import DemoSet
+from service.demos import DemoSet, save_demos
 from service.env import ACT_DIM, OBS_DIM
 from service.pool import IterationResult, RolloutPool
 
@@ -113,6 +113,10 @@ def train(
             hint = f"; move it away to resume from {earlier[-1]}" if earlier else ""
             raise runs.CheckpointError(f"{e}{hint}") from None
     else:
+        demo_set = None
+        if config.bc.enabled and demos is None:
+            # Before the run directory exists: a missing or unreadable demo file stops here, leaving nothing.
+            demo_set = resolve_demos(config)
         if run_dir.exists() and any(run_dir.iterdir()):
             raise ConfigError(
                 f"run directory {run_dir} exists and is not empty: resume it with --resume or choose another --run-dir"
@@ -140,7 +144,11 @@ def train(
         print(f"dexsafe: resuming after iteration {completed} from {ckpt.name}", flush=True)
     else:
         if config.bc.enabled:
-            obs, actions = demos if demos is not None else resolve_demos(config, run_dir).flat()
+            if demo_set is not None:
+                save_demos(run_dir / "demos.npz", demo_set)  # the run keeps what it was cloned from
+                demos = demo_set.flat()
+            assert demos is not None
+            obs, actions = demos
             bc = learner.behaviour_clone(obs, actions, config.bc)
             print(
                 f"dexsafe: behaviour cloning on {len(obs)} demo steps: MSE {bc.epoch_losses[0]:.4f} -> "
@@ -228,12 +236,9 @@ def cache_dir() -> Path:
     return Path(os.environ.get("DEXSAFE_CACHE", Path.home() / ".cache" / "dexsafe"))
 
 
-def resolve_demos(config: RunConfig, run_dir: Path | None = None) -> DemoSet:
-    """The run's demonstrations: a file, or the scripted expert's (generated once, then read from the cache).
-
-    A copy goes into the run directory (`demos.npz`), so a run keeps what it was cloned from.
-    """
-    from service.demos import generate_demos, load_demos, save_demos
+def resolve_demos(config: RunConfig) -> DemoSet:
+    """The run's demonstrations: a file, or the scripted expert's (generated once, then read from the cache)."""
+    from service.demos import generate_demos, load_demos
 
     source = config.demos.source
     if source != "expert":
@@ -256,8 +261,6 @@ def resolve_demos(config: RunConfig, run_dir: Path | None = None) -> DemoSet:
             demos = generate_demos(config.demos.episodes, config.demos.seed, progress=True)
             cached.parent.mkdir(parents=True, exist_ok=True)
             save_demos(cached, demos)
-    if run_dir is not None:
-        save_demos(run_dir / "demos.npz", demos)
     return demos
 
 

@@ -36,8 +36,18 @@ def test_train_uses_the_given_demo_file(ray_cluster, tmp_path):
     demos = tmp_path / "given.npz"
     main(["demos", "--episodes", "2", "--out", str(demos), "--seed", "7"])
     run = tmp_path / "run"
-    args = ["train", "smoke", "--run-dir", str(run), "--demos", str(demos), "--no-progress",
-            "--set", "iterations=0"]
+    args = ["train", "smoke", "--run-dir", str(run), "--demos", str(demos), "--no-progress", "--set", "iterations=0"]
     assert main(args) == 0
     np.testing.assert_array_equal(load_demos(run / "demos.npz").flat()[0], load_demos(demos).flat()[0])
     assert (run / "policy.safetensors").is_file()
+
+
+def test_bad_demo_file_stops_train_before_anything_is_written(tmp_path, capsys):
+    bad = tmp_path / "bad.npz"
+    bad.write_text("not a demo file")
+    for demos in (tmp_path / "missing.npz", bad):
+        run = tmp_path / f"run-{demos.stem}"
+        assert main(["train", "smoke", "--run-dir", str(run), "--demos", str(demos), "--no-progress"]) == 2
+        assert not run.exists()  # a retry with a good file needs no clean-up
+    err = capsys.readouterr().err
+    assert "no such file" in err and "unrecognised demo file" in err

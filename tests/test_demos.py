@@ -24,9 +24,7 @@ from service.demos import (
 )
 
 
-def make_episode(
-    rng: np.random.Generator, length: int, with_state: bool = True, seed: int = -1
-) -> DemoEpisode:
+def make_episode(rng: np.random.Generator, length: int, with_state: bool = True, seed: int = -1) -> DemoEpisode:
     state = None
     if with_state:
         state = {
@@ -119,9 +117,7 @@ def test_newer_format_version_is_refused(tmp_path) -> None:
     path = save_demos(tmp_path / "d.npz", make_set())
     with np.load(path) as z:
         arrays = {k: z[k] for k in z.files}
-    arrays["metadata"] = np.array(
-        str(arrays["metadata"]).replace('"format_version": 1', '"format_version": 99')
-    )
+    arrays["metadata"] = np.array(str(arrays["metadata"]).replace('"format_version": 1', '"format_version": 99'))
     np.savez(path, **arrays)
     with pytest.raises(ValueError, match="format version 99"):
         load_demos(path)

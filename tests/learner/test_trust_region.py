@@ -62,9 +62,7 @@ def test_fisher_vector_product_matches_analytic_fisher():
     theta = get_flat(params)
     n_mean = n_params - 2
 
-    jac = torch.autograd.functional.jacobian(
-        lambda p: _functional_mean(policy, x, p), theta[:n_mean]
-    ).double()
+    jac = torch.autograd.functional.jacobian(lambda p: _functional_mean(policy, x, p), theta[:n_mean]).double()
     set_flat(params, theta)
     inv_var = torch.exp(-2 * log_std_old).double()
     f_mean = torch.einsum("bap,a,baq->pq", jac, inv_var, jac) / obs.shape[0]
@@ -112,6 +110,4 @@ def test_trpo_step_sits_on_the_trust_region_boundary():
     x = trpo_step(g, h, delta=0.02, cg_iters=10)
     # x = sqrt(2 delta / g^T H^-1 g) H^-1 g  =>  1/2 x^T H x = delta exactly
     assert abs(0.5 * x @ h @ x - 0.02) < 1e-12
-    np.testing.assert_allclose(
-        x / np.linalg.norm(x), np.linalg.solve(h, g) / np.linalg.norm(np.linalg.solve(h, g))
-    )
+    np.testing.assert_allclose(x / np.linalg.norm(x), np.linalg.solve(h, g) / np.linalg.norm(np.linalg.solve(h, g)))
