@@ -190,7 +190,9 @@ class ConstrainedRelocateEnv(gymnasium.Env[NDArray[np.float64], NDArray[np.float
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (ACT_DIM,):
             raise ValueError(f"action must have shape ({ACT_DIM},), got {a.shape}")
-        if not np.isfinite(a).all():
+        # A finite sum proves every component finite in one reduction; only otherwise (NaN, inf, or an overflowing
+        # sum of huge values) is each component checked.
+        if not math.isfinite(float(a.sum())) and not np.isfinite(a).all():
             if self.nonfinite_action == "raise":
                 bad = np.flatnonzero(~np.isfinite(a)).tolist()
                 raise ValueError(

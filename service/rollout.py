@@ -161,7 +161,8 @@ class RolloutRunner:
             for row, j in enumerate(active):
                 obs_buf[j, t] = current[j]
                 obs, reward, term, trunc, info = envs[j].step(actions[row])
-                act_buf[j, t] = info.get("executed_action", actions[row])
+                executed = info.get("executed_action")  # the shield's action, when there is a shield
+                act_buf[j, t] = actions[row] if executed is None else executed
                 rew_buf[j, t] = reward
                 cost_buf[j, t] = info["cost"]
                 v = info["violations"]
