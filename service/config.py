@@ -55,6 +55,9 @@ class RolloutConfig(Frozen):
     envs_per_worker: int = Field(8, ge=1, description="environments per worker, stepped with one batched policy")
     worker_cpus: float = Field(1.0, gt=0, description="num_cpus reserved by each worker actor")
     timeout_s: float = Field(1800.0, gt=0, description="longest wait for one iteration's episodes, seconds")
+    start_timeout_s: float = Field(
+        120.0, gt=0, description="longest wait for the workers to start (CPUs free, environments built), seconds"
+    )
     task_timeout_s: float = Field(
         120.0, gt=0, description="a task (envs_per_worker episodes) running longer than this: its worker is killed"
     )

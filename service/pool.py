@@ -81,13 +81,13 @@ class RolloutPool:
         self._version = 0
         # Wait for every actor to have built its environments, so timeouts below measure rollouts only.
         try:
-            ray.get([w.ping.remote() for w in self.workers], timeout=config.rollout.task_timeout_s)
+            ray.get([w.ping.remote() for w in self.workers], timeout=config.rollout.start_timeout_s)
         except GetTimeoutError:
             self.shutdown()
             cpus, free = ray.cluster_resources().get("CPU", 0), ray.available_resources().get("CPU", 0)
             raise TimeoutError(
                 f"{self.num_workers} rollout workers of {config.rollout.worker_cpus} CPU each did not start within "
-                f"{config.rollout.task_timeout_s:.0f} s (rollout.task_timeout_s); the cluster has {cpus:g} CPUs "
+                f"{config.rollout.start_timeout_s:.0f} s (rollout.start_timeout_s); the cluster has {cpus:g} CPUs "
                 f"({free:g} free): lower rollout.num_workers or rollout.worker_cpus, or add nodes"
             ) from None
 
