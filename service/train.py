@@ -191,12 +191,15 @@ def train(
                 "time/iteration": t_sample + t_learn,
             }
             metrics.write(row)
-            bar.update(1)
-            bar.set_postfix_str(
+            summary = (
                 f"samples {samples:,} | success {row['rollout/success_rate']:.0f}% | "
                 f"viol/ep {row['rollout/violations_per_episode']:.1f} | cost {row['rollout/cost_per_episode']:.3f}"
                 f"/{config.learner.cost_limit:g} | {t_sample + t_learn:.1f} s/it"
             )
+            bar.update(1)
+            bar.set_postfix_str(summary)
+            if not progress:  # logs (a Ray job, a file) get one plain line per iteration instead of a bar
+                print(f"{config.name} iteration {i + 1}/{config.iterations} | {summary}", flush=True)
             if (i + 1) % config.checkpoint_every == 0 or i + 1 == config.iterations:
                 _checkpoint(run_dir, learner, i + 1, samples, config)
             if on_iteration is not None:
