@@ -181,6 +181,7 @@ def test_cli_train_then_eval(ray_cluster, tmp_path, capsys):
         args += ["--set", o]
     assert main(args) == 0
     assert (run_dir / "policy.safetensors").is_file() and (run_dir / "metrics.csv").is_file()
+    assert "smoke iteration 1/1 | samples 40 |" in capsys.readouterr().out  # --no-progress: a log line
     assert main(["eval", str(run_dir), "--episodes", "6"]) == 0
     out = capsys.readouterr().out
     assert "6 episodes (mean action)" in out and "95 % CI" in out
