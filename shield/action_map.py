@@ -315,6 +315,13 @@ class PredictiveActionMap:
         self.decision_index = _index(self.decision)
         self._box_lo, self._box_hi = -np.ones(3), np.ones(3)  # force commands: the whole action box
         self._scratch = mujoco.MjData(model)
+        # Constants of `at`, folded once (it runs at every constrained step).
+        self._mean_a, self._rng_a = self.act_mean[acts], self.act_rng[acts]
+        self._neg_stiff, self._neg_damp = -self._stiff, -self._damp
+        self._force_t = self._force[:3]
+        self._eye_n, self._eye_x = np.eye(n), np.eye(2 * n + 4)
+        self._lo_eff = np.where(self._limited, self._lo, -np.inf)  # unlimited joints: no clipping
+        self._hi_eff = np.where(self._limited, self._hi, np.inf)
 
     def reset(self) -> None:
         """No per-episode state (kept for the same interface as ArmActionMap)."""
@@ -322,19 +329,19 @@ class PredictiveActionMap:
     def at(self, data: mujoco.MjData, action: Array, lead_time: float = 0.0) -> AffineMap:
         """Stacked map of the palm at every horizon; action [nu] finite. lead_time is not used (the prediction
         already contains the palm's velocity)."""
-        m, n, dof = self.model, self._n, self._dof
+        m, n, dof, acts = self.model, self._n, self._dof, self._acts
         mujoco.mj_solveM(m, data, self._minv, self._unit)
         minv = self._minv[:, dof]
         # Linear system in x = (dq [n], v [n], 1, a_t [3]); acc = C @ x.
-        u_prev = (data.ctrl[self._acts] - self.act_mean[self._acts]) / self.act_rng[self._acts]
-        u_fix = np.minimum(np.maximum(action[self._acts], -1.0), 1.0)
+        u_prev = (data.ctrl[acts] - self._mean_a) / self._rng_a
+        u_fix = np.minimum(np.maximum(action[acts], -1.0), 1.0)
         u_fix[:3] = 0.0
         v_now = data.qvel[dof]
-        C = np.zeros((n, 2 * n + 4))
-        C[:, :n] = -minv * self._stiff
-        C[:, n : 2 * n] = -minv * self._damp
+        C = np.empty((n, 2 * n + 4))
+        C[:, :n] = minv * self._neg_stiff
+        C[:, n : 2 * n] = minv * self._neg_damp
         C[:, 2 * n] = data.qacc[dof] + minv @ (self._force * (u_fix - u_prev) + self._damp * v_now)
-        C[:, 2 * n + 1 :] = minv[:, :3] * self._force[:3]
+        C[:, 2 * n + 1 :] = minv[:, :3] * self._force_t
         # Lock dofs resting on a limit and pushed into it by the current command.
         q = data.qpos[self._qpos]
         x0 = np.zeros(2 * n + 4)
@@ -346,16 +353,18 @@ class PredictiveActionMap:
             ((q <= self._lo + 2e-3) & (v_now <= 1e-2) & (push <= 0))
             | ((q >= self._hi - 2e-3) & (v_now >= -1e-2) & (push >= 0))
         )
-        if np.any(lock):
+        locked = bool(lock.any())
+        if locked:
             C[lock] = 0.0
             x0[n : 2 * n][lock] = 0.0
         h = self._h
-        S = np.linalg.solve(np.eye(n) + h * minv * self._damp, C) * h  # velocity change per substep
-        S[lock] = 0.0
-        F = np.eye(2 * n + 4)
+        S = np.linalg.solve(self._eye_n + h * minv * self._damp, C) * h  # velocity change per substep
+        if locked:
+            S[lock] = 0.0
+        F = self._eye_x.copy()
         F[n : 2 * n] += S
         F[:n] += h * F[n : 2 * n]  # q' = q + h v' (semi-implicit)
-        if np.any(lock):
+        if locked:
             F[:n][lock] = 0.0
             F[:n, :n][lock, lock] = 1.0
         # MuJoCo reports site positions from the start of the last substep (mj_step runs the kinematics before it
@@ -366,9 +375,11 @@ class PredictiveActionMap:
         mujoco.mj_jacSite(m, data, self._jac, None, self.site_id)
         J = self._jac[:, dof]
         s = self._scratch
+        s.qpos[:] = data.qpos  # once: only the chain's joints change between horizons below
         x0[2 * n + 1 :] = 0.0
+        F_lag_q = F_lag[:n]
         p0s, Ms = [], []
-        P = np.eye(2 * n + 4)  # E^(k−1) for the k-th multiple of the first horizon
+        P = self._eye_x  # E^(k−1) for the k-th multiple of the first horizon
         k = 1
         for H in self.horizons:
             while k < H // self.horizons[0]:
@@ -376,13 +387,10 @@ class PredictiveActionMap:
                 k += 1
             # Joints the policy drives into a limit stop there (the linear model would pass through it): clip the
             # policy's own part of the motion to the joint range; the slides' decision columns stay linear.
-            lagged = F_lag[:n] @ P  # rows dq of F^(S·k − 1)
-            dq = lagged @ x0
-            q_pred = np.where(self._limited, np.minimum(np.maximum(q + dq, self._lo), self._hi), q + dq)
+            lagged = F_lag_q @ P  # rows dq of F^(S·k − 1)
             # Exact forward kinematics of the policy's own motion (large hinge swings are far from linear);
             # the slides' decision columns are exact anyway (slides translate the chain rigidly).
-            s.qpos[:] = data.qpos
-            s.qpos[self._qpos] = q_pred
+            s.qpos[self._qpos] = np.minimum(np.maximum(q + lagged @ x0, self._lo_eff), self._hi_eff)
             mujoco.mj_kinematics(m, s)
             p0s.append(s.site_xpos[self.site_id].copy())
             Ms.append(J @ lagged[:, 2 * n + 1 :])
