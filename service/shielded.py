@@ -110,7 +110,7 @@ class ShieldedEnv(gymnasium.Wrapper):
             executed = self.base.hold_action()
         amap = self.action_map.at(self.base.data, executed, self.config.lead_time)
         if self._stack > 1:
-            palm = np.tile(palm, self._stack)
+            palm = np.concatenate([palm] * self._stack)  # np.tile costs ~10x more for this
         result = self.shield.project(a0, amap, self._polytope(), palm, self._hold)
         if result.status is not ShieldStatus.INACTIVE:
             executed[self._dec] = result.action
