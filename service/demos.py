@@ -504,18 +504,10 @@ def _env_id(env: Any) -> str | None:
     return ENV_ID if isinstance(env, ConstrainedRelocateEnv) else type(env).__qualname__
 
 
-class _NoBar:
-    def update(self, n: int) -> None: ...
-    def set_postfix(self, refresh: bool = True, **kw: Any) -> None: ...
-    def close(self) -> None: ...
-
-
 def _progress(total: int, enabled: bool) -> Any:
-    if not enabled:
-        return _NoBar()
     from tqdm import tqdm
 
-    return tqdm(total=total, desc="demos", unit="ep")
+    return tqdm(total=total, desc="demos", unit="ep", disable=not enabled)
 
 
 def demos_main(episodes: int, out: str | Path, seed: int = 0, keep_failed: bool = False) -> dict[str, Any]:
