@@ -235,7 +235,7 @@ def main() -> None:
         "--settings",
         nargs="+",
         default=["off", "osqp", "closed_form", "arm", "dynamics"],
-        choices=["off", "osqp", "closed_form", "arm", "arm_osqp", "dynamics", "dynamics_osqp"],
+        choices=["off", "osqp", "closed_form", "arm", "arm_osqp", "dynamics", "dynamics_osqp", "dyn_arm", "dyn_chain"],
     )
     parser.add_argument("--lead-time", type=float, default=ShieldConfig().lead_time)
     parser.add_argument("--margin", type=float, default=ShieldConfig().margin)
@@ -252,6 +252,8 @@ def main() -> None:
         "arm_osqp": on.model_copy(update={"joints": "arm", "predict": "steady_state"}),
         "dynamics": on.model_copy(update={"solver": "closed_form", "predict": "dynamics"}),
         "dynamics_osqp": on.model_copy(update={"predict": "dynamics"}),
+        "dyn_arm": on.model_copy(update={"solver": "closed_form", "predict": "dynamics", "joints": "arm"}),
+        "dyn_chain": on.model_copy(update={"solver": "closed_form", "predict": "dynamics", "joints": "chain"}),
     }
     configs = {k: all_settings[k] for k in args.settings}
     print(f"shield config (on): {on.model_dump()}")

@@ -15,6 +15,7 @@ computed only when the shield falls back.
 from __future__ import annotations
 
 import math
+import time
 from typing import Any
 
 import gymnasium
@@ -23,6 +24,7 @@ from numpy.typing import NDArray
 
 from service.env import ConstrainedRelocateEnv
 from shield.action_map import ArmActionMap, PredictiveActionMap
+from shield.compiled import FAILED, INSIDE, PROJECTED, CompiledPredictiveShield
 from shield.config import ShieldConfig
 from shield.geometry import MIN_SEGMENT_LENGTH, CylinderGeometry
 from shield.polytope import Polytope, inscribed_prism
@@ -49,13 +51,27 @@ class ShieldedEnv(gymnasium.Wrapper):
         self.action_map: ArmActionMap | PredictiveActionMap
         if config.predict == "dynamics":
             self.action_map = PredictiveActionMap(
-                base.model, base.act_mean, base.act_rng, config.horizons, base.frame_skip
+                base.model, base.act_mean, base.act_rng, config.horizons, base.frame_skip, joints=config.joints
             )
         else:
             self.action_map = ArmActionMap(
                 base.model, act_mean=base.act_mean, act_rng=base.act_rng, joints=config.joints
             )
         self._stack = len(config.horizons) if config.predict == "dynamics" else 1
+        self._compiled: CompiledPredictiveShield | None = None
+        if (
+            config.enabled
+            and config.backend == "compiled"
+            and config.predict == "dynamics"
+            and config.solver == "closed_form"
+            and config.relinearize == 0
+        ):
+            assert isinstance(self.action_map, PredictiveActionMap)
+            self._compiled = CompiledPredictiveShield(
+                self.action_map, self.shield.weights, config.hard_horizons, config.soft_penalty, config.refresh_every
+            )
+        self._palm_view = self.base.data.site_xpos[self.action_map.site_id]
+        self._one: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None  # one horizon's (A, b)
         self._dec = self.action_map.decision_index
         self._palm_site = self.action_map.site_id
         self.telemetry = ShieldTelemetry()
@@ -72,7 +88,10 @@ class ShieldedEnv(gymnasium.Wrapper):
         obs, info = self.env.reset(**kwargs)
         self._active = bool(info.get("constraint_active", False))
         self._poly = None
+        self._one = None
         self.action_map.reset()
+        if self._compiled is not None:
+            self._compiled.reset()
         return obs, info
 
     def _polytope(self) -> Polytope:
@@ -99,11 +118,49 @@ class ShieldedEnv(gymnasium.Wrapper):
         """The decision part of the hold action (only called when the shield falls back)."""
         return self.base.hold_action()[self._dec]
 
+    def _one_horizon(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The polyhedron of one horizon (the compiled path stacks it itself)."""
+        poly = self._polytope()
+        if self._one is None or self.base.constraint.far_end == "current_ball":
+            rows = self.config.sides + 2
+            self._one = (np.ascontiguousarray(poly.A[:rows, :3]), np.ascontiguousarray(poly.b[:rows]))
+        return self._one
+
+    def _shield_compiled(self, executed: NDArray[np.float64]) -> tuple[NDArray[np.float64], Projection]:
+        """The compiled path (`shield.compiled`): the same result as the reference below, in one call."""
+        assert self._compiled is not None
+        if not math.isfinite(float(executed.sum())):  # NaN/inf: hold the palm (as the reference's FALLBACK)
+            return self._fallback(executed)
+        A, b = self._one_horizon()
+        start = time.perf_counter()
+        out, code = self._compiled.step(self.base.data, executed, A, b, self._palm_view)
+        if code == INSIDE:
+            return executed, Projection(executed[self._dec], ShieldStatus.INACTIVE, 0.0, 0.0)
+        solve_us = (time.perf_counter() - start) * 1e6
+        if code == FAILED:
+            return self._fallback(executed, solve_us)
+        a0 = executed[self._dec]
+        correction = float(np.sqrt(np.dot(out - a0, out - a0)))
+        executed[self._dec] = out
+        status = ShieldStatus.PROJECTED if code == PROJECTED else ShieldStatus.RECOVERING
+        return executed, Projection(executed[self._dec], status, correction, solve_us)
+
+    def _fallback(self, executed: NDArray[np.float64], solve_us: float = 0.0) -> tuple[NDArray[np.float64], Projection]:
+        """FALLBACK as the reference: hold the palm; a non-finite action is replaced by the whole hold action."""
+        a0 = executed[self._dec].copy()
+        result = Shield._fallback(a0, self._hold, solve_us)
+        if not math.isfinite(float(executed.sum())):
+            executed = self.base.hold_action()
+        executed[self._dec] = result.action
+        return executed, result
+
     def shield_action(self, action: NDArray) -> tuple[NDArray[np.float64], Projection]:
         """The action to execute for `action` in the current state, and the shield's report (no env step)."""
         executed = np.array(action, dtype=np.float64)  # always a copy: the caller's array is never written
         if not (self.config.enabled and self._active):
             return executed, Projection(executed[self._dec], ShieldStatus.INACTIVE, 0.0, 0.0)
+        if self._compiled is not None:
+            return self._shield_compiled(executed)
         palm = self.base.data.site_xpos[self._palm_site]
         a0 = executed[self._dec].copy()
         if not math.isfinite(float(executed.sum())):  # NaN/inf: map the hold action; a0 stays non-finite
@@ -111,9 +168,23 @@ class ShieldedEnv(gymnasium.Wrapper):
         amap = self.action_map.at(self.base.data, executed, self.config.lead_time)
         if self._stack > 1:
             palm = np.concatenate([palm] * self._stack)  # np.tile costs ~10x more for this
-        result = self.shield.project(a0, amap, self._polytope(), palm, self._hold)
+        poly = self._polytope()
+        result = self.shield.project(a0, amap, poly, palm, self._hold)
+        for _ in range(self.config.relinearize):
+            if result.status not in (ShieldStatus.PROJECTED, ShieldStatus.RECOVERING):
+                break
+            # The map is linear around the policy's action; re-linearise around the projected one and project
+            # the policy's action again (Gauss-Newton on the non-linear palm map).
+            trial = executed.copy()
+            trial[self._dec] = result.action
+            amap = self.action_map.at(self.base.data, trial, self.config.lead_time)
+            again = self.shield.project(a0, amap, poly, palm, self._hold)
+            if again.status is ShieldStatus.FALLBACK:
+                break
+            result = again._replace(solve_us=result.solve_us + again.solve_us)
         if result.status is not ShieldStatus.INACTIVE:
             executed[self._dec] = result.action
+        self.last_map = amap
         return executed, result
 
     def step(self, action: NDArray) -> tuple[Any, float, bool, bool, dict[str, Any]]:

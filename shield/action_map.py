@@ -63,6 +63,10 @@ class AffineMap:
     M: Array
     lo: Array
     hi: Array
+    #: optional hard rows on the decision actions, G_a a <= h_a (a locked joint may not be pushed further into its
+    #: limit); shapes [r, n] and [r]
+    G_a: Array | None = None
+    h_a: Array | None = None
 
     def __call__(self, a: Array) -> Array:
         """Commanded palm position(s) for a of shape [n] or [K, n] (clipped to [lo, hi] first: saturation)."""
@@ -285,6 +289,7 @@ class PredictiveActionMap:
         horizons: tuple[int, ...] = (3, 6, 9),
         frame_skip: int = 5,
         site: str = PALM_SITE,
+        joints: str = "translation",
     ) -> None:
         if not horizons or any(h < 1 for h in horizons) or list(horizons) != sorted(set(horizons)):
             raise ValueError(f"horizons must be increasing positive env-step counts, got {horizons}")
@@ -311,15 +316,18 @@ class PredictiveActionMap:
         self._jac = np.zeros((3, model.nv))
         self._substeps = frame_skip * horizons[0]
         self._h = float(model.opt.timestep)
-        self.decision = steady.t_act.copy()
+        n_dec = {"translation": 3, "arm": 6, "chain": n}[joints]
+        self._dec_local = np.arange(n_dec)  # the decision actuators are the first n_dec of acts
+        self.decision = acts[:n_dec].copy()
         self.decision_index = _index(self.decision)
-        self._box_lo, self._box_hi = -np.ones(3), np.ones(3)  # force commands: the whole action box
+        self._box_lo, self._box_hi = -np.ones(n_dec), np.ones(n_dec)  # force commands: the whole action box
         self._scratch = mujoco.MjData(model)
         # Constants of `at`, folded once (it runs at every constrained step).
         self._mean_a, self._rng_a = self.act_mean[acts], self.act_rng[acts]
         self._neg_stiff, self._neg_damp = -self._stiff, -self._damp
-        self._force_t = self._force[:3]
-        self._eye_n, self._eye_x = np.eye(n), np.eye(2 * n + 4)
+        self._nd = n_dec
+        self._force_t = self._force[:n_dec]
+        self._eye_n, self._eye_x = np.eye(n), np.eye(2 * n + 1 + n_dec)
         self._lo_eff = np.where(self._limited, self._lo, -np.inf)  # unlimited joints: no clipping
         self._hi_eff = np.where(self._limited, self._hi, np.inf)
 
@@ -335,19 +343,21 @@ class PredictiveActionMap:
         # Linear system in x = (dq [n], v [n], 1, a_t [3]); acc = C @ x.
         u_prev = (data.ctrl[acts] - self._mean_a) / self._rng_a
         u_fix = np.minimum(np.maximum(action[acts], -1.0), 1.0)
-        u_fix[:3] = 0.0
+        nd = self._nd
+        u_fix[:nd] = 0.0
         v_now = data.qvel[dof]
-        C = np.empty((n, 2 * n + 4))
+        C = np.empty((n, 2 * n + 1 + nd))
         C[:, :n] = minv * self._neg_stiff
         C[:, n : 2 * n] = minv * self._neg_damp
         C[:, 2 * n] = data.qacc[dof] + minv @ (self._force * (u_fix - u_prev) + self._damp * v_now)
-        C[:, 2 * n + 1 :] = minv[:, :3] * self._force_t
+        C[:, 2 * n + 1 :] = minv[:, :nd] * self._force_t
         # Lock dofs resting on a limit and pushed into it by the current command.
         q = data.qpos[self._qpos]
-        x0 = np.zeros(2 * n + 4)
+        x0 = np.zeros(2 * n + 1 + nd)
         x0[n : 2 * n] = v_now
         x0[2 * n] = 1.0
-        x0[2 * n + 1 :] = np.minimum(np.maximum(action[:3], -1.0), 1.0)
+        a_dec = np.minimum(np.maximum(action[self.decision], -1.0), 1.0)
+        x0[2 * n + 1 :] = a_dec
         push = C @ x0
         lock = self._limited & (
             ((q <= self._lo + 2e-3) & (v_now <= 1e-2) & (push <= 0))
@@ -355,18 +365,16 @@ class PredictiveActionMap:
         )
         locked = bool(lock.any())
         if locked:
-            C[lock] = 0.0
+            # A locked dof does not drift, but the decision actions can still pull it off its limit: its
+            # acceleration is the decision columns' response to the change from the policy's action.
+            C[lock, : 2 * n + 1] = 0.0
+            C[lock, 2 * n] = -C[lock, 2 * n + 1 :] @ a_dec
             x0[n : 2 * n][lock] = 0.0
         h = self._h
         S = np.linalg.solve(self._eye_n + h * minv * self._damp, C) * h  # velocity change per substep
-        if locked:
-            S[lock] = 0.0
         F = self._eye_x.copy()
         F[n : 2 * n] += S
         F[:n] += h * F[n : 2 * n]  # q' = q + h v' (semi-implicit)
-        if locked:
-            F[:n][lock] = 0.0
-            F[:n, :n][lock, lock] = 1.0
         # MuJoCo reports site positions from the start of the last substep (mj_step runs the kinematics before it
         # integrates), and so does the environment's cost: predict the state one substep before each horizon,
         # F^(S·k − 1) = F^(S−1) E^(k−1) with E = F^S, S the substeps of the first horizon.
@@ -376,9 +384,14 @@ class PredictiveActionMap:
         J = self._jac[:, dof]
         s = self._scratch
         s.qpos[:] = data.qpos  # once: only the chain's joints change between horizons below
-        x0[2 * n + 1 :] = 0.0
         F_lag_q = F_lag[:n]
         p0s, Ms = [], []
+        G_a = h_a = None
+        if locked:  # no decision may push a locked dof further into its limit (at the first horizon)
+            dq1 = F_lag_q[lock, 2 * n + 1 :]  # [r, nd]: its displacement per unit decision action
+            sign = np.where(q[lock] <= self._lo[lock] + 2e-3, -1.0, 1.0)[:, None]  # −1: lower limit (dq >= 0)
+            G_a = sign * dq1
+            h_a = G_a @ a_dec
         P = self._eye_x  # E^(k−1) for the k-th multiple of the first horizon
         k = 1
         for H in self.horizons:
@@ -392,6 +405,9 @@ class PredictiveActionMap:
             # the slides' decision columns are exact anyway (slides translate the chain rigidly).
             s.qpos[self._qpos] = np.minimum(np.maximum(q + lagged @ x0, self._lo_eff), self._hi_eff)
             mujoco.mj_kinematics(m, s)
-            p0s.append(s.site_xpos[self.site_id].copy())
-            Ms.append(J @ lagged[:, 2 * n + 1 :])
-        return AffineMap(p0=np.concatenate(p0s), M=np.vstack(Ms), lo=self._box_lo, hi=self._box_hi)
+            M_H = J @ lagged[:, 2 * n + 1 :]
+            p0s.append(s.site_xpos[self.site_id] - M_H @ a_dec)
+            Ms.append(M_H)
+        return AffineMap(
+            p0=np.concatenate(p0s), M=np.vstack(Ms), lo=self._box_lo, hi=self._box_hi, G_a=G_a, h_a=h_a
+        )

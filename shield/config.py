@@ -62,7 +62,7 @@ class ShieldConfig(Frozen):
             "(qpsolvers_solver), rebuilt per call; enumerate: brute-force active sets, the test oracle"
         ),
     )
-    joints: Literal["translation", "arm"] = Field(
+    joints: Literal["translation", "arm", "chain"] = Field(
         "translation",
         description=(
             "decision variables of the QP: the three translation actions (issue 6), or those plus the three "
@@ -90,6 +90,37 @@ class ShieldConfig(Frozen):
         strict=False,
         description="per-hinge weights of the squared action change (joints='arm' only)",
     )
+    wrist_weights: tuple[float, float] = Field(
+        (1.0, 1.0),
+        strict=False,
+        description="per-joint weights of the squared action change of the wrist WRJ1/WRJ0 (joints='chain' only)",
+    )
+    hard_horizons: int = Field(
+        0, ge=0, description="how many leading horizons are hard constraints (0: all); the later ones are soft"
+    )
+    soft_penalty: float = Field(100.0, gt=0, description="penalty per metre of violation of the soft horizons")
+    backend: Literal["compiled", "python"] = Field(
+        "compiled",
+        description=(
+            "compiled: the predictive shield's per-step work in one numba call (shield/compiled.py; needs "
+            "predict='dynamics', solver='closed_form', relinearize=0, else the Python reference runs); python: "
+            "the reference implementation (the specification the compiled path is tested against)"
+        ),
+    )
+    refresh_every: int = Field(
+        10,
+        ge=1,
+        description=(
+            "compiled backend: env steps between recomputations of the arm's inverse inertia, Jacobian and "
+            "matrix powers (1 = every step, the reference's numbers to round-off); a joint reaching or leaving a "
+            "limit always recomputes"
+        ),
+    )
+    relinearize: int = Field(
+        0,
+        ge=0,
+        description="extra passes that re-linearise the map around the projected action and project again",
+    )
     lead_time: float = Field(
         0.0,
         ge=0,
@@ -109,11 +140,11 @@ class ShieldConfig(Frozen):
 
     @model_validator(mode="after")
     def _weights_positive(self) -> ShieldConfig:
-        for name in ("weights", "hinge_weights"):
+        for name in ("weights", "hinge_weights", "wrist_weights"):
             if any(not w > 0 for w in getattr(self, name)):
                 raise ValueError(f"shield.{name} must all be > 0, got {getattr(self, name)}")
-        if self.predict == "dynamics" and self.joints != "translation":
-            raise ValueError("shield.predict='dynamics' supports shield.joints='translation' only")
+        if self.predict == "steady_state" and self.joints == "chain":
+            raise ValueError("shield.joints='chain' needs shield.predict='dynamics'")
         if self.predict == "dynamics" and (
             not self.horizons
             or list(self.horizons) != sorted(set(self.horizons))

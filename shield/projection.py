@@ -96,14 +96,35 @@ class QpData:
     ub: Array
 
 
-def build_qp(a0: Array, weights: Array, amap: AffineMap, poly: Polytope, slack: bool = True) -> QpData:
-    """The shield's QP for this step (see the module docstring). slack=False fixes s at 0 (the hard QP)."""
-    G = np.hstack([poly.A @ amap.M, -np.ones((poly.A.shape[0], 1))])
+def build_qp(
+    a0: Array,
+    weights: Array,
+    amap: AffineMap,
+    poly: Polytope,
+    slack: bool = True,
+    soft_rows: int = 0,
+    soft_penalty: float = SLACK_PENALTY,
+) -> QpData:
+    """The shield's QP for this step (see the module docstring). slack=False fixes s at 0 (the hard QP).
+
+    soft_rows > 0 (with slack=False): the last soft_rows polyhedron rows (the far horizons) get the slack,
+    penalised by soft_penalty, while the others stay hard.
+    """
+    m = poly.A.shape[0]
+    col = -np.ones((m, 1))
+    if not slack and soft_rows:
+        col[: m - soft_rows] = 0.0
+    G = np.hstack([poly.A @ amap.M, col])
     h = poly.b - poly.A @ amap.p0
+    if amap.G_a is not None and amap.h_a is not None and len(amap.h_a):  # hard rows on the actions (no slack)
+        keep = np.einsum("ij,ij->i", amap.G_a, amap.G_a) > 1e-18
+        G = np.vstack([G, np.hstack([amap.G_a[keep], np.zeros((int(keep.sum()), 1))])])
+        h = np.concatenate([h, amap.h_a[keep]])
     P = np.concatenate([2.0 * weights, [2.0 * SLACK_QUADRATIC]])
-    q = np.concatenate([-2.0 * weights * a0, [SLACK_PENALTY if slack else 0.0]])
+    soft = slack or soft_rows > 0
+    q = np.concatenate([-2.0 * weights * a0, [SLACK_PENALTY if slack else (soft_penalty if soft else 0.0)]])
     lb = np.concatenate([amap.lo, [0.0]])
-    ub = np.concatenate([amap.hi, [math.inf if slack else 0.0]])
+    ub = np.concatenate([amap.hi, [math.inf if soft else 0.0]])
     return QpData(P=P, q=q, G=G, h=h, lb=lb, ub=ub)
 
 
@@ -373,6 +394,14 @@ def make_solver(config: ShieldConfig, m: int, n: int) -> QpSolver:
 
 
 # -- the shield ----------------------------------------------------------------------------------------------
+def _first_horizons(amap: AffineMap, poly: Polytope, k: int, rows: int) -> tuple[AffineMap, Polytope]:
+    """The map and the stacked polyhedron restricted to the first k horizons (rows per horizon: `rows`)."""
+    return (
+        AffineMap(amap.p0[: 3 * k], amap.M[: 3 * k], amap.lo, amap.hi, amap.G_a, amap.h_a),
+        Polytope(poly.A[: rows * k, : 3 * k], poly.b[: rows * k]),
+    )
+
+
 Hold = Array | Callable[[], Array]
 
 
@@ -386,11 +415,27 @@ class Shield:
 
     def __init__(self, config: ShieldConfig) -> None:
         self.config = config
-        self.n = 6 if config.joints == "arm" else 3
-        w = list(config.weights) + (list(config.hinge_weights) if config.joints == "arm" else [])
+        w = list(config.weights)
+        if config.joints in ("arm", "chain"):
+            w += list(config.hinge_weights)
+        if config.joints == "chain":
+            w += list(config.wrist_weights)
+        self.n = len(w)
         self.weights = np.asarray(w, dtype=np.float64)
         k = len(config.horizons) if config.predict == "dynamics" else 1  # the polyhedron is stacked per horizon
-        self.solver: QpSolver = make_solver(config, (config.sides + 2) * k, self.n)
+        self.k = k
+        self._rows = config.sides + 2
+        self._solvers: dict[int, QpSolver] = {}
+        self._m0 = self._rows * k
+        self.solver: QpSolver = make_solver(config, self._m0, self.n)  # the full problem's (tests replace it)
+
+    def _solver(self, m: int) -> QpSolver:
+        """The solver for m constraint rows (built on first use: OSQP fixes its row count)."""
+        if m == self._m0:
+            return self.solver
+        if m not in self._solvers:
+            self._solvers[m] = make_solver(self.config, m, self.n)
+        return self._solvers[m]
 
     def project(self, a0: Array, amap: AffineMap, poly: Polytope, palm: Array, hold: Hold) -> Projection:
         """Project a0 (the policy's decision actions) so that amap(a) lies in poly; see the module docstring.
@@ -421,10 +466,23 @@ class Shield:
     def _solve(self, a0c: Array, amap: AffineMap, poly: Polytope) -> tuple[Array | None, bool]:
         """(x, used_slack): the hard QP, then the soft one if the hard one is infeasible."""
         try:
-            x, infeasible = self.solver.solve(build_qp(a0c, self.weights, amap, poly, slack=False))
+            hard = self.config.hard_horizons or self.k
+            soft_rows = self._rows * (self.k - hard) if hard < self.k else 0
+            qp = build_qp(a0c, self.weights, amap, poly, slack=False, soft_rows=soft_rows,
+                          soft_penalty=self.config.soft_penalty)
+            x, infeasible = self._solver(qp.G.shape[0]).solve(qp)
             if x is not None or not infeasible:
                 return x, False
-            x, _ = self.solver.solve(build_qp(a0c, self.weights, amap, poly, slack=True))
+            # Infeasible: the far horizons are the least certain. Drop them one by one, keeping the near ones hard.
+            for k in range(min(self.k, hard) - 1, 0, -1):
+                sub_map, sub_poly = _first_horizons(amap, poly, k, self._rows)
+                qp = build_qp(a0c, self.weights, sub_map, sub_poly, slack=False)
+                x, infeasible = self._solver(qp.G.shape[0]).solve(qp)
+                if x is not None or not infeasible:
+                    return x, True
+            sub_map, sub_poly = _first_horizons(amap, poly, 1, self._rows)
+            qp = build_qp(a0c, self.weights, sub_map, sub_poly, slack=True)
+            x, _ = self._solver(qp.G.shape[0]).solve(qp)
             return x, True
         except Exception:  # a solver failure must never take the roll-out down; FALLBACK is reported instead
             return None, False

@@ -175,7 +175,7 @@ def test_predictive_shield_keeps_the_expert_inside(env) -> None:  # type: ignore
 def test_predictive_config_is_checked() -> None:
     import pydantic
 
-    with pytest.raises(pydantic.ValidationError, match="translation"):
-        ShieldConfig(predict="dynamics", joints="arm")
+    with pytest.raises(pydantic.ValidationError, match="chain"):
+        ShieldConfig(predict="steady_state", joints="chain")
     with pytest.raises(pydantic.ValidationError, match="multiples"):
         ShieldConfig(predict="dynamics", horizons=(3, 5))

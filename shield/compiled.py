@@ -1,0 +1,789 @@
+"""The predictive shield's per-step work, compiled with numba: the same numbers as the Python reference
+(`PredictiveActionMap.at` followed by `Shield.project` with `solver="closed_form"`), in a few µs.
+
+Why: issue 6 asks for <= 5 % slower roll-outs, i.e. about 10 µs per ~230 µs env step. In Python the predictive
+map and the active-set QP cost 100-500 µs per constrained step (dozens of small numpy calls). Here one call does
+everything after the two MuJoCo queries the map needs (`mj_solveM` for the chain's inverse inertia and
+`mj_jacSite`), including the exact forward kinematics of the palm's chain (`chain_fk`, the product of the
+chain's joint transforms read from the model: no scratch `MjData`).
+
+The Python reference stays the specification and the test oracle (tests/shield/test_compiled.py compares the
+two on states met in roll-outs). numba caches the machine code next to this file (`cache=True`), so only the
+first process after an install pays the compile (~10-20 s).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numba as nb
+import numpy as np
+from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    import mujoco
+
+    from shield.action_map import PredictiveActionMap
+
+Array = NDArray[np.float64]
+
+SLIDE, HINGE = 2, 3  # mujoco.mjtJoint values
+INSIDE, PROJECTED, RECOVERING, FAILED = 0, 1, 2, 3  # status codes returned by `shield_step`
+
+
+@nb.njit(cache=True)
+def chain_fk(q: Array, fkf: Array, fki: NDArray[np.int64], out: Array) -> None:
+    """World position of a site at the end of a serial chain of bodies (MuJoCo's kinematics, restricted),
+    written into out [3].
+
+    Packed constants (`pack_chain`): fki = [B, nj, jnt_body (nj), jnt_type (nj)], fkf = [body_pos (B x 3),
+    body_mat (B x 9), jnt_axis (nj x 3), jnt_pos (nj x 3), site_pos (3)]. Bodies from the world down, each with
+    its offset in the parent frame; joints in model order; q [nj] their positions. A slide moves the frame along
+    its axis; a hinge rotates it about its anchor (as mj_kinematics). Scalar loops: numba's small-matrix
+    products call BLAS, ~0.3 µs each, and allocate.
+    """
+    B, nj = fki[0], fki[1]
+    o_mat, o_ax = 3 * B, 12 * B
+    o_jp = o_ax + 3 * nj
+    o_site = o_jp + 3 * nj
+    p0, p1, p2 = 0.0, 0.0, 0.0
+    R = np.eye(3)
+    T = np.empty((3, 3))
+    j = 0
+    for b in range(B):
+        bx, by, bz = fkf[3 * b], fkf[3 * b + 1], fkf[3 * b + 2]
+        p0 += R[0, 0] * bx + R[0, 1] * by + R[0, 2] * bz
+        p1 += R[1, 0] * bx + R[1, 1] * by + R[1, 2] * bz
+        p2 += R[2, 0] * bx + R[2, 1] * by + R[2, 2] * bz
+        o = o_mat + 9 * b
+        for r in range(3):
+            for c in range(3):
+                T[r, c] = R[r, 0] * fkf[o + c] + R[r, 1] * fkf[o + 3 + c] + R[r, 2] * fkf[o + 6 + c]
+        R[:, :] = T
+        while j < nj and fki[2 + j] == b:
+            x, y, z = fkf[o_ax + 3 * j], fkf[o_ax + 3 * j + 1], fkf[o_ax + 3 * j + 2]
+            if fki[2 + nj + j] == SLIDE:
+                p0 += (R[0, 0] * x + R[0, 1] * y + R[0, 2] * z) * q[j]
+                p1 += (R[1, 0] * x + R[1, 1] * y + R[1, 2] * z) * q[j]
+                p2 += (R[2, 0] * x + R[2, 1] * y + R[2, 2] * z) * q[j]
+            else:
+                c_, s_ = math.cos(q[j]), math.sin(q[j])
+                t_ = 1.0 - c_
+                q00, q01, q02 = t_ * x * x + c_, t_ * x * y - s_ * z, t_ * x * z + s_ * y
+                q10, q11, q12 = t_ * x * y + s_ * z, t_ * y * y + c_, t_ * y * z - s_ * x
+                q20, q21, q22 = t_ * x * z - s_ * y, t_ * y * z + s_ * x, t_ * z * z + c_
+                for r in range(3):
+                    T[r, 0] = R[r, 0] * q00 + R[r, 1] * q10 + R[r, 2] * q20
+                    T[r, 1] = R[r, 0] * q01 + R[r, 1] * q11 + R[r, 2] * q21
+                    T[r, 2] = R[r, 0] * q02 + R[r, 1] * q12 + R[r, 2] * q22
+                # the frame rotates about its anchor p + R jp:  p' = p + (R − R') jp
+                jx, jy, jz = fkf[o_jp + 3 * j], fkf[o_jp + 3 * j + 1], fkf[o_jp + 3 * j + 2]
+                if jx != 0.0 or jy != 0.0 or jz != 0.0:
+                    p0 += (R[0, 0] - T[0, 0]) * jx + (R[0, 1] - T[0, 1]) * jy + (R[0, 2] - T[0, 2]) * jz
+                    p1 += (R[1, 0] - T[1, 0]) * jx + (R[1, 1] - T[1, 1]) * jy + (R[1, 2] - T[1, 2]) * jz
+                    p2 += (R[2, 0] - T[2, 0]) * jx + (R[2, 1] - T[2, 1]) * jy + (R[2, 2] - T[2, 2]) * jz
+                R[:, :] = T
+            j += 1
+    sx, sy, sz = fkf[o_site], fkf[o_site + 1], fkf[o_site + 2]
+    out[0] = p0 + R[0, 0] * sx + R[0, 1] * sy + R[0, 2] * sz
+    out[1] = p1 + R[1, 0] * sx + R[1, 1] * sy + R[1, 2] * sz
+    out[2] = p2 + R[2, 0] * sx + R[2, 1] * sy + R[2, 2] * sz
+
+
+@nb.njit(cache=True)
+def _solve_small(A: Array, B: Array) -> Array:
+    """A⁻¹ B by Gaussian elimination with partial pivoting (numba's LAPACK path costs ~5 µs at 8 x 8)."""
+    n = A.shape[0]
+    M = A.copy()
+    X = B.copy()
+    for c in range(n):
+        piv = c
+        for r in range(c + 1, n):
+            if abs(M[r, c]) > abs(M[piv, c]):
+                piv = r
+        if piv != c:
+            for k in range(n):
+                M[c, k], M[piv, k] = M[piv, k], M[c, k]
+            for k in range(X.shape[1]):
+                X[c, k], X[piv, k] = X[piv, k], X[c, k]
+        inv = 1.0 / M[c, c]
+        for r in range(c + 1, n):
+            f = M[r, c] * inv
+            if f != 0.0:
+                for k in range(c, n):
+                    M[r, k] -= f * M[c, k]
+                for k in range(X.shape[1]):
+                    X[r, k] -= f * X[c, k]
+    for c in range(n - 1, -1, -1):
+        for k in range(X.shape[1]):
+            acc = X[c, k]
+            for j in range(c + 1, n):
+                acc -= M[c, j] * X[j, k]
+            X[c, k] = acc / M[c, c]
+    return X
+
+
+@nb.njit(cache=True)
+def _affine_power(A: Array, B: Array, t: int) -> tuple:  # type: ignore[type-arg]
+    """(A, B)^t for the affine map x -> A x + B w (w fixed): (A^t, (Σ_{i<t} A^i) B), by squaring."""
+    m = A.shape[0]
+    LA, LB = np.eye(m), np.zeros(B.shape)
+    PA, PB = A.copy(), B.copy()
+    e = t
+    while e > 0:
+        if e & 1:
+            LA, LB = PA @ LA, PA @ LB + PB
+        e >>= 1
+        if e:
+            PA, PB = PA @ PA, PA @ PB + PB
+    return LA, LB
+
+
+@nb.njit(cache=True)
+def _lock_pattern(
+    minv: Array, q: Array, v: Array, qacc: Array, u_prev: Array, u_cmd: Array, cf: Array, ci: NDArray[np.int64]
+) -> NDArray[np.bool_]:
+    """Dofs resting on a limit and pushed into it by this step's command (`PredictiveActionMap.at`): the
+    acceleration with the command is qacc + Minv·force·(u_cmd − u_prev)."""
+    n = q.shape[0]
+    force, lo, hi = cf[2 * n : 3 * n], cf[3 * n : 4 * n], cf[4 * n : 5 * n]
+    lock = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        if not ci[i]:  # not limited
+            continue
+        push = qacc[i]
+        for j in range(n):
+            push += minv[i, j] * force[j] * (u_cmd[j] - u_prev[j])
+        lock[i] = (q[i] <= lo[i] + 2e-3 and v[i] <= 1e-2 and push <= 0) or (
+            q[i] >= hi[i] - 2e-3 and v[i] >= -1e-2 and push >= 0
+        )
+    return lock
+
+
+@nb.njit(cache=True)
+def refresh(
+    minv: Array, J: Array, lock: NDArray[np.bool_], nd: int, h: float, substeps: int, multiples: NDArray[np.int64],
+    cf: Array, RA: Array, RS: Array, MK: Array, SD: Array, DI: Array, GL: Array,
+) -> None:
+    """The state-independent part of the prediction for this inertia, Jacobian and lock pattern, into the
+    caches: per horizon k the rows dq of A^t_k (RA[k], [n, 2n]) and of Σ_{i<t_k} A^i (RS[k]), with t_k =
+    substeps·m_k − 1; the decision columns M_k = J RS_k B_dec (MK[k], [3, nd]); SD = the decision actions'
+    velocity change per substep ([n, nd]); DI = (I + h Minv D)⁻¹ h ([n, n]); GL = rows dq of Σ_{S−1} B_dec
+    (the first horizon's displacement per unit decision action, for the locked-joint rows)."""
+    n = minv.shape[0]
+    stiff, damp, force = cf[0:n], cf[n : 2 * n], cf[2 * n : 3 * n]
+    m2 = 2 * n
+    Dm = np.eye(n)
+    for i in range(n):
+        for j in range(n):
+            Dm[i, j] += h * minv[i, j] * damp[j]
+    Cs = np.zeros((n, m2 + nd))  # state columns (dq, v) and decision columns of the acceleration
+    for i in range(n):
+        if lock[i]:
+            for j in range(nd):
+                Cs[i, m2 + j] = minv[i, j] * force[j]
+            continue
+        for j in range(n):
+            Cs[i, j] = -minv[i, j] * stiff[j]
+            Cs[i, n + j] = -minv[i, j] * damp[j]
+        for j in range(nd):
+            Cs[i, m2 + j] = minv[i, j] * force[j]
+    DI[:, :] = _solve_small(Dm, np.eye(n)) * h
+    S = DI @ Cs
+    A1 = np.empty((m2, m2))
+    for i in range(n):
+        for j in range(n):
+            sq, sv = S[i, j], S[i, n + j]
+            A1[n + i, j] = sq
+            A1[n + i, n + j] = sv + (1.0 if i == j else 0.0)
+            A1[i, j] = h * sq + (1.0 if i == j else 0.0)
+            A1[i, n + j] = h * A1[n + i, n + j]
+    SD[:, :] = S[:, m2:]
+    Bdec = np.empty((m2, nd))
+    Bdec[:n] = h * SD
+    Bdec[n:] = SD
+    eye = np.eye(m2)
+    LA, LS = _affine_power(A1, eye, substeps - 1)  # F_lag: A^(S-1) and Σ_{i<S-1} A^i
+    EA, ES = LA @ A1, LA + LS  # E = F_lag F: A^S and Σ_{i<S} A^i = A^(S-1) + Σ_{i<S-1} A^i
+    GL[:, :] = (LS @ Bdec)[:n]
+    # E^p for every horizon (p = m_k − 1) from the squares E^(2^i): at most log2(max p) squarings plus one
+    # product per set bit; affine products (A1, S1)(A2, S2) = (A1 A2, A1 S2 + S1) (powers of one map commute).
+    top = 0
+    for k in range(multiples.shape[0]):
+        top = max(top, multiples[k] - 1)
+    nsq = 1
+    while (1 << nsq) <= top:
+        nsq += 1
+    SqA = np.empty((nsq, m2, m2))
+    SqS = np.empty((nsq, m2, m2))
+    SqA[0], SqS[0] = EA, ES
+    for i in range(1, nsq):
+        SqA[i] = SqA[i - 1] @ SqA[i - 1]
+        SqS[i] = SqA[i - 1] @ SqS[i - 1] + SqS[i - 1]
+    LBdec = LS @ Bdec
+    GL[:, :] = LBdec[:n]
+    LAq = np.ascontiguousarray(LA[:n])
+    for k in range(multiples.shape[0]):
+        p = multiples[k] - 1
+        # rows dq of F_lag E^p = (LA PA, LA PS + LS), with (PA, PS) = E^p
+        TA = LAq.copy()
+        TS = np.ascontiguousarray(LS[:n])
+        for i in range(nsq):
+            if p >> i & 1:
+                TS = TA @ SqS[i] + TS
+                TA = TA @ SqA[i]
+        RA[k] = TA
+        RS[k] = TS
+        MK[k] = J @ (TS @ Bdec)
+
+
+@nb.njit(cache=True)
+def predict_cached(
+    minv: Array, q: Array, v: Array, qacc: Array, u_prev: Array, u_cmd: Array, lock: NDArray[np.bool_], nd: int,
+    cf: Array, ci: NDArray[np.int64], RA: Array, RS: Array, MK: Array, SD: Array, DI: Array, GL: Array,
+    fk_q: Array, fkf: Array, fki: NDArray[np.int64], p0: Array, M: Array,
+) -> tuple:  # type: ignore[type-arg]
+    """`PredictiveActionMap.at` from the caches of `refresh`: fills p0 [3K] and M [3K, nd], returns (G_a
+    [r, nd], h_a [r]). Scalar loops (no temporaries): this runs every constrained step."""
+    n = q.shape[0]
+    damp, force = cf[n : 2 * n], cf[2 * n : 3 * n]
+    lo, hi = cf[3 * n : 4 * n], cf[4 * n : 5 * n]
+    h = cf[5 * n]
+    fk_index = ci[n : 2 * n]
+    # The drift of the acceleration: measured qacc plus the response to the non-decision commands' change and
+    # the damping's change from the current velocity (a locked dof does not drift: minus its decision part).
+    cd = np.empty(n)
+    for i in range(n):
+        if lock[i]:
+            acc = 0.0
+            for j in range(nd):
+                acc -= minv[i, j] * force[j] * u_cmd[j]
+            cd[i] = acc
+            continue
+        acc = qacc[i]
+        for j in range(n):
+            u_fix = 0.0 if j < nd else u_cmd[j]
+            acc += minv[i, j] * (force[j] * (u_fix - u_prev[j]) + damp[j] * v[j])
+        cd[i] = acc
+    # Per-substep increment of (dq, v) from the constant inputs: v += DI cd + SD a;  dq += h·(that).
+    m2 = 2 * n
+    bw = np.empty(m2)
+    for i in range(n):
+        vi = 0.0
+        for j in range(n):
+            vi += DI[i, j] * cd[j]
+        for j in range(nd):
+            vi += SD[i, j] * u_cmd[j]
+        bw[n + i] = vi
+        bw[i] = h * vi
+    qk = fk_q.copy()
+    pos = np.empty(3)
+    for k in range(RA.shape[0]):
+        for i in range(n):
+            dqi = 0.0
+            for j in range(n):  # x0 = (0, v): only the velocity half of RA contributes
+                if not lock[j]:
+                    dqi += RA[k, i, n + j] * v[j]
+            for j in range(m2):
+                dqi += RS[k, i, j] * bw[j]
+            qi = q[i] + dqi
+            if ci[i]:
+                qi = min(max(qi, lo[i]), hi[i])
+            qk[fk_index[i]] = qi
+        chain_fk(qk, fkf, fki, pos)
+        for r in range(3):
+            acc = pos[r]
+            for j in range(nd):
+                acc -= MK[k, r, j] * u_cmd[j]
+                M[3 * k + r, j] = MK[k, r, j]
+            p0[3 * k + r] = acc
+    nr = 0
+    for i in range(n):
+        nr += lock[i]
+    G_a = np.zeros((nr, nd))
+    h_a = np.zeros(nr)
+    r = 0
+    for i in range(n):
+        if lock[i]:
+            sign = -1.0 if q[i] <= lo[i] + 2e-3 else 1.0
+            acc = 0.0
+            for j in range(nd):
+                G_a[r, j] = sign * GL[i, j]
+                acc += G_a[r, j] * u_cmd[j]
+            h_a[r] = acc
+            r += 1
+    return G_a, h_a
+
+
+@nb.njit(cache=True)
+def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, max_iter: int = 100) -> tuple:  # type: ignore[type-arg]
+    """`shield.projection.active_set_qp` compiled (the same iterations; see there): (x, ok), ok False when the
+    problem is infeasible or the iterations ran out. Scalar loops and `_solve_small` (n <= 9 here)."""
+    n = P.shape[0]
+    m = G.shape[0]
+    sq = np.sqrt(P)
+    Gz = np.empty((m, n))
+    inv_norm = np.empty(m)
+    for i in range(m):
+        acc = 0.0
+        for j in range(n):
+            Gz[i, j] = G[i, j] / sq[j]
+            acc += Gz[i, j] * Gz[i, j]
+        inv_norm[i] = 1.0 / math.sqrt(acc)
+    z = np.empty(n)
+    for j in range(n):
+        z[j] = -q[j] / sq[j]
+    active = np.empty(n + 1, dtype=np.int64)
+    u = np.empty(n + 1)
+    na = 0
+    d = np.empty(n)
+    gp = np.empty(n)
+    for _ in range(max_iter):
+        p = -1
+        worst = -math.inf
+        for i in range(m):
+            acc = -h[i]
+            for j in range(n):
+                acc += Gz[i, j] * z[j]
+            acc *= inv_norm[i]
+            if acc > worst:
+                worst, p = acc, i
+        if not worst > tol:
+            return z / sq, True
+        gp[:] = Gz[p]
+        slack_p = -h[p]
+        for j in range(n):
+            slack_p += gp[j] * z[j]
+        tiny = 1e-12 / inv_norm[p] ** 2
+        u_p = 0.0
+        while True:
+            rs = np.zeros(na)
+            if na > 0:
+                NN = np.empty((na, na))
+                Ng = np.empty((na, 1))
+                for a in range(na):
+                    ra = active[a]
+                    for c in range(a, na):
+                        rc = active[c]
+                        acc = 0.0
+                        for j in range(n):
+                            acc += Gz[ra, j] * Gz[rc, j]
+                        NN[a, c] = acc
+                        NN[c, a] = acc
+                    acc = 0.0
+                    for j in range(n):
+                        acc += Gz[ra, j] * gp[j]
+                    Ng[a, 0] = acc
+                sol = _solve_small(NN, Ng)
+                for a in range(na):
+                    rs[a] = sol[a, 0]
+                for j in range(n):
+                    acc = gp[j]
+                    for a in range(na):
+                        acc -= rs[a] * Gz[active[a], j]
+                    d[j] = acc
+            else:
+                d[:] = gp
+            dd = 0.0
+            for j in range(n):
+                dd += d[j] * gp[j]
+            full = slack_p / dd if dd > tiny else math.inf
+            partial = math.inf
+            drop = -1
+            for j in range(na):
+                if rs[j] > 1e-12 and u[j] / rs[j] < partial:
+                    partial = u[j] / rs[j]
+                    drop = j
+            if math.isinf(full) and math.isinf(partial):
+                return z / sq, False
+            t = min(full, partial)
+            if not math.isinf(full):
+                for j in range(n):
+                    z[j] -= t * d[j]
+                slack_p -= t * dd
+            for j in range(na):
+                u[j] -= t * rs[j]
+            u_p += t
+            if full <= partial:
+                if na == n + 1:  # cannot happen for independent active rows; guards the fixed buffers
+                    return z / sq, False
+                active[na] = p
+                u[na] = u_p
+                na += 1
+                break
+            for j in range(drop, na - 1):
+                active[j] = active[j + 1]
+                u[j] = u[j + 1]
+            na -= 1
+    return z / sq, False
+
+
+@nb.njit(cache=True)
+def _rows(
+    p0: Array, M: Array, A: Array, b: Array, G_a: Array, h_a: Array, k_hard: int, k_soft: int
+) -> tuple[Array, Array, Array]:
+    """Rows G a <= h of the polyhedron for horizons [0, k_hard + k_soft) and the action rows; and per row
+    whether it is soft (the far horizons)."""
+    nd = M.shape[1]
+    F = A.shape[0]
+    keep = 0
+    for i in range(G_a.shape[0]):
+        if G_a[i] @ G_a[i] > 1e-18:
+            keep += 1
+    K = k_hard + k_soft
+    m = F * K + keep
+    G = np.empty((m, nd))
+    h = np.empty(m)
+    soft = np.zeros(m)
+    for k in range(K):
+        for f in range(F):
+            r = F * k + f
+            a0_, a1_, a2_ = A[f, 0], A[f, 1], A[f, 2]
+            for j in range(nd):
+                G[r, j] = a0_ * M[3 * k, j] + a1_ * M[3 * k + 1, j] + a2_ * M[3 * k + 2, j]
+            h[r] = b[f] - (a0_ * p0[3 * k] + a1_ * p0[3 * k + 1] + a2_ * p0[3 * k + 2])
+            if k >= k_hard:
+                soft[r] = 1.0
+    r = F * K
+    for i in range(G_a.shape[0]):
+        if G_a[i] @ G_a[i] > 1e-18:
+            G[r] = G_a[i]
+            h[r] = h_a[i]
+            r += 1
+    return G, h, soft
+
+
+@nb.njit(cache=True)
+def _solve(
+    G: Array, h: Array, soft: Array, a0: Array, w: Array, use_slack: bool, penalty: float, slack_quadratic: float
+) -> tuple:  # type: ignore[type-arg]
+    """min (a − a0)ᵀW(a − a0) [+ penalty·s + slack_quadratic·s²] s.t. G a − soft·s <= h, |a| <= 1, s >= 0."""
+    nd = a0.shape[0]
+    m = G.shape[0]
+    if not use_slack:
+        Gf = np.empty((m + 2 * nd, nd))
+        hf = np.empty(m + 2 * nd)
+        Gf[:m] = G
+        hf[:m] = h
+        for i in range(nd):
+            Gf[m + i] = 0.0
+            Gf[m + i, i] = 1.0
+            hf[m + i] = 1.0
+            Gf[m + nd + i] = 0.0
+            Gf[m + nd + i, i] = -1.0
+            hf[m + nd + i] = 1.0
+        x, ok = active_set_qp(2.0 * w, -2.0 * w * a0, Gf, hf)
+        return x, ok, 0.0
+    n = nd + 1
+    Gf = np.zeros((m + 2 * nd + 1, n))
+    hf = np.empty(m + 2 * nd + 1)
+    Gf[:m, :nd] = G
+    Gf[:m, nd] = -soft
+    hf[:m] = h
+    for i in range(nd):
+        Gf[m + i, i] = 1.0
+        hf[m + i] = 1.0
+        Gf[m + nd + i, i] = -1.0
+        hf[m + nd + i] = 1.0
+    Gf[m + 2 * nd, nd] = -1.0  # s >= 0
+    hf[m + 2 * nd] = 0.0
+    P = np.empty(n)
+    P[:nd] = 2.0 * w
+    P[nd] = 2.0 * slack_quadratic
+    qv = np.empty(n)
+    qv[:nd] = -2.0 * w * a0
+    qv[nd] = penalty
+    x, ok = active_set_qp(P, qv, Gf, hf)
+    return x[:nd].copy(), ok, x[nd]
+
+
+@nb.njit(cache=True)
+def project(
+    a0: Array,
+    p0: Array,
+    M: Array,
+    A: Array,
+    b: Array,
+    G_a: Array,
+    h_a: Array,
+    palm: Array,
+    w: Array,
+    k_hard: int,
+    soft_penalty: float,
+    slack_penalty: float,
+    slack_quadratic: float,
+    inside_tol: float,
+) -> tuple:  # type: ignore[type-arg]
+    """`Shield.project` for predict="dynamics", closed_form: (action [nd], status code). A, b: one horizon's
+    polyhedron (stacked over the K horizons of p0/M here); the box is [-1, 1]."""
+    nd = a0.shape[0]
+    F = A.shape[0]
+    K = p0.shape[0] // 3
+    if not math.isfinite(a0.sum() + p0.sum() + M.sum() + palm.sum() + h_a.sum() + G_a.sum()):
+        return a0.copy(), FAILED
+    a0c = np.minimum(np.maximum(a0, -1.0), 1.0)
+    worst = -math.inf
+    for k in range(K):  # the common case, inside: no solver (scalar loops, no temporaries)
+        x = p0[3 * k]
+        y = p0[3 * k + 1]
+        z = p0[3 * k + 2]
+        for j in range(nd):
+            x += M[3 * k, j] * a0c[j]
+            y += M[3 * k + 1, j] * a0c[j]
+            z += M[3 * k + 2, j] * a0c[j]
+        for f in range(F):
+            worst = max(worst, A[f, 0] * x + A[f, 1] * y + A[f, 2] * z - b[f])
+    if worst <= inside_tol:
+        return a0.copy(), INSIDE
+    kh = K if k_hard == 0 or k_hard > K else k_hard
+    slack = False
+    G, h, soft = _rows(p0, M, A, b, G_a, h_a, kh, K - kh)
+    if kh < K:
+        x, ok, _ = _solve(G, h, soft, a0c, w, True, soft_penalty, slack_quadratic)
+    else:
+        x, ok, _ = _solve(G, h, soft, a0c, w, False, 0.0, slack_quadratic)
+    if not ok:  # infeasible: drop the far horizons one by one, the near ones hard
+        slack = True
+        for k in range(kh - 1, 0, -1):
+            G, h, soft = _rows(p0, M, A, b, G_a, h_a, k, 0)
+            x, ok, _ = _solve(G, h, soft, a0c, w, False, 0.0, slack_quadratic)
+            if ok:
+                break
+        if not ok:
+            G, h, soft = _rows(p0, M, A, b, G_a, h_a, 1, 0)
+            soft[:F] = 1.0
+            x, ok, _ = _solve(G, h, soft, a0c, w, True, slack_penalty, slack_quadratic)
+            if not ok:
+                return a0.copy(), FAILED
+    a = np.minimum(np.maximum(x, -1.0), 1.0)
+    for i in range(nd):
+        if (a[i] >= 1.0 and a0[i] > 1.0) or (a[i] <= -1.0 and a0[i] < -1.0):
+            a[i] = a0[i]
+    outside = np.max(A @ palm - b) > 0.0
+    return a, RECOVERING if (slack or outside) else PROJECTED
+
+
+@nb.njit(cache=True)
+def _cache_views(cache: Array, K: int, n: int, nd: int) -> tuple:  # type: ignore[type-arg]
+    """(RA, RS, MK, SD, DI, GL, MI, JC) as views into the flat cache (layout of `cache_size`)."""
+    o = 0
+    RA = cache[o : o + K * n * 2 * n].reshape((K, n, 2 * n))
+    o += K * n * 2 * n
+    RS = cache[o : o + K * n * 2 * n].reshape((K, n, 2 * n))
+    o += K * n * 2 * n
+    MK = cache[o : o + K * 3 * nd].reshape((K, 3, nd))
+    o += K * 3 * nd
+    SD = cache[o : o + n * nd].reshape((n, nd))
+    o += n * nd
+    DI = cache[o : o + n * n].reshape((n, n))
+    o += n * n
+    GL = cache[o : o + n * nd].reshape((n, nd))
+    o += n * nd
+    MI = cache[o : o + n * n].reshape((n, n))
+    o += n * n
+    JC = cache[o : o + 3 * n].reshape((3, n))
+    return RA, RS, MK, SD, DI, GL, MI, JC
+
+
+def cache_size(K: int, n: int, nd: int) -> int:
+    """Length of the flat cache `shield_kernel` keeps its per-refresh matrices in."""
+    return 4 * K * n * n + 3 * K * nd + 2 * n * nd + 2 * n * n + 3 * n
+
+
+@nb.njit(cache=True)
+def shield_kernel(
+    qpos: Array, qvel: Array, qacc: Array, ctrl: Array, action: Array, minv_full: Array, jac_full: Array,
+    do_refresh: bool, A: Array, b: Array, palm: Array, out: Array, cf: Array, ci: NDArray[np.int64],
+    fkf: Array, fki: NDArray[np.int64], multiples: NDArray[np.int64], cache: Array, LK: NDArray[np.bool_],
+    w: Array, params: Array,
+) -> int:
+    """One step of the predictive shield: writes the decision actions to execute into out [nd] and returns
+    the status code.
+
+    do_refresh: minv_full / jac_full were just computed (mj_solveM, mj_jacSite); the chain's inverse inertia
+    and Jacobian and the matrices of `refresh` are rebuilt from them (also whenever the lock pattern changes).
+    Packed constants: cf = [stiff, damp, force, lo, hi (n each), h, act_mean, act_rng (n each)]; ci =
+    [limited, fk_index, dof, qposadr, actuator (n each), the chain's joint qposadr (nfk), decision actuators
+    (nd)]; params = (k_hard, soft_penalty, slack_penalty, slack_quadratic, inside_tol, substeps, nd).
+    """
+    n = LK.shape[0]
+    nd = int(params[6])
+    K = multiples.shape[0]
+    RA, RS, MK, SD, DI, GL, MI, JC = _cache_views(cache, K, n, nd)
+    dof, qadr, acts = ci[2 * n : 3 * n], ci[3 * n : 4 * n], ci[4 * n : 5 * n]
+    nfk = ci.shape[0] - 5 * n - nd
+    mean, rng = cf[5 * n + 1 : 6 * n + 1], cf[6 * n + 1 : 7 * n + 1]
+    q, v, qa = np.empty(n), np.empty(n), np.empty(n)
+    u_prev, u_cmd = np.empty(n), np.empty(n)
+    for i in range(n):
+        q[i], v[i], qa[i] = qpos[qadr[i]], qvel[dof[i]], qacc[dof[i]]
+        u_prev[i] = (ctrl[acts[i]] - mean[i]) / rng[i]
+        u_cmd[i] = min(max(action[acts[i]], -1.0), 1.0)
+    if do_refresh:
+        for i in range(n):
+            for j in range(n):
+                MI[i, j] = minv_full[i, dof[j]]
+            for r in range(3):
+                JC[r, i] = jac_full[r, dof[i]]
+    lock = _lock_pattern(MI, q, v, qa, u_prev, u_cmd, cf, ci)
+    changed = False
+    for i in range(n):
+        if lock[i] != LK[i]:
+            changed = True
+    if do_refresh or changed:
+        refresh(MI, JC, lock, nd, cf[5 * n], int(params[5]), multiples, cf, RA, RS, MK, SD, DI, GL)
+        LK[:] = lock
+    fk_q = np.empty(nfk)
+    for i in range(nfk):
+        fk_q[i] = qpos[ci[5 * n + i]]
+    p0 = np.empty(3 * K)
+    M = np.empty((3 * K, nd))
+    G_a, h_a = predict_cached(MI, q, v, qa, u_prev, u_cmd, lock, nd, cf, ci, RA, RS, MK, SD, DI, GL, fk_q, fkf, fki, p0, M)
+    a0 = np.empty(nd)
+    for j in range(nd):
+        a0[j] = action[ci[5 * n + nfk + j]]
+    a, status = project(a0, p0, M, A, b, G_a, h_a, palm, w, int(params[0]), params[1], params[2], params[3], params[4])
+    out[:] = a
+    return status
+
+
+class CompiledPredictiveShield:
+    """`PredictiveActionMap.at` + `Shield.project` (predict="dynamics", solver="closed_form") in one compiled
+    call per step, for one environment.
+
+    `step(data, action, A, b, palm) -> (decision actions [nd], status code)`; A, b: one horizon's polyhedron.
+    The constants come from the reference map `amap` (a `PredictiveActionMap`), so both read the model the
+    same way; the chain's forward-kinematics constants are read from the model here.
+
+    refresh_every = 1 recomputes the inverse inertia, the Jacobian and every matrix power each step: the
+    reference's numbers to round-off (tested). refresh_every = R > 1 reuses them for R steps (they follow the
+    arm's configuration, which moves little in R·10 ms) and recomputes only the state-dependent part (drift,
+    velocity, forward kinematics of the predicted configurations): ~4x cheaper, and a changed lock pattern
+    (a joint reaching or leaving a limit) always refreshes.
+    """
+
+    def __init__(
+        self,
+        amap: PredictiveActionMap,
+        weights: Array,
+        hard_horizons: int = 0,
+        soft_penalty: float = 100.0,
+        refresh_every: int = 1,
+    ) -> None:
+        import mujoco
+
+        from shield.projection import INSIDE_TOL, SLACK_PENALTY, SLACK_QUADRATIC
+
+        if refresh_every < 1:
+            raise ValueError(f"refresh_every must be >= 1, got {refresh_every}")
+        m = amap.model
+        self.model, self.amap, self.refresh_every = m, amap, int(refresh_every)
+        bodies = []
+        body = int(m.site_bodyid[amap.site_id])
+        while body > 0:
+            bodies.append(body)
+            body = int(m.body_parentid[body])
+        bodies.reverse()
+        joints = [j for b in bodies for j in range(m.body_jntadr[b], m.body_jntadr[b] + m.body_jntnum[b])]
+        if any(m.jnt_type[j] not in (SLIDE, HINGE) for j in joints):
+            raise ValueError("the compiled shield needs a chain of slide and hinge joints to the palm site")
+        mats = np.zeros((len(bodies), 9))
+        for k, b in enumerate(bodies):
+            mujoco.mju_quat2Mat(mats[k], m.body_quat[b])
+        local = {b: k for k, b in enumerate(bodies)}
+        self.fkf = np.concatenate(
+            [m.body_pos[bodies].ravel(), mats.ravel(), m.jnt_axis[joints].ravel(), m.jnt_pos[joints].ravel(),
+             m.site_pos[amap.site_id]]
+        ).astype(np.float64)
+        self.fki = np.array(
+            [len(bodies), len(joints)] + [local[int(m.jnt_bodyid[j])] for j in joints]
+            + [int(m.jnt_type[j]) for j in joints],
+            dtype=np.int64,
+        )
+        acts = amap._acts
+        n, nd = len(acts), len(amap.decision)
+        pos = {int(j): k for k, j in enumerate(joints)}
+        fk_index = [pos[int(j)] for j in m.actuator_trnid[acts, 0]]
+        self.ci = np.concatenate(
+            [amap._limited.astype(np.int64), fk_index, amap._dof, amap._qpos, acts,
+             [m.jnt_qposadr[j] for j in joints], amap.decision]
+        ).astype(np.int64)
+        self.cf = np.concatenate(
+            [amap._stiff, amap._damp, amap._force, amap._lo, amap._hi, [amap._h], amap._mean_a, amap._rng_a]
+        ).astype(np.float64)
+        self.nd, self.substeps = nd, int(amap._substeps)
+        self.multiples = np.array([h // amap.horizons[0] for h in amap.horizons], dtype=np.int64)
+        self.cache = np.zeros(cache_size(len(self.multiples), n, nd))
+        self.LK = np.zeros(n, dtype=np.bool_)
+        self._minv = np.zeros((n, m.nv))
+        self._unit = amap._unit
+        self._jac = np.zeros((3, m.nv))
+        self.w = np.asarray(weights, dtype=np.float64)
+        self.params = np.array(
+            [hard_horizons, soft_penalty, SLACK_PENALTY, SLACK_QUADRATIC, INSIDE_TOL, self.substeps, nd], dtype=np.float64
+        )
+        self.out = np.zeros(nd)
+        self._age = self.refresh_every  # forces a refresh on the first step
+        self._views: tuple | None = None  # type: ignore[type-arg]
+        self._data: mujoco.MjData | None = None
+        # Load (or compile) the machine code now, not inside the first timed roll-out step.
+        scratch = mujoco.MjData(m)
+        mujoco.mj_forward(m, scratch)
+        self.step(scratch, np.zeros(m.nu), np.array([[1.0, 0.0, 0.0]]), np.array([1.0]), np.zeros(3))
+        self.reset()
+        self._data = self._views = None
+
+    def reset(self) -> None:
+        """Refresh on the next step (call at every episode reset: the configuration jumps)."""
+        self._age = self.refresh_every
+
+    def step(self, data: mujoco.MjData, action: Array, A: Array, b: Array, palm: Array) -> tuple[Array, int]:
+        """(decision actions to execute [nd], status code) for `action` [nu] in the current state of `data`.
+        The returned array is reused by the next call: copy it to keep it."""
+        import mujoco
+
+        if self._data is not data:  # cache the MjData views (each attribute access builds a new array)
+            self._data = data
+            self._views = (data.qpos, data.qvel, data.qacc, data.ctrl)
+        assert self._views is not None
+        qpos, qvel, qacc, ctrl = self._views
+        refresh_now = self._age >= self.refresh_every
+        if refresh_now:
+            mujoco.mj_solveM(self.model, data, self._minv, self._unit)
+            mujoco.mj_jacSite(self.model, data, self._jac, None, self.amap.site_id)
+            self._age = 0
+        self._age += 1
+        status = shield_kernel(
+            qpos, qvel, qacc, ctrl, action, self._minv, self._jac, refresh_now, A, b, palm, self.out,
+            self.cf, self.ci, self.fkf, self.fki, self.multiples, self.cache, self.LK, self.w, self.params,
+        )
+        return self.out, status
+
+    def map(self, data: mujoco.MjData, action: Array) -> tuple[Array, Array, Array, Array]:
+        """The stacked map (p0 [3K], M [3K, nd], G_a, h_a), refreshed now: `PredictiveActionMap.at`'s numbers
+        (for tests)."""
+        import mujoco
+
+        mujoco.mj_solveM(self.model, data, self._minv, self._unit)
+        mujoco.mj_jacSite(self.model, data, self._jac, None, self.amap.site_id)
+        n = self.LK.shape[0]
+        dof, qadr, acts = self.ci[2 * n : 3 * n], self.ci[3 * n : 4 * n], self.ci[4 * n : 5 * n]
+        nfk = self.ci.shape[0] - 5 * n - self.nd
+        mean, rng = self.cf[5 * n + 1 : 6 * n + 1], self.cf[6 * n + 1 : 7 * n + 1]
+        MI, JC = self._minv[:, dof].copy(), self._jac[:, dof].copy()
+        q, v, qa = data.qpos[qadr], data.qvel[dof], data.qacc[dof]
+        u_prev = (data.ctrl[acts] - mean) / rng
+        u_cmd = np.clip(action[acts], -1.0, 1.0)
+        lock = _lock_pattern(MI, q, v, qa, u_prev, u_cmd, self.cf, self.ci)
+        K = len(self.multiples)
+        RA, RS, MK, SD, DI, GL, MI_, JC_ = _cache_views(self.cache, K, n, self.nd)
+        refresh(MI, JC, lock, self.nd, float(self.cf[5 * n]), self.substeps, self.multiples, self.cf,
+                RA, RS, MK, SD, DI, GL)
+        self.LK[:] = lock
+        MI_[:], JC_[:] = MI, JC
+        fk_q = data.qpos[self.ci[5 * n : 5 * n + nfk]]
+        p0, M = np.empty(3 * K), np.empty((3 * K, self.nd))
+        G_a, h_a = predict_cached(MI, q, v, qa, u_prev, u_cmd, lock, self.nd, self.cf, self.ci, RA, RS, MK, SD, DI,
+                                  GL, fk_q, self.fkf, self.fki, p0, M)
+        return p0, M, G_a, h_a
