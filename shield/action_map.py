@@ -403,9 +403,14 @@ class PredictiveActionMap:
             lagged = F_lag_q @ P  # rows dq of F^(S·k − 1)
             # Exact forward kinematics of the policy's own motion (large hinge swings are far from linear);
             # the slides' decision columns are exact anyway (slides translate the chain rigidly).
-            s.qpos[self._qpos] = np.minimum(np.maximum(q + lagged @ x0, self._lo_eff), self._hi_eff)
+            q_pred = q + lagged @ x0
+            s.qpos[self._qpos] = np.minimum(np.maximum(q_pred, self._lo_eff), self._hi_eff)
             mujoco.mj_kinematics(m, s)
-            M_H = J @ lagged[:, 2 * n + 1 :]
+            # The derivative of the clipped motion: a dof the command drives past its limit by this horizon sits
+            # there, and small action changes do not move it (without this, a fast servo's linear response,
+            # e.g. ARRx's ~1.9 rad per unit action within 30 ms, would swamp the map).
+            free = (q_pred >= self._lo_eff) & (q_pred <= self._hi_eff)
+            M_H = J[:, free] @ lagged[free, 2 * n + 1 :]
             p0s.append(s.site_xpos[self.site_id] - M_H @ a_dec)
             Ms.append(M_H)
         return AffineMap(

@@ -29,7 +29,8 @@ if TYPE_CHECKING:
 Array = NDArray[np.float64]
 
 SLIDE, HINGE = 2, 3  # mujoco.mjtJoint values
-INSIDE, PROJECTED, RECOVERING, FAILED = 0, 1, 2, 3  # status codes returned by `shield_step`
+INSIDE, PROJECTED, RECOVERING, FAILED = 0, 1, 2, 3  # status codes returned by `shield_kernel`
+OPTIMAL, INFEASIBLE, ERROR = 0, 1, 2  # outcomes of `active_set_qp`
 
 
 @nb.njit(cache=True)
@@ -92,8 +93,9 @@ def chain_fk(q: Array, fkf: Array, fki: NDArray[np.int64], out: Array) -> None:
 
 
 @nb.njit(cache=True)
-def _solve_small(A: Array, B: Array) -> Array:
-    """A⁻¹ B by Gaussian elimination with partial pivoting (numba's LAPACK path costs ~5 µs at 8 x 8)."""
+def _solve_small(A: Array, B: Array) -> tuple:  # type: ignore[type-arg]
+    """(A⁻¹ B, ok) by Gaussian elimination with partial pivoting (numba's LAPACK path costs ~5 µs at 8 x 8);
+    ok False when A is singular (as np.linalg.solve's LinAlgError)."""
     n = A.shape[0]
     M = A.copy()
     X = B.copy()
@@ -107,6 +109,8 @@ def _solve_small(A: Array, B: Array) -> Array:
                 M[c, k], M[piv, k] = M[piv, k], M[c, k]
             for k in range(X.shape[1]):
                 X[c, k], X[piv, k] = X[piv, k], X[c, k]
+        if M[c, c] == 0.0:
+            return X, False
         inv = 1.0 / M[c, c]
         for r in range(c + 1, n):
             f = M[r, c] * inv
@@ -121,7 +125,7 @@ def _solve_small(A: Array, B: Array) -> Array:
             for j in range(c + 1, n):
                 acc -= M[c, j] * X[j, k]
             X[c, k] = acc / M[c, c]
-    return X
+    return X, True
 
 
 @nb.njit(cache=True)
@@ -168,7 +172,7 @@ def refresh(
 ) -> None:
     """The state-independent part of the prediction for this inertia, Jacobian and lock pattern, into the
     caches: per horizon k the rows dq of A^t_k (RA[k], [n, 2n]) and of Σ_{i<t_k} A^i (RS[k]), with t_k =
-    substeps·m_k − 1; the decision columns M_k = J RS_k B_dec (MK[k], [3, nd]); SD = the decision actions'
+    substeps·m_k − 1; the dofs' displacement per unit decision action RS_k B_dec (MK[k], [n, nd]); SD = the decision actions'
     velocity change per substep ([n, nd]); DI = (I + h Minv D)⁻¹ h ([n, n]); GL = rows dq of Σ_{S−1} B_dec
     (the first horizon's displacement per unit decision action, for the locked-joint rows)."""
     n = minv.shape[0]
@@ -189,7 +193,8 @@ def refresh(
             Cs[i, n + j] = -minv[i, j] * damp[j]
         for j in range(nd):
             Cs[i, m2 + j] = minv[i, j] * force[j]
-    DI[:, :] = _solve_small(Dm, np.eye(n)) * h
+    Dinv, _ = _solve_small(Dm, np.eye(n))  # I + h Minv D: Minv SPD, D >= 0 -> never singular
+    DI[:, :] = Dinv * h
     S = DI @ Cs
     A1 = np.empty((m2, m2))
     for i in range(n):
@@ -235,14 +240,14 @@ def refresh(
                 TA = TA @ SqA[i]
         RA[k] = TA
         RS[k] = TS
-        MK[k] = J @ (TS @ Bdec)
+        MK[k] = TS @ Bdec  # dq per unit decision action at this horizon (J and the limits are applied per step)
 
 
 @nb.njit(cache=True)
 def predict_cached(
     minv: Array, q: Array, v: Array, qacc: Array, u_prev: Array, u_cmd: Array, lock: NDArray[np.bool_], nd: int,
     cf: Array, ci: NDArray[np.int64], RA: Array, RS: Array, MK: Array, SD: Array, DI: Array, GL: Array,
-    fk_q: Array, fkf: Array, fki: NDArray[np.int64], p0: Array, M: Array,
+    JC: Array, fk_q: Array, fkf: Array, fki: NDArray[np.int64], p0: Array, M: Array,
 ) -> tuple:  # type: ignore[type-arg]
     """`PredictiveActionMap.at` from the caches of `refresh`: fills p0 [3K] and M [3K, nd], returns (G_a
     [r, nd], h_a [r]). Scalar loops (no temporaries): this runs every constrained step."""
@@ -279,6 +284,7 @@ def predict_cached(
         bw[i] = h * vi
     qk = fk_q.copy()
     pos = np.empty(3)
+    free = np.empty(n, dtype=np.bool_)
     for k in range(RA.shape[0]):
         for i in range(n):
             dqi = 0.0
@@ -288,15 +294,21 @@ def predict_cached(
             for j in range(m2):
                 dqi += RS[k, i, j] * bw[j]
             qi = q[i] + dqi
+            free[i] = True
             if ci[i]:
+                free[i] = lo[i] <= qi <= hi[i]
                 qi = min(max(qi, lo[i]), hi[i])
             qk[fk_index[i]] = qi
         chain_fk(qk, fkf, fki, pos)
-        for r in range(3):
+        for r in range(3):  # M_k = J[:, free] MK_k[free]: a dof past its limit does not move
             acc = pos[r]
             for j in range(nd):
-                acc -= MK[k, r, j] * u_cmd[j]
-                M[3 * k + r, j] = MK[k, r, j]
+                mj = 0.0
+                for i in range(n):
+                    if free[i]:
+                        mj += JC[r, i] * MK[k, i, j]
+                M[3 * k + r, j] = mj
+                acc -= mj * u_cmd[j]
             p0[3 * k + r] = acc
     nr = 0
     for i in range(n):
@@ -318,8 +330,9 @@ def predict_cached(
 
 @nb.njit(cache=True)
 def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, max_iter: int = 100) -> tuple:  # type: ignore[type-arg]
-    """`shield.projection.active_set_qp` compiled (the same iterations; see there): (x, ok), ok False when the
-    problem is infeasible or the iterations ran out. Scalar loops and `_solve_small` (n <= 9 here)."""
+    """`shield.projection.active_set_qp` compiled (the same iterations; see there): (x, code), code OPTIMAL,
+    INFEASIBLE or ERROR (iterations ran out, or a singular active set: where the reference raises). Scalar loops
+    and `_solve_small` (n <= 9 here)."""
     n = P.shape[0]
     m = G.shape[0]
     sq = np.sqrt(P)
@@ -330,7 +343,12 @@ def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, ma
         for j in range(n):
             Gz[i, j] = G[i, j] / sq[j]
             acc += Gz[i, j] * Gz[i, j]
-        inv_norm[i] = 1.0 / math.sqrt(acc)
+        if acc < 1e-24:  # a zero row holds iff h >= 0 (see the reference)
+            if h[i] < -tol:
+                return np.zeros(n), INFEASIBLE
+            inv_norm[i] = 0.0
+        else:
+            inv_norm[i] = 1.0 / math.sqrt(acc)
     z = np.empty(n)
     for j in range(n):
         z[j] = -q[j] / sq[j]
@@ -350,7 +368,7 @@ def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, ma
             if acc > worst:
                 worst, p = acc, i
         if not worst > tol:
-            return z / sq, True
+            return z / sq, OPTIMAL
         gp[:] = Gz[p]
         slack_p = -h[p]
         for j in range(n):
@@ -375,14 +393,16 @@ def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, ma
                     for j in range(n):
                         acc += Gz[ra, j] * gp[j]
                     Ng[a, 0] = acc
-                sol = _solve_small(NN, Ng)
+                sol, regular = _solve_small(NN, Ng)
+                if not regular:
+                    return z / sq, ERROR
                 for a in range(na):
                     rs[a] = sol[a, 0]
                 for j in range(n):
                     acc = gp[j]
                     for a in range(na):
                         acc -= rs[a] * Gz[active[a], j]
-                    d[j] = acc
+                    d[j] = 0.0 if na >= n else acc  # n independent active rows span the space: d = 0
             else:
                 d[:] = gp
             dd = 0.0
@@ -396,7 +416,7 @@ def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, ma
                     partial = u[j] / rs[j]
                     drop = j
             if math.isinf(full) and math.isinf(partial):
-                return z / sq, False
+                return z / sq, INFEASIBLE
             t = min(full, partial)
             if not math.isinf(full):
                 for j in range(n):
@@ -407,7 +427,7 @@ def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, ma
             u_p += t
             if full <= partial:
                 if na == n + 1:  # cannot happen for independent active rows; guards the fixed buffers
-                    return z / sq, False
+                    return z / sq, ERROR
                 active[na] = p
                 u[na] = u_p
                 na += 1
@@ -416,7 +436,7 @@ def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, ma
                 active[j] = active[j + 1]
                 u[j] = u[j + 1]
             na -= 1
-    return z / sq, False
+    return z / sq, ERROR
 
 
 @nb.njit(cache=True)
@@ -473,8 +493,8 @@ def _solve(
             Gf[m + nd + i] = 0.0
             Gf[m + nd + i, i] = -1.0
             hf[m + nd + i] = 1.0
-        x, ok = active_set_qp(2.0 * w, -2.0 * w * a0, Gf, hf)
-        return x, ok, 0.0
+        x, code = active_set_qp(2.0 * w, -2.0 * w * a0, Gf, hf)
+        return x, code, 0.0
     n = nd + 1
     Gf = np.zeros((m + 2 * nd + 1, n))
     hf = np.empty(m + 2 * nd + 1)
@@ -494,8 +514,8 @@ def _solve(
     qv = np.empty(n)
     qv[:nd] = -2.0 * w * a0
     qv[nd] = penalty
-    x, ok = active_set_qp(P, qv, Gf, hf)
-    return x[:nd].copy(), ok, x[nd]
+    x, code = active_set_qp(P, qv, Gf, hf)
+    return x[:nd].copy(), code, x[nd]
 
 
 @nb.njit(cache=True)
@@ -540,22 +560,22 @@ def project(
     slack = False
     G, h, soft = _rows(p0, M, A, b, G_a, h_a, kh, K - kh)
     if kh < K:
-        x, ok, _ = _solve(G, h, soft, a0c, w, True, soft_penalty, slack_quadratic)
+        x, code, _ = _solve(G, h, soft, a0c, w, True, soft_penalty, slack_quadratic)
     else:
-        x, ok, _ = _solve(G, h, soft, a0c, w, False, 0.0, slack_quadratic)
-    if not ok:  # infeasible: drop the far horizons one by one, the near ones hard
+        x, code, _ = _solve(G, h, soft, a0c, w, False, 0.0, slack_quadratic)
+    if code == INFEASIBLE:  # drop the far horizons one by one, the near ones hard
         slack = True
         for k in range(kh - 1, 0, -1):
             G, h, soft = _rows(p0, M, A, b, G_a, h_a, k, 0)
-            x, ok, _ = _solve(G, h, soft, a0c, w, False, 0.0, slack_quadratic)
-            if ok:
+            x, code, _ = _solve(G, h, soft, a0c, w, False, 0.0, slack_quadratic)
+            if code != INFEASIBLE:
                 break
-        if not ok:
+        if code == INFEASIBLE:
             G, h, soft = _rows(p0, M, A, b, G_a, h_a, 1, 0)
             soft[:F] = 1.0
-            x, ok, _ = _solve(G, h, soft, a0c, w, True, slack_penalty, slack_quadratic)
-            if not ok:
-                return a0.copy(), FAILED
+            x, code, _ = _solve(G, h, soft, a0c, w, True, slack_penalty, slack_quadratic)
+    if code != OPTIMAL:
+        return a0.copy(), FAILED
     a = np.minimum(np.maximum(x, -1.0), 1.0)
     for i in range(nd):
         if (a[i] >= 1.0 and a0[i] > 1.0) or (a[i] <= -1.0 and a0[i] < -1.0):
@@ -572,8 +592,8 @@ def _cache_views(cache: Array, K: int, n: int, nd: int) -> tuple:  # type: ignor
     o += K * n * 2 * n
     RS = cache[o : o + K * n * 2 * n].reshape((K, n, 2 * n))
     o += K * n * 2 * n
-    MK = cache[o : o + K * 3 * nd].reshape((K, 3, nd))
-    o += K * 3 * nd
+    MK = cache[o : o + K * n * nd].reshape((K, n, nd))
+    o += K * n * nd
     SD = cache[o : o + n * nd].reshape((n, nd))
     o += n * nd
     DI = cache[o : o + n * n].reshape((n, n))
@@ -588,7 +608,7 @@ def _cache_views(cache: Array, K: int, n: int, nd: int) -> tuple:  # type: ignor
 
 def cache_size(K: int, n: int, nd: int) -> int:
     """Length of the flat cache `shield_kernel` keeps its per-refresh matrices in."""
-    return 4 * K * n * n + 3 * K * nd + 2 * n * nd + 2 * n * n + 3 * n
+    return 4 * K * n * n + K * n * nd + 2 * n * nd + 2 * n * n + 3 * n
 
 
 @nb.njit(cache=True)
@@ -639,7 +659,7 @@ def shield_kernel(
         fk_q[i] = qpos[ci[5 * n + i]]
     p0 = np.empty(3 * K)
     M = np.empty((3 * K, nd))
-    G_a, h_a = predict_cached(MI, q, v, qa, u_prev, u_cmd, lock, nd, cf, ci, RA, RS, MK, SD, DI, GL, fk_q, fkf, fki, p0, M)
+    G_a, h_a = predict_cached(MI, q, v, qa, u_prev, u_cmd, lock, nd, cf, ci, RA, RS, MK, SD, DI, GL, JC, fk_q, fkf, fki, p0, M)
     a0 = np.empty(nd)
     for j in range(nd):
         a0[j] = action[ci[5 * n + nfk + j]]
@@ -785,5 +805,5 @@ class CompiledPredictiveShield:
         fk_q = data.qpos[self.ci[5 * n : 5 * n + nfk]]
         p0, M = np.empty(3 * K), np.empty((3 * K, self.nd))
         G_a, h_a = predict_cached(MI, q, v, qa, u_prev, u_cmd, lock, self.nd, self.cf, self.ci, RA, RS, MK, SD, DI,
-                                  GL, fk_q, self.fkf, self.fki, p0, M)
+                                  GL, JC, fk_q, self.fkf, self.fki, p0, M)
         return p0, M, G_a, h_a

@@ -154,7 +154,11 @@ def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, ma
     sq = np.sqrt(P)
     Gz = G / sq
     z = -q / sq
-    inv_norm = 1.0 / np.sqrt(np.einsum("ij,ij->i", Gz, Gz))  # a violation is judged per unit row norm
+    norm2 = np.einsum("ij,ij->i", Gz, Gz)
+    zero = norm2 < 1e-24  # a zero row (e.g. every dof of a horizon past its limit) holds iff h >= 0
+    if np.any(zero & (h < -tol)):
+        return None
+    inv_norm = np.where(zero, 0.0, 1.0 / np.sqrt(np.where(zero, 1.0, norm2)))  # violations per unit row norm
     active: list[int] = []
     u: list[float] = []  # multipliers of the active rows
     for _ in range(max_iter):
@@ -170,7 +174,7 @@ def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, ma
             if active:
                 N = Gz[active]
                 r = np.linalg.solve(N @ N.T, N @ gp)
-                d = gp - r @ N
+                d = gp - r @ N if len(active) < len(z) else np.zeros_like(gp)  # n active rows span the space
                 rs = r.tolist()
             else:
                 d, rs = gp, []
