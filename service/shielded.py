@@ -64,11 +64,15 @@ class ShieldedEnv(gymnasium.Wrapper):
             and config.backend == "compiled"
             and config.predict == "dynamics"
             and config.solver == "closed_form"
-            and config.relinearize == 0
         ):
             assert isinstance(self.action_map, PredictiveActionMap)
             self._compiled = CompiledPredictiveShield(
-                self.action_map, self.shield.weights, config.hard_horizons, config.soft_penalty, config.refresh_every
+                self.action_map,
+                self.shield.weights,
+                config.hard_horizons,
+                config.soft_penalty,
+                config.refresh_every,
+                config.relinearize,
             )
         self._palm_view = self.base.data.site_xpos[self.action_map.site_id]
         self._one: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None  # one horizon's (A, b)

@@ -625,7 +625,8 @@ def shield_kernel(
     and Jacobian and the matrices of `refresh` are rebuilt from them (also whenever the lock pattern changes).
     Packed constants: cf = [stiff, damp, force, lo, hi (n each), h, act_mean, act_rng (n each)]; ci =
     [limited, fk_index, dof, qposadr, actuator (n each), the chain's joint qposadr (nfk), decision actuators
-    (nd)]; params = (k_hard, soft_penalty, slack_penalty, slack_quadratic, inside_tol, substeps, nd).
+    (nd)]; params = (k_hard, soft_penalty, slack_penalty, slack_quadratic, inside_tol, substeps, nd,
+    relinearize).
     """
     n = LK.shape[0]
     nd = int(params[6])
@@ -664,6 +665,29 @@ def shield_kernel(
     for j in range(nd):
         a0[j] = action[ci[5 * n + nfk + j]]
     a, status = project(a0, p0, M, A, b, G_a, h_a, palm, w, int(params[0]), params[1], params[2], params[3], params[4])
+    for _ in range(int(params[7])):  # relinearize: the map around the projected action, project a0 again
+        if status != PROJECTED and status != RECOVERING:
+            break
+        u_try = u_cmd.copy()
+        for j in range(nd):
+            u_try[j] = min(max(a[j], -1.0), 1.0)
+        lock = _lock_pattern(MI, q, v, qa, u_prev, u_try, cf, ci)
+        changed = False
+        for i in range(n):
+            if lock[i] != LK[i]:
+                changed = True
+        if changed:
+            refresh(MI, JC, lock, nd, cf[5 * n], int(params[5]), multiples, cf, RA, RS, MK, SD, DI, GL)
+            LK[:] = lock
+        G_a, h_a = predict_cached(
+            MI, q, v, qa, u_prev, u_try, lock, nd, cf, ci, RA, RS, MK, SD, DI, GL, JC, fk_q, fkf, fki, p0, M
+        )
+        a2, status2 = project(
+            a0, p0, M, A, b, G_a, h_a, palm, w, int(params[0]), params[1], params[2], params[3], params[4]
+        )
+        if status2 == FAILED:
+            break
+        a, status = a2, status2
     out[:] = a
     return status
 
@@ -690,6 +714,7 @@ class CompiledPredictiveShield:
         hard_horizons: int = 0,
         soft_penalty: float = 100.0,
         refresh_every: int = 1,
+        relinearize: int = 0,
     ) -> None:
         import mujoco
 
@@ -741,7 +766,8 @@ class CompiledPredictiveShield:
         self._jac = np.zeros((3, m.nv))
         self.w = np.asarray(weights, dtype=np.float64)
         self.params = np.array(
-            [hard_horizons, soft_penalty, SLACK_PENALTY, SLACK_QUADRATIC, INSIDE_TOL, self.substeps, nd], dtype=np.float64
+            [hard_horizons, soft_penalty, SLACK_PENALTY, SLACK_QUADRATIC, INSIDE_TOL, self.substeps, nd, relinearize],
+            dtype=np.float64,
         )
         self.out = np.zeros(nd)
         self._age = self.refresh_every  # forces a refresh on the first step

@@ -103,7 +103,7 @@ class ShieldConfig(Frozen):
         "compiled",
         description=(
             "compiled: the predictive shield's per-step work in one numba call (shield/compiled.py; needs "
-            "predict='dynamics', solver='closed_form', relinearize=0, else the Python reference runs); python: "
+            "predict='dynamics' and solver='closed_form', else the Python reference runs); python: "
             "the reference implementation (the specification the compiled path is tested against)"
         ),
     )

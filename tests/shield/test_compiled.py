@@ -1,0 +1,157 @@
+"""The compiled shield (shield/compiled.py) against its Python reference and against MuJoCo."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from shield import compiled
+from shield.config import ShieldConfig
+from shield.projection import active_set_qp as reference_qp
+from shield.projection import enumerate_qp
+
+pytestmark = pytest.mark.mujoco
+
+CHAIN = dict(enabled=True, joints="chain", horizons=(1, 2, 3, 6, 9), hard_horizons=3, soft_penalty=30.0)
+
+
+@pytest.fixture(scope="module")
+def env():  # type: ignore[no-untyped-def]
+    from service.env import ConstrainedRelocateEnv
+
+    e = ConstrainedRelocateEnv(radius=0.05, nonfinite_action="hold")
+    yield e
+    e.close()
+
+
+def test_chain_fk_matches_mujoco(env) -> None:  # type: ignore[no-untyped-def]
+    """The compiled forward kinematics of the palm's chain equals mj_kinematics at random configurations."""
+    import mujoco
+
+    from service.shielded import ShieldedEnv
+
+    shielded = ShieldedEnv(env, ShieldConfig(**CHAIN))
+    cs = shielded._compiled
+    assert cs is not None
+    m, d = env.model, mujoco.MjData(env.model)
+    nfk = cs.fki[1]
+    qadr = cs.ci[5 * 8 : 5 * 8 + nfk]
+    rng = np.random.default_rng(0)
+    out = np.empty(3)
+    for _ in range(50):
+        d.qpos[:] = m.qpos0
+        lo, hi = m.jnt_range[:, 0], m.jnt_range[:, 1]
+        jnts = [int(np.flatnonzero(m.jnt_qposadr == a)[0]) for a in qadr]
+        d.qpos[qadr] = rng.uniform(lo[jnts] - 0.3, hi[jnts] + 0.3)  # beyond the ranges too: FK does not clip
+        mujoco.mj_kinematics(m, d)
+        compiled.chain_fk(d.qpos[qadr].copy(), cs.fkf, cs.fki, out)
+        assert np.allclose(out, d.site_xpos[shielded._palm_site], atol=1e-12)
+
+
+@pytest.mark.parametrize("joints", ["translation", "arm", "chain"])
+def test_map_and_projection_equal_reference(env, joints) -> None:  # type: ignore[no-untyped-def]
+    """Along a roll-out driven by the Python reference (random decision actions, the other joints held), the
+    compiled map (refresh every step) equals PredictiveActionMap.at to round-off and the compiled projection
+    equals Shield.project."""
+    from service.shielded import ShieldedEnv
+
+    config = ShieldConfig(**{**CHAIN, "joints": joints}, backend="python")
+    ref = ShieldedEnv(env, config)
+    fast = compiled.CompiledPredictiveShield(
+        ref.action_map, ref.shield.weights, config.hard_horizons, config.soft_penalty, refresh_every=1
+    )
+    rng = np.random.default_rng(1)
+    ref.reset(seed=2)
+    statuses = set()
+    for _ in range(120):
+        a = env.hold_action()
+        a[ref._dec] = rng.uniform(-1, 1, len(ref.action_map.decision))
+        amap = ref.action_map.at(env.data, np.clip(a, -1, 1))
+        p0, M, G_a, h_a = fast.map(env.data, a)
+        assert np.allclose(p0, amap.p0, atol=1e-10) and np.allclose(M, amap.M, atol=1e-10)
+        assert G_a.shape[0] == (0 if amap.G_a is None else amap.G_a.shape[0])
+        if amap.G_a is not None:
+            assert np.allclose(G_a, amap.G_a, atol=1e-10) and np.allclose(h_a, amap.h_a, atol=1e-10)
+        if not ref._active:
+            break
+        executed, result = ref.shield_action(a)
+        A, b = ref._one_horizon()
+        out, code = fast.step(env.data, a, A, b, ref._palm_view)
+        names = {compiled.INSIDE: "inactive", compiled.PROJECTED: "projected", compiled.RECOVERING: "recovering"}
+        assert names.get(code, "fallback") == result.status.value
+        assert np.allclose(out, executed[ref._dec], atol=1e-6)
+        statuses.add(result.status.value)
+        ref.step(a)
+    assert len(statuses) >= 2  # the inside test and the solver both ran
+
+
+def test_backends_agree_through_the_wrapper(env) -> None:  # type: ignore[no-untyped-def]
+    """ShieldedEnv with backend compiled (refresh every step) and python: the same statuses, executed actions
+    within 1e-5 (near-degenerate QPs amplify round-off), the same telemetry counts; a NaN step falls back."""
+    from service.env import ConstrainedRelocateEnv
+    from service.shielded import ShieldedEnv
+
+    envs = [
+        ShieldedEnv(ConstrainedRelocateEnv(radius=0.05, nonfinite_action="hold"), ShieldConfig(**CHAIN, backend=b))
+        for b in ("compiled", "python")
+    ]
+    envs[0] = ShieldedEnv(envs[0].env, ShieldConfig(**CHAIN, backend="compiled", refresh_every=1))
+    rng = np.random.default_rng(0)
+    for e in envs:
+        e.reset(seed=3)
+    seen = set()
+    for t in range(150):
+        a = rng.uniform(-1, 1, 30)
+        if t == 20:
+            a[4] = np.nan
+        (_, _, term, trunc, i0), (_, _, _, _, i1) = (e.step(a) for e in envs)
+        assert i0["shield_status"] == i1["shield_status"]
+        assert np.allclose(i0["executed_action"], i1["executed_action"], atol=1e-5)
+        assert np.all(np.isfinite(i0["executed_action"]))
+        seen.add(i0["shield_status"])
+        if term or trunc:
+            break
+    assert "fallback" in seen and "projected" in seen
+    m0, m1 = envs[0].telemetry.metrics(), envs[1].telemetry.metrics()
+    for key in ("shield/steps", "shield/status_projected", "shield/status_recovering", "shield/status_fallback"):
+        assert m0[key] == m1[key]
+    for e in envs:
+        e.close()
+
+
+def test_nonfinite_map_gives_failed() -> None:
+    """A non-finite prediction reaches `project` as FAILED (the wrapper then holds the palm), never NaN."""
+    A = np.array([[1.0, 0.0, 0.0]])
+    p0 = np.array([np.nan, 0.0, 0.0])
+    out, code = compiled.project(
+        np.zeros(3), p0, np.eye(3), A, np.ones(1), np.zeros((0, 3)), np.zeros(0), np.zeros(3), np.ones(3), 0,
+        30.0, 100.0, 1.0, 1e-9,
+    )
+    assert code == compiled.FAILED and np.all(np.isfinite(out))
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(2, 8), m=st.integers(1, 30))
+def test_active_set_qp_matches_reference(seed: int, n: int, m: int) -> None:
+    """The compiled dual active-set method against the Python one and the enumeration oracle (n <= 3): same
+    optimum to 1e-8, same infeasibility verdict."""
+    rng = np.random.default_rng(seed)
+    P = rng.uniform(0.5, 4.0, n)
+    q = rng.normal(size=n) * 3
+    G = rng.normal(size=(m, n))
+    h = rng.normal(size=m)
+    if seed % 3:  # mostly feasible: a known interior point
+        h = G @ rng.normal(size=n) * 0.3 + np.abs(h)
+    x, code = compiled.active_set_qp(P, q, G, h)
+    ref = reference_qp(P, q, G, h)
+    if ref is None:
+        assert code == compiled.INFEASIBLE
+        return
+    assert code == compiled.OPTIMAL
+    assert np.allclose(x, ref, atol=1e-8)
+    if n <= 3:
+        oracle = enumerate_qp(P, q, G, h)
+        assert oracle is not None and np.allclose(x, oracle, atol=1e-7)
+    assert np.all(G @ x <= h + 1e-9 * max(1.0, math.sqrt(float(q @ q))))
