@@ -63,10 +63,6 @@ class AffineMap:
     M: Array
     lo: Array
     hi: Array
-    #: optional hard rows on the decision actions, G_a a <= h_a (a locked joint may not be pushed further into its
-    #: limit); shapes [r, n] and [r]
-    G_a: Array | None = None
-    h_a: Array | None = None
 
     def __call__(self, a: Array) -> Array:
         """Commanded palm position(s) for a of shape [n] or [K, n] (clipped to [lo, hi] first: saturation)."""
@@ -365,10 +361,18 @@ class PredictiveActionMap:
         )
         locked = bool(lock.any())
         if locked:
-            # A locked dof does not drift, but the decision actions can still pull it off its limit: its
-            # acceleration is the decision columns' response to the change from the policy's action.
-            C[lock, : 2 * n + 1] = 0.0
-            C[lock, 2 * n] = -C[lock, 2 * n + 1 :] @ a_dec
+            # The limit holds a locked dof rigidly, so a force on the others moves them as if it were welded:
+            # their inverse inertia is the Schur complement Minv − Minv[:, l] Minv[l, l]⁻¹ Minv[l, :] (zero on
+            # the locked rows). With the full Minv a push into the limit (the expert's ARTy at -1) would leak
+            # into ARRx and the wrist through the coupling: ~10x their true acceleration, 9 cm of error in one
+            # step at reset. The measured qacc already holds the limit's force.
+            minv = minv - minv[:, lock] @ np.linalg.solve(minv[np.ix_(lock, lock)], minv[lock, :])
+            minv[lock] = 0.0
+            C[:, :n] = minv * self._neg_stiff
+            C[:, n : 2 * n] = minv * self._neg_damp
+            C[:, 2 * n] = data.qacc[dof] + minv @ (self._force * (u_fix - u_prev) + self._damp * v_now)
+            C[:, 2 * n + 1 :] = minv[:, :nd] * self._force_t
+            C[lock, 2 * n] = 0.0
             x0[n : 2 * n][lock] = 0.0
         h = self._h
         S = np.linalg.solve(self._eye_n + h * minv * self._damp, C) * h  # velocity change per substep
@@ -386,12 +390,6 @@ class PredictiveActionMap:
         s.qpos[:] = data.qpos  # once: only the chain's joints change between horizons below
         F_lag_q = F_lag[:n]
         p0s, Ms = [], []
-        G_a = h_a = None
-        if locked:  # no decision may push a locked dof further into its limit (at the first horizon)
-            dq1 = F_lag_q[lock, 2 * n + 1 :]  # [r, nd]: its displacement per unit decision action
-            sign = np.where(q[lock] <= self._lo[lock] + 2e-3, -1.0, 1.0)[:, None]  # −1: lower limit (dq >= 0)
-            G_a = sign * dq1
-            h_a = G_a @ a_dec
         P = self._eye_x  # E^(k−1) for the k-th multiple of the first horizon
         k = 1
         for H in self.horizons:
@@ -413,6 +411,4 @@ class PredictiveActionMap:
             M_H = J[:, free] @ lagged[free, 2 * n + 1 :]
             p0s.append(s.site_xpos[self.site_id] - M_H @ a_dec)
             Ms.append(M_H)
-        return AffineMap(
-            p0=np.concatenate(p0s), M=np.vstack(Ms), lo=self._box_lo, hi=self._box_hi, G_a=G_a, h_a=h_a
-        )
+        return AffineMap(p0=np.concatenate(p0s), M=np.vstack(Ms), lo=self._box_lo, hi=self._box_hi)

@@ -168,26 +168,51 @@ def _lock_pattern(
 @nb.njit(cache=True)
 def refresh(
     minv: Array, J: Array, lock: NDArray[np.bool_], nd: int, h: float, substeps: int, multiples: NDArray[np.int64],
-    cf: Array, RA: Array, RS: Array, MK: Array, SD: Array, DI: Array, GL: Array,
+    cf: Array, RA: Array, RS: Array, MK: Array, SD: Array, DI: Array, MC: Array,
 ) -> None:
     """The state-independent part of the prediction for this inertia, Jacobian and lock pattern, into the
-    caches: per horizon k the rows dq of A^t_k (RA[k], [n, 2n]) and of Σ_{i<t_k} A^i (RS[k]), with t_k =
-    substeps·m_k − 1; the dofs' displacement per unit decision action RS_k B_dec (MK[k], [n, nd]); SD = the decision actions'
-    velocity change per substep ([n, nd]); DI = (I + h Minv D)⁻¹ h ([n, n]); GL = rows dq of Σ_{S−1} B_dec
-    (the first horizon's displacement per unit decision action, for the locked-joint rows)."""
+    caches: MC = the inverse inertia with the locked dofs welded (Schur complement, zero locked rows; see
+    PredictiveActionMap.at); per horizon k the rows dq of A^t_k (RA[k], [n, 2n]) and of Σ_{i<t_k} A^i (RS[k]),
+    with t_k = substeps·m_k − 1; the dofs' displacement per unit decision action RS_k B_dec (MK[k], [n, nd]);
+    SD = the decision actions' velocity change per substep ([n, nd]); DI = (I + h MC D)⁻¹ h ([n, n])."""
     n = minv.shape[0]
     stiff, damp, force = cf[0:n], cf[n : 2 * n], cf[2 * n : 3 * n]
+    nl = 0
+    for i in range(n):
+        nl += lock[i]
+    MC[:, :] = minv
+    if nl > 0:
+        li = np.empty(nl, dtype=np.int64)
+        k = 0
+        for i in range(n):
+            if lock[i]:
+                li[k] = i
+                k += 1
+        Mll = np.empty((nl, nl))
+        Mlr = np.empty((nl, n))
+        for a in range(nl):
+            for c in range(nl):
+                Mll[a, c] = minv[li[a], li[c]]
+            for c in range(n):
+                Mlr[a, c] = minv[li[a], c]
+        X, _ = _solve_small(Mll, Mlr)  # Minv[l, l]⁻¹ Minv[l, :]
+        for i in range(n):
+            if lock[i]:
+                MC[i, :] = 0.0
+                continue
+            for j in range(n):
+                acc = minv[i, j]
+                for a in range(nl):
+                    acc -= minv[i, li[a]] * X[a, j]
+                MC[i, j] = acc
+    minv = MC
     m2 = 2 * n
     Dm = np.eye(n)
     for i in range(n):
         for j in range(n):
             Dm[i, j] += h * minv[i, j] * damp[j]
-    Cs = np.zeros((n, m2 + nd))  # state columns (dq, v) and decision columns of the acceleration
+    Cs = np.zeros((n, m2 + nd))  # state columns (dq, v) and decision columns of the acceleration (0 if locked)
     for i in range(n):
-        if lock[i]:
-            for j in range(nd):
-                Cs[i, m2 + j] = minv[i, j] * force[j]
-            continue
         for j in range(n):
             Cs[i, j] = -minv[i, j] * stiff[j]
             Cs[i, n + j] = -minv[i, j] * damp[j]
@@ -211,7 +236,6 @@ def refresh(
     eye = np.eye(m2)
     LA, LS = _affine_power(A1, eye, substeps - 1)  # F_lag: A^(S-1) and Σ_{i<S-1} A^i
     EA, ES = LA @ A1, LA + LS  # E = F_lag F: A^S and Σ_{i<S} A^i = A^(S-1) + Σ_{i<S-1} A^i
-    GL[:, :] = (LS @ Bdec)[:n]
     # E^p for every horizon (p = m_k − 1) from the squares E^(2^i): at most log2(max p) squarings plus one
     # product per set bit; affine products (A1, S1)(A2, S2) = (A1 A2, A1 S2 + S1) (powers of one map commute).
     top = 0
@@ -226,8 +250,6 @@ def refresh(
     for i in range(1, nsq):
         SqA[i] = SqA[i - 1] @ SqA[i - 1]
         SqS[i] = SqA[i - 1] @ SqS[i - 1] + SqS[i - 1]
-    LBdec = LS @ Bdec
-    GL[:, :] = LBdec[:n]
     LAq = np.ascontiguousarray(LA[:n])
     for k in range(multiples.shape[0]):
         p = multiples[k] - 1
@@ -245,31 +267,28 @@ def refresh(
 
 @nb.njit(cache=True)
 def predict_cached(
-    minv: Array, q: Array, v: Array, qacc: Array, u_prev: Array, u_cmd: Array, lock: NDArray[np.bool_], nd: int,
-    cf: Array, ci: NDArray[np.int64], RA: Array, RS: Array, MK: Array, SD: Array, DI: Array, GL: Array,
+    q: Array, v: Array, qacc: Array, u_prev: Array, u_cmd: Array, lock: NDArray[np.bool_], nd: int,
+    cf: Array, ci: NDArray[np.int64], RA: Array, RS: Array, MK: Array, SD: Array, DI: Array, MC: Array,
     JC: Array, fk_q: Array, fkf: Array, fki: NDArray[np.int64], p0: Array, M: Array,
-) -> tuple:  # type: ignore[type-arg]
-    """`PredictiveActionMap.at` from the caches of `refresh`: fills p0 [3K] and M [3K, nd], returns (G_a
-    [r, nd], h_a [r]). Scalar loops (no temporaries): this runs every constrained step."""
+) -> None:
+    """`PredictiveActionMap.at` from the caches of `refresh`: fills p0 [3K] and M [3K, nd]. Scalar loops (no
+    temporaries): this runs every constrained step."""
     n = q.shape[0]
     damp, force = cf[n : 2 * n], cf[2 * n : 3 * n]
     lo, hi = cf[3 * n : 4 * n], cf[4 * n : 5 * n]
     h = cf[5 * n]
     fk_index = ci[n : 2 * n]
     # The drift of the acceleration: measured qacc plus the response to the non-decision commands' change and
-    # the damping's change from the current velocity (a locked dof does not drift: minus its decision part).
+    # the damping's change from the current velocity; a locked dof does not move.
     cd = np.empty(n)
     for i in range(n):
         if lock[i]:
-            acc = 0.0
-            for j in range(nd):
-                acc -= minv[i, j] * force[j] * u_cmd[j]
-            cd[i] = acc
+            cd[i] = 0.0
             continue
         acc = qacc[i]
         for j in range(n):
             u_fix = 0.0 if j < nd else u_cmd[j]
-            acc += minv[i, j] * (force[j] * (u_fix - u_prev[j]) + damp[j] * v[j])
+            acc += MC[i, j] * (force[j] * (u_fix - u_prev[j]) + damp[j] * v[j])
         cd[i] = acc
     # Per-substep increment of (dq, v) from the constant inputs: v += DI cd + SD a;  dq += h·(that).
     m2 = 2 * n
@@ -310,22 +329,6 @@ def predict_cached(
                 M[3 * k + r, j] = mj
                 acc -= mj * u_cmd[j]
             p0[3 * k + r] = acc
-    nr = 0
-    for i in range(n):
-        nr += lock[i]
-    G_a = np.zeros((nr, nd))
-    h_a = np.zeros(nr)
-    r = 0
-    for i in range(n):
-        if lock[i]:
-            sign = -1.0 if q[i] <= lo[i] + 2e-3 else 1.0
-            acc = 0.0
-            for j in range(nd):
-                G_a[r, j] = sign * GL[i, j]
-                acc += G_a[r, j] * u_cmd[j]
-            h_a[r] = acc
-            r += 1
-    return G_a, h_a
 
 
 @nb.njit(cache=True)
@@ -440,19 +443,13 @@ def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, ma
 
 
 @nb.njit(cache=True)
-def _rows(
-    p0: Array, M: Array, A: Array, b: Array, G_a: Array, h_a: Array, k_hard: int, k_soft: int
-) -> tuple[Array, Array, Array]:
-    """Rows G a <= h of the polyhedron for horizons [0, k_hard + k_soft) and the action rows; and per row
-    whether it is soft (the far horizons)."""
+def _rows(p0: Array, M: Array, A: Array, b: Array, k_hard: int, k_soft: int) -> tuple[Array, Array, Array]:
+    """Rows G a <= h of the polyhedron for horizons [0, k_hard + k_soft), and per row whether it is soft (the
+    far horizons)."""
     nd = M.shape[1]
     F = A.shape[0]
-    keep = 0
-    for i in range(G_a.shape[0]):
-        if G_a[i] @ G_a[i] > 1e-18:
-            keep += 1
     K = k_hard + k_soft
-    m = F * K + keep
+    m = F * K
     G = np.empty((m, nd))
     h = np.empty(m)
     soft = np.zeros(m)
@@ -465,12 +462,6 @@ def _rows(
             h[r] = b[f] - (a0_ * p0[3 * k] + a1_ * p0[3 * k + 1] + a2_ * p0[3 * k + 2])
             if k >= k_hard:
                 soft[r] = 1.0
-    r = F * K
-    for i in range(G_a.shape[0]):
-        if G_a[i] @ G_a[i] > 1e-18:
-            G[r] = G_a[i]
-            h[r] = h_a[i]
-            r += 1
     return G, h, soft
 
 
@@ -525,8 +516,6 @@ def project(
     M: Array,
     A: Array,
     b: Array,
-    G_a: Array,
-    h_a: Array,
     palm: Array,
     w: Array,
     k_hard: int,
@@ -540,7 +529,7 @@ def project(
     nd = a0.shape[0]
     F = A.shape[0]
     K = p0.shape[0] // 3
-    if not math.isfinite(a0.sum() + p0.sum() + M.sum() + palm.sum() + h_a.sum() + G_a.sum()):
+    if not math.isfinite(a0.sum() + p0.sum() + M.sum() + palm.sum()):
         return a0.copy(), FAILED
     a0c = np.minimum(np.maximum(a0, -1.0), 1.0)
     worst = -math.inf
@@ -558,7 +547,7 @@ def project(
         return a0.copy(), INSIDE
     kh = K if k_hard == 0 or k_hard > K else k_hard
     slack = False
-    G, h, soft = _rows(p0, M, A, b, G_a, h_a, kh, K - kh)
+    G, h, soft = _rows(p0, M, A, b, kh, K - kh)
     if kh < K:
         x, code, _ = _solve(G, h, soft, a0c, w, True, soft_penalty, slack_quadratic)
     else:
@@ -566,12 +555,12 @@ def project(
     if code == INFEASIBLE:  # drop the far horizons one by one, the near ones hard
         slack = True
         for k in range(kh - 1, 0, -1):
-            G, h, soft = _rows(p0, M, A, b, G_a, h_a, k, 0)
+            G, h, soft = _rows(p0, M, A, b, k, 0)
             x, code, _ = _solve(G, h, soft, a0c, w, False, 0.0, slack_quadratic)
             if code != INFEASIBLE:
                 break
         if code == INFEASIBLE:
-            G, h, soft = _rows(p0, M, A, b, G_a, h_a, 1, 0)
+            G, h, soft = _rows(p0, M, A, b, 1, 0)
             soft[:F] = 1.0
             x, code, _ = _solve(G, h, soft, a0c, w, True, slack_penalty, slack_quadratic)
     if code != OPTIMAL:
@@ -586,7 +575,7 @@ def project(
 
 @nb.njit(cache=True)
 def _cache_views(cache: Array, K: int, n: int, nd: int) -> tuple:  # type: ignore[type-arg]
-    """(RA, RS, MK, SD, DI, GL, MI, JC) as views into the flat cache (layout of `cache_size`)."""
+    """(RA, RS, MK, SD, DI, MC, MI, JC) as views into the flat cache (layout of `cache_size`)."""
     o = 0
     RA = cache[o : o + K * n * 2 * n].reshape((K, n, 2 * n))
     o += K * n * 2 * n
@@ -598,17 +587,17 @@ def _cache_views(cache: Array, K: int, n: int, nd: int) -> tuple:  # type: ignor
     o += n * nd
     DI = cache[o : o + n * n].reshape((n, n))
     o += n * n
-    GL = cache[o : o + n * nd].reshape((n, nd))
-    o += n * nd
+    MC = cache[o : o + n * n].reshape((n, n))
+    o += n * n
     MI = cache[o : o + n * n].reshape((n, n))
     o += n * n
     JC = cache[o : o + 3 * n].reshape((3, n))
-    return RA, RS, MK, SD, DI, GL, MI, JC
+    return RA, RS, MK, SD, DI, MC, MI, JC
 
 
 def cache_size(K: int, n: int, nd: int) -> int:
     """Length of the flat cache `shield_kernel` keeps its per-refresh matrices in."""
-    return 4 * K * n * n + K * n * nd + 2 * n * nd + 2 * n * n + 3 * n
+    return 4 * K * n * n + K * n * nd + n * nd + 3 * n * n + 3 * n
 
 
 @nb.njit(cache=True)
@@ -631,7 +620,7 @@ def shield_kernel(
     n = LK.shape[0]
     nd = int(params[6])
     K = multiples.shape[0]
-    RA, RS, MK, SD, DI, GL, MI, JC = _cache_views(cache, K, n, nd)
+    RA, RS, MK, SD, DI, MC, MI, JC = _cache_views(cache, K, n, nd)
     dof, qadr, acts = ci[2 * n : 3 * n], ci[3 * n : 4 * n], ci[4 * n : 5 * n]
     nfk = ci.shape[0] - 5 * n - nd
     mean, rng = cf[5 * n + 1 : 6 * n + 1], cf[6 * n + 1 : 7 * n + 1]
@@ -653,18 +642,18 @@ def shield_kernel(
         if lock[i] != LK[i]:
             changed = True
     if do_refresh or changed:
-        refresh(MI, JC, lock, nd, cf[5 * n], int(params[5]), multiples, cf, RA, RS, MK, SD, DI, GL)
+        refresh(MI, JC, lock, nd, cf[5 * n], int(params[5]), multiples, cf, RA, RS, MK, SD, DI, MC)
         LK[:] = lock
     fk_q = np.empty(nfk)
     for i in range(nfk):
         fk_q[i] = qpos[ci[5 * n + i]]
     p0 = np.empty(3 * K)
     M = np.empty((3 * K, nd))
-    G_a, h_a = predict_cached(MI, q, v, qa, u_prev, u_cmd, lock, nd, cf, ci, RA, RS, MK, SD, DI, GL, JC, fk_q, fkf, fki, p0, M)
+    predict_cached(q, v, qa, u_prev, u_cmd, lock, nd, cf, ci, RA, RS, MK, SD, DI, MC, JC, fk_q, fkf, fki, p0, M)
     a0 = np.empty(nd)
     for j in range(nd):
         a0[j] = action[ci[5 * n + nfk + j]]
-    a, status = project(a0, p0, M, A, b, G_a, h_a, palm, w, int(params[0]), params[1], params[2], params[3], params[4])
+    a, status = project(a0, p0, M, A, b, palm, w, int(params[0]), params[1], params[2], params[3], params[4])
     for _ in range(int(params[7])):  # relinearize: the map around the projected action, project a0 again
         if status != PROJECTED and status != RECOVERING:
             break
@@ -677,14 +666,10 @@ def shield_kernel(
             if lock[i] != LK[i]:
                 changed = True
         if changed:
-            refresh(MI, JC, lock, nd, cf[5 * n], int(params[5]), multiples, cf, RA, RS, MK, SD, DI, GL)
+            refresh(MI, JC, lock, nd, cf[5 * n], int(params[5]), multiples, cf, RA, RS, MK, SD, DI, MC)
             LK[:] = lock
-        G_a, h_a = predict_cached(
-            MI, q, v, qa, u_prev, u_try, lock, nd, cf, ci, RA, RS, MK, SD, DI, GL, JC, fk_q, fkf, fki, p0, M
-        )
-        a2, status2 = project(
-            a0, p0, M, A, b, G_a, h_a, palm, w, int(params[0]), params[1], params[2], params[3], params[4]
-        )
+        predict_cached(q, v, qa, u_prev, u_try, lock, nd, cf, ci, RA, RS, MK, SD, DI, MC, JC, fk_q, fkf, fki, p0, M)
+        a2, status2 = project(a0, p0, M, A, b, palm, w, int(params[0]), params[1], params[2], params[3], params[4])
         if status2 == FAILED:
             break
         a, status = a2, status2
@@ -806,9 +791,9 @@ class CompiledPredictiveShield:
         )
         return self.out, status
 
-    def map(self, data: mujoco.MjData, action: Array) -> tuple[Array, Array, Array, Array]:
-        """The stacked map (p0 [3K], M [3K, nd], G_a, h_a), refreshed now: `PredictiveActionMap.at`'s numbers
-        (for tests)."""
+    def map(self, data: mujoco.MjData, action: Array) -> tuple[Array, Array]:
+        """The stacked map (p0 [3K], M [3K, nd]) for this step, refreshed now: `PredictiveActionMap.at`'s
+        numbers (for tests)."""
         import mujoco
 
         mujoco.mj_solveM(self.model, data, self._minv, self._unit)
@@ -817,19 +802,18 @@ class CompiledPredictiveShield:
         dof, qadr, acts = self.ci[2 * n : 3 * n], self.ci[3 * n : 4 * n], self.ci[4 * n : 5 * n]
         nfk = self.ci.shape[0] - 5 * n - self.nd
         mean, rng = self.cf[5 * n + 1 : 6 * n + 1], self.cf[6 * n + 1 : 7 * n + 1]
-        MI, JC = self._minv[:, dof].copy(), self._jac[:, dof].copy()
+        K = len(self.multiples)
+        RA, RS, MK, SD, DI, MC, MI, JC = _cache_views(self.cache, K, n, self.nd)
+        MI[:], JC[:] = self._minv[:, dof], self._jac[:, dof]
         q, v, qa = data.qpos[qadr], data.qvel[dof], data.qacc[dof]
         u_prev = (data.ctrl[acts] - mean) / rng
         u_cmd = np.clip(action[acts], -1.0, 1.0)
         lock = _lock_pattern(MI, q, v, qa, u_prev, u_cmd, self.cf, self.ci)
-        K = len(self.multiples)
-        RA, RS, MK, SD, DI, GL, MI_, JC_ = _cache_views(self.cache, K, n, self.nd)
         refresh(MI, JC, lock, self.nd, float(self.cf[5 * n]), self.substeps, self.multiples, self.cf,
-                RA, RS, MK, SD, DI, GL)
+                RA, RS, MK, SD, DI, MC)
         self.LK[:] = lock
-        MI_[:], JC_[:] = MI, JC
         fk_q = data.qpos[self.ci[5 * n : 5 * n + nfk]]
         p0, M = np.empty(3 * K), np.empty((3 * K, self.nd))
-        G_a, h_a = predict_cached(MI, q, v, qa, u_prev, u_cmd, lock, self.nd, self.cf, self.ci, RA, RS, MK, SD, DI,
-                                  GL, JC, fk_q, self.fkf, self.fki, p0, M)
-        return p0, M, G_a, h_a
+        predict_cached(q, v, qa, u_prev, u_cmd, lock, self.nd, self.cf, self.ci, RA, RS, MK, SD, DI, MC, JC, fk_q,
+                       self.fkf, self.fki, p0, M)
+        return p0, M

@@ -116,10 +116,6 @@ def build_qp(
         col[: m - soft_rows] = 0.0
     G = np.hstack([poly.A @ amap.M, col])
     h = poly.b - poly.A @ amap.p0
-    if amap.G_a is not None and amap.h_a is not None and len(amap.h_a):  # hard rows on the actions (no slack)
-        keep = np.einsum("ij,ij->i", amap.G_a, amap.G_a) > 1e-18
-        G = np.vstack([G, np.hstack([amap.G_a[keep], np.zeros((int(keep.sum()), 1))])])
-        h = np.concatenate([h, amap.h_a[keep]])
     P = np.concatenate([2.0 * weights, [2.0 * SLACK_QUADRATIC]])
     soft = slack or soft_rows > 0
     q = np.concatenate([-2.0 * weights * a0, [SLACK_PENALTY if slack else (soft_penalty if soft else 0.0)]])
@@ -401,7 +397,7 @@ def make_solver(config: ShieldConfig, m: int, n: int) -> QpSolver:
 def _first_horizons(amap: AffineMap, poly: Polytope, k: int, rows: int) -> tuple[AffineMap, Polytope]:
     """The map and the stacked polyhedron restricted to the first k horizons (rows per horizon: `rows`)."""
     return (
-        AffineMap(amap.p0[: 3 * k], amap.M[: 3 * k], amap.lo, amap.hi, amap.G_a, amap.h_a),
+        AffineMap(amap.p0[: 3 * k], amap.M[: 3 * k], amap.lo, amap.hi),
         Polytope(poly.A[: rows * k, : 3 * k], poly.b[: rows * k]),
     )
 

@@ -69,11 +69,8 @@ def test_map_and_projection_equal_reference(env, joints) -> None:  # type: ignor
         a = env.hold_action()
         a[ref._dec] = rng.uniform(-1, 1, len(ref.action_map.decision))
         amap = ref.action_map.at(env.data, np.clip(a, -1, 1))
-        p0, M, G_a, h_a = fast.map(env.data, a)
+        p0, M = fast.map(env.data, a)
         assert np.allclose(p0, amap.p0, atol=1e-10) and np.allclose(M, amap.M, atol=1e-10)
-        assert G_a.shape[0] == (0 if amap.G_a is None else amap.G_a.shape[0])
-        if amap.G_a is not None:
-            assert np.allclose(G_a, amap.G_a, atol=1e-10) and np.allclose(h_a, amap.h_a, atol=1e-10)
         if not ref._active:
             break
         executed, result = ref.shield_action(a)
@@ -126,8 +123,7 @@ def test_nonfinite_map_gives_failed() -> None:
     A = np.array([[1.0, 0.0, 0.0]])
     p0 = np.array([np.nan, 0.0, 0.0])
     out, code = compiled.project(
-        np.zeros(3), p0, np.eye(3), A, np.ones(1), np.zeros((0, 3)), np.zeros(0), np.zeros(3), np.ones(3), 0,
-        30.0, 100.0, 1.0, 1e-9,
+        np.zeros(3), p0, np.eye(3), A, np.ones(1), np.zeros(3), np.ones(3), 0, 30.0, 100.0, 1.0, 1e-9
     )
     assert code == compiled.FAILED and np.all(np.isfinite(out))
 
