@@ -28,9 +28,7 @@ import numpy as np
 
 from service.env import ConstrainedRelocateEnv
 from service.shielded import ShieldedEnv
-from shield.action_map import ArmActionMap
 from shield.config import ShieldConfig
-from shield.polytope import inscribed_prism
 from shield.projection import INSIDE_TOL, QpData, build_qp, make_solver
 
 Act = Callable[[ConstrainedRelocateEnv, np.ndarray, np.random.Generator], np.ndarray]
@@ -173,28 +171,32 @@ def _timed(fn: Callable[..., Any], acc: dict[str, float], key: str) -> Callable[
 
 
 def record_qps(policy: Policy, config: ShieldConfig, n: int = 200, radius: float = 0.05, seed: int = 0) -> list[QpData]:
-    """Hard QPs (commanded point outside) met along `policy`'s roll-outs (shield off), for solver timings."""
-    env = ConstrainedRelocateEnv(radius=radius)
-    amap = ArmActionMap(env.model, act_mean=env.act_mean, act_rng=env.act_rng, joints=config.joints)
-    weights = np.concatenate([config.weights, config.hinge_weights])[: len(amap.decision)]
+    """The default shield's first QP (8 decisions, hard horizons 1-3, soft 6 and 9) wherever the commanded
+    prediction is outside, along `policy`'s roll-outs with the shield on: the problems the solvers really meet."""
+    env = ShieldedEnv(ConstrainedRelocateEnv(radius=radius), config.model_copy(update={"backend": "python"}))
+    shield = env.shield
+    rows = config.sides + 2
     rng = np.random.default_rng(seed)
     problems: list[QpData] = []
     episode = 0
     while len(problems) < n and episode < 50:
-        env.reset(seed=seed + episode)
-        policy.reset(env)
-        amap.reset()
-        assert env.geometry is not None
-        poly = inscribed_prism(env.geometry, config.sides, config.margin)
+        obs, _ = env.reset(seed=seed + episode)
+        policy.reset(env.base)
         episode += 1
         for _ in range(200):
-            a = policy.act(env, np.zeros(0), rng)
-            m = amap.at(env.data, a)
-            a0 = np.clip(a[amap.decision], m.lo, m.hi)
-            if np.max(poly.A @ m(a0) - poly.b) > INSIDE_TOL:
-                problems.append(build_qp(a0, weights, m, poly, slack=False))
-            _, _, _, _, info = env.step(a)
-            if not info["constraint_active"] or len(problems) >= n:
+            a = np.clip(policy.act(env.base, obs, rng), -1, 1)
+            amap = env.action_map.at(env.base.data, a)
+            poly = env._polytope()
+            a0 = a[env._dec]
+            if np.max(poly.A @ amap(a0) - poly.b) > INSIDE_TOL:
+                hard = config.hard_horizons or shield.k
+                soft_rows = rows * (shield.k - hard) if hard < shield.k else 0
+                problems.append(
+                    build_qp(a0, shield.weights, amap, poly, slack=False, soft_rows=soft_rows,
+                             soft_penalty=config.soft_penalty)
+                )
+            obs, _, term, trunc, info = env.step(a)
+            if term or trunc or not info["constraint_active"] or len(problems) >= n:
                 break
     env.close()
     return problems
@@ -202,24 +204,38 @@ def record_qps(policy: Policy, config: ShieldConfig, n: int = 200, radius: float
 
 def solver_times(problems: list[QpData], config: ShieldConfig, passes: int = 5) -> dict[str, tuple[float, float]]:
     """p50/p99 µs per solve for each solver: per problem the median over `passes` in-order sweeps (OSQP warm-
-    starts from the previous problem, as in a roll-out); the brute-force enumeration gets one sweep of 50."""
-    n = len(config.weights) if config.joints == "translation" else 6
+    starts from the previous problem, as in a roll-out). `compiled` is shield/compiled.py's active-set method
+    called from Python (its dispatch included); inside a roll-out it runs within one compiled call per step."""
+    from shield import compiled
+
+    n = problems[0].P.shape[0] - 1
+    m = problems[0].G.shape[0]
     out = {}
-    for name in ("osqp", "closed_form", "qpsolvers", "enumerate"):
-        if name == "enumerate" and n > 3:
-            continue  # combinatorial in n: not usable for the 6-D problem
-        solver = make_solver(config.model_copy(update={"solver": name}), config.sides + 2, n)
-        probs = problems[:50] if name == "enumerate" else problems
-        sweeps = 1 if name == "enumerate" else passes
-        times = np.zeros((sweeps, len(probs)))
-        for k in range(sweeps):
-            for i, qp in enumerate(probs):
+    for name in ("osqp", "closed_form", "compiled", "qpsolvers"):
+        if name == "compiled":
+
+            def solve(qp: QpData) -> None:
+                G, h = _bounds_as_rows(qp)
+                compiled.active_set_qp(qp.P, qp.q, G, h)
+
+        else:
+            solver = make_solver(config.model_copy(update={"solver": name}), m, n)
+            solve = solver.solve  # type: ignore[assignment]
+        times = np.zeros((passes, len(problems)))
+        for k in range(passes):
+            for i, qp in enumerate(problems):
                 start = time.perf_counter()
-                solver.solve(qp)
+                solve(qp)
                 times[k, i] = (time.perf_counter() - start) * 1e6
         per_problem = np.median(times, axis=0)
         out[name] = (float(np.percentile(per_problem, 50)), float(np.percentile(per_problem, 99)))
     return out
+
+
+def _bounds_as_rows(qp: QpData) -> tuple[np.ndarray, np.ndarray]:
+    eye = np.eye(qp.P.shape[0])
+    finite = np.isfinite(qp.ub)
+    return np.vstack([qp.G, eye[finite], -eye]), np.concatenate([qp.h, qp.ub[finite], -qp.lb])
 
 
 def main() -> None:
@@ -234,8 +250,8 @@ def main() -> None:
     parser.add_argument(
         "--settings",
         nargs="+",
-        default=["off", "osqp", "closed_form", "arm", "dynamics"],
-        choices=["off", "osqp", "closed_form", "arm", "arm_osqp", "dynamics", "dynamics_osqp", "dyn_arm", "dyn_chain"],
+        default=["off", "default"],
+        choices=["off", "default", "python", "translation", "no_relinearize", "steady", "steady_osqp"],
     )
     parser.add_argument("--lead-time", type=float, default=ShieldConfig().lead_time)
     parser.add_argument("--margin", type=float, default=ShieldConfig().margin)
@@ -243,17 +259,16 @@ def main() -> None:
     parser.add_argument("--no-solver-times", action="store_true")
     args = parser.parse_args()
     on = ShieldConfig(enabled=True, lead_time=args.lead_time, margin=args.margin)
+    steady = {"predict": "steady_state", "joints": "translation", "solver": "closed_form"}
     all_settings = {
         "off": ShieldConfig(enabled=False),
-        # "osqp" / "closed_form": the steady-state map of issue 6; "dynamics*": the default predictive map.
-        "osqp": on.model_copy(update={"predict": "steady_state"}),
-        "closed_form": on.model_copy(update={"solver": "closed_form", "predict": "steady_state"}),
-        "arm": on.model_copy(update={"solver": "closed_form", "joints": "arm", "predict": "steady_state"}),
-        "arm_osqp": on.model_copy(update={"joints": "arm", "predict": "steady_state"}),
-        "dynamics": on.model_copy(update={"solver": "closed_form", "predict": "dynamics"}),
-        "dynamics_osqp": on.model_copy(update={"predict": "dynamics"}),
-        "dyn_arm": on.model_copy(update={"solver": "closed_form", "predict": "dynamics", "joints": "arm"}),
-        "dyn_chain": on.model_copy(update={"solver": "closed_form", "predict": "dynamics", "joints": "chain"}),
+        # the default: palm chain (8 decisions), dynamics prediction, compiled
+        "default": on,
+        "python": on.model_copy(update={"backend": "python"}),  # the reference implementation
+        "translation": on.model_copy(update={"joints": "translation"}),  # the three slides only
+        "no_relinearize": on.model_copy(update={"relinearize": 0}),
+        "steady": on.model_copy(update=steady),  # issue 6's steady-state map
+        "steady_osqp": on.model_copy(update={**steady, "solver": "osqp"}),
     }
     configs = {k: all_settings[k] for k in args.settings}
     print(f"shield config (on): {on.model_dump()}")
@@ -291,15 +306,11 @@ def main() -> None:
                 )
     if args.no_solver_times:
         return
-    print("per-solve time on hard QPs met in roll-outs (r = 0.05, shield off), µs p50 / p99:")
-    for label, pol, cfg in (
-        ("expert, translation", expert_policy(), on),
-        ("random_translation, translation", random_translation(), on),
-        ("random, arm (6-D)", random_policy(), all_settings["arm"]),
-    ):
-        problems = record_qps(pol, cfg)
-        for name, (p50, p99) in solver_times(problems, cfg).items():
-            print(f"  {label:<32} {name:<12} {p50:8.1f} {p99:8.1f}  (n={len(problems)})")
+    print("per-solve time on the default shield's QPs met in roll-outs (r = 0.05, shield on), µs p50 / p99:")
+    for label, pol in (("bc", bc_policy(args.bc_params)), ("random", random_policy())):
+        problems = record_qps(pol, on)
+        for name, (p50, p99) in solver_times(problems, on).items():
+            print(f"  {label:<8} {name:<12} {p50:8.1f} {p99:8.1f}  (n={len(problems)})")
 
 
 if __name__ == "__main__":

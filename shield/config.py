@@ -63,23 +63,26 @@ class ShieldConfig(Frozen):
         ),
     )
     joints: Literal["translation", "arm", "chain"] = Field(
-        "translation",
+        "chain",
         description=(
-            "decision variables of the QP: the three translation actions (issue 6), or those plus the three "
-            "arm hinges ARRx/y/z (palm linearised in the hinge actions), which can also undo the policy's "
-            "rotations"
+            "decision variables of the QP: 'translation', the three slide actions (issue 6's minimum); 'arm', those "
+            "and the arm hinges ARRx/y/z; 'chain' (default), every actuated joint between the world and the palm "
+            "(slides, arm hinges, wrist WRJ1/0): the hinges and the wrist move the palm too, and a policy's "
+            "random or fast hinge commands cannot be undone by the heavy slides in time (benchmarks/bench_shield.py)"
         ),
     )
     predict: Literal["dynamics", "steady_state"] = Field(
         "dynamics",
         description=(
             "what the shield keeps inside: the palm predicted `horizons` env steps ahead by the arm's linearised "
-            "dynamics (default: it holds BC and expert policies at 0 % violations, benchmarks/bench_shield.py), "
-            "or the point the servos would settle at (issue 6's steady-state map; needed for joints='arm')"
+            "dynamics (default; benchmarks/bench_shield.py), or the point the servos would settle at (issue 6's "
+            "steady-state map, joints 'translation' or 'arm' only)"
         ),
     )
     horizons: tuple[int, ...] = Field(
-        (3, 6, 9), strict=False, description="env steps ahead checked by predict='dynamics' (multiples of the first)"
+        (1, 2, 3, 6, 9),
+        strict=False,
+        description="env steps ahead checked by predict='dynamics' (multiples of the first); see hard_horizons",
     )
     qpsolvers_solver: str = Field("osqp", description="solver name passed to qpsolvers.solve_qp")
     weights: tuple[float, float, float] = Field(
@@ -96,9 +99,15 @@ class ShieldConfig(Frozen):
         description="per-joint weights of the squared action change of the wrist WRJ1/WRJ0 (joints='chain' only)",
     )
     hard_horizons: int = Field(
-        0, ge=0, description="how many leading horizons are hard constraints (0: all); the later ones are soft"
+        3,
+        ge=0,
+        description=(
+            "how many leading horizons are hard constraints (0: all); the later ones are soft (penalised by "
+            "soft_penalty): they brake the heavy arm early without making the QP infeasible on their less "
+            "certain prediction"
+        ),
     )
-    soft_penalty: float = Field(100.0, gt=0, description="penalty per metre of violation of the soft horizons")
+    soft_penalty: float = Field(30.0, gt=0, description="penalty per metre of violation of the soft horizons")
     backend: Literal["compiled", "python"] = Field(
         "compiled",
         description=(
@@ -117,7 +126,7 @@ class ShieldConfig(Frozen):
         ),
     )
     relinearize: int = Field(
-        0,
+        1,
         ge=0,
         description="extra passes that re-linearise the map around the projected action and project again",
     )
@@ -144,7 +153,10 @@ class ShieldConfig(Frozen):
             if any(not w > 0 for w in getattr(self, name)):
                 raise ValueError(f"shield.{name} must all be > 0, got {getattr(self, name)}")
         if self.predict == "steady_state" and self.joints == "chain":
-            raise ValueError("shield.joints='chain' needs shield.predict='dynamics'")
+            raise ValueError(
+                "shield.joints='chain' needs shield.predict='dynamics' (the default); with predict='steady_state' "
+                "set shield.joints to 'translation' or 'arm'"
+            )
         if self.predict == "dynamics" and (
             not self.horizons
             or list(self.horizons) != sorted(set(self.horizons))

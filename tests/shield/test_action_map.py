@@ -47,10 +47,12 @@ def test_palm_settles_at_predicted_point(env, a_t) -> None:  # type: ignore[no-u
 
 
 def test_shielded_env_info_and_no_violations(env) -> None:  # type: ignore[no-untyped-def]
-    """Random translation actions (other joints held) at r = 0.05: the shield keeps every step inside."""
+    """Random translation actions (other joints held) at r = 0.05: the default shield keeps every step inside
+    and changes only the palm chain's actions (the first eight: slides, arm hinges, wrist)."""
     from service.shielded import ShieldedEnv
 
     wrapped = ShieldedEnv(env, ShieldConfig(enabled=True))
+    assert list(wrapped.action_map.decision) == list(range(8))
     rng = np.random.default_rng(0)
     wrapped.reset(seed=0)
     violations = 0
@@ -62,7 +64,7 @@ def test_shielded_env_info_and_no_violations(env) -> None:  # type: ignore[no-un
         violations += info["violations"]
         assert info["executed_action"].shape == (30,) and np.all(np.isfinite(info["executed_action"]))
         assert info["shield_status"] in {"inactive", "projected", "recovering", "fallback"}
-        assert np.array_equal(info["executed_action"][3:], a[3:].astype(np.float64))
+        assert np.array_equal(info["executed_action"][8:], a[8:].astype(np.float64))
     assert violations == 0
     assert wrapped.telemetry.metrics()["shield/steps"] == 120
     assert wrapped.reset_telemetry().steps == 120 and wrapped.telemetry.steps == 0
@@ -107,13 +109,15 @@ def test_arm_shield_on_random_actions(env) -> None:  # type: ignore[no-untyped-d
     wrapped = ShieldedEnv(env, ShieldConfig(enabled=True, joints="arm", predict="steady_state", solver="closed_form"))
     rng = np.random.default_rng(0)
     wrapped.reset(seed=0)
+    active = 0
     for _ in range(40):
         a = rng.uniform(-1, 1, 30)
+        active += wrapped._active  # telemetry counts the steps the constraint (and so the shield) was active
         _, _, _, _, info = wrapped.step(a)
         ex = info["executed_action"]
         assert np.all(np.isfinite(ex)) and np.all(np.abs(ex) <= 1)
         assert np.array_equal(ex[6:], a[6:])
-    assert wrapped.telemetry.steps == 40
+    assert wrapped.telemetry.steps == active > 20
 
 
 def test_predictive_map_matches_mujoco_rollouts(env) -> None:  # type: ignore[no-untyped-def]
@@ -154,12 +158,12 @@ def test_predictive_map_matches_mujoco_rollouts(env) -> None:  # type: ignore[no
 
 
 def test_predictive_shield_keeps_the_expert_inside(env) -> None:  # type: ignore[no-untyped-def]
-    """ShieldedEnv with predict='dynamics' on the scripted expert at r = 0.05: runs, only ARTx/y/z change,
-    no measured violation (the expert alone: ~0-5 % of constrained steps)."""
+    """ShieldedEnv with predict='dynamics' (translation-only decisions) on the scripted expert at r = 0.05:
+    only ARTx/y/z change, no measured violation (the expert alone: ~0-5 % of constrained steps)."""
     from service.expert import ScriptedExpert
     from service.shielded import ShieldedEnv
 
-    wrapped = ShieldedEnv(env, ShieldConfig(enabled=True, predict="dynamics", solver="closed_form"))
+    wrapped = ShieldedEnv(env, ShieldConfig(enabled=True, joints="translation"))
     expert = ScriptedExpert()
     wrapped.reset(seed=1)
     expert.reset(env)

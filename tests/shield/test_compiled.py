@@ -60,7 +60,7 @@ def test_map_and_projection_equal_reference(env, joints) -> None:  # type: ignor
     config = ShieldConfig(**{**CHAIN, "joints": joints}, backend="python")
     ref = ShieldedEnv(env, config)
     fast = compiled.CompiledPredictiveShield(
-        ref.action_map, ref.shield.weights, config.hard_horizons, config.soft_penalty, refresh_every=1
+        ref.action_map, ref.shield.weights, config.hard_horizons, config.soft_penalty, 1, config.relinearize
     )
     rng = np.random.default_rng(1)
     ref.reset(seed=2)
@@ -81,7 +81,7 @@ def test_map_and_projection_equal_reference(env, joints) -> None:  # type: ignor
         assert np.allclose(out, executed[ref._dec], atol=1e-6)
         statuses.add(result.status.value)
         ref.step(a)
-    assert len(statuses) >= 2  # the inside test and the solver both ran
+    assert "projected" in statuses  # the solver ran (the inside path: test_backends_agree_through_the_wrapper)
 
 
 def test_backends_agree_through_the_wrapper(env) -> None:  # type: ignore[no-untyped-def]

@@ -20,7 +20,7 @@ from shield.projection import (
 )
 from shield.telemetry import ShieldTelemetry
 
-TIGHT = ShieldConfig(enabled=True, solver="osqp", osqp_eps=1e-9, predict="steady_state")
+TIGHT = ShieldConfig(enabled=True, solver="osqp", osqp_eps=1e-9, predict="steady_state", joints="translation")
 TIGHT_ARM = ShieldConfig(
     enabled=True, solver="osqp", osqp_eps=1e-9, joints="arm", predict="steady_state", hinge_weights=(2.0, 1.0, 0.5)
 )
@@ -90,7 +90,7 @@ def test_other_solvers_match_osqp(solver: str, atol: float) -> None:
     for seed in range(15):
         amap, poly, g, a0 = instance(seed)
         ref = Shield(TIGHT).project(a0, amap, poly, mid(g), np.zeros(3))
-        config = ShieldConfig(enabled=True, solver=solver, predict="steady_state")
+        config = ShieldConfig(enabled=True, solver=solver, predict="steady_state", joints="translation")
         other = Shield(config).project(a0, amap, poly, mid(g), np.zeros(3))
         assert other.status is ref.status
         assert np.allclose(other.action, ref.action, atol=atol)
