@@ -192,8 +192,15 @@ def record_qps(policy: Policy, config: ShieldConfig, n: int = 200, radius: float
                 hard = config.hard_horizons or shield.k
                 soft_rows = rows * (shield.k - hard) if hard < shield.k else 0
                 problems.append(
-                    build_qp(a0, shield.weights, amap, poly, slack=False, soft_rows=soft_rows,
-                             soft_penalty=config.soft_penalty)
+                    build_qp(
+                        a0,
+                        shield.weights,
+                        amap,
+                        poly,
+                        slack=False,
+                        soft_rows=soft_rows,
+                        soft_penalty=config.soft_penalty,
+                    )
                 )
             obs, _, term, trunc, info = env.step(a)
             if term or trunc or not info["constraint_active"] or len(problems) >= n:

@@ -2,7 +2,7 @@
 worker and environment counts, iterations interleaved (off, on, off, on, ...) so machine load hits both alike.
 
     python benchmarks/bench_shield_overhead.py [--policies bc trained] [--policy-file RUN/policy.safetensors]
-        [--episodes 64] [--rounds 3] [--radius 0.05] [--bc-params /tmp/bc.npz]
+        [--episodes 64] [--rounds 3] [--radius 0.05] [--bc-params /tmp/bc.npz] [--set shield.KEY=VALUE]
 
 Two RolloutPools (2 workers x 8 envs each, as `dexsafe train`) live side by side; only one samples at a time.
 Actions are sampled as in training (policy mean + its std). Reported per policy: median steps/s off and on,
@@ -65,6 +65,7 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3, help="interleaved (off, on) iteration pairs")
     parser.add_argument("--radius", type=float, default=0.05)
     parser.add_argument("--cores", type=int, default=2)
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override of the 'on' run")
     args = parser.parse_args()
 
     from service import cluster
@@ -76,7 +77,7 @@ def main() -> None:
     common = [f"rollout.num_workers={args.cores}", "rollout.envs_per_worker=8", f"constraint.radius={args.radius}"]
     configs = {
         "off": load_config(None, [*common, "shield.enabled=false"]),
-        "on": load_config(None, [*common, "shield.enabled=true"]),
+        "on": load_config(None, [*common, "shield.enabled=true", *args.set]),
     }
     pools = {k: RolloutPool(c) for k, c in configs.items()}
     print(f"shield (on): {configs['on'].shield.model_dump()}")

@@ -73,8 +73,11 @@ class ShieldedEnv(gymnasium.Wrapper):
                 config.soft_penalty,
                 config.refresh_every,
                 config.relinearize,
+                config.relinearize_tol,
             )
-        self._palm_view = self.base.data.site_xpos[self.action_map.site_id]
+        self._data = self.base.data
+        self._palm_view = self._data.site_xpos[self.action_map.site_id]
+        self._fixed_geometry = self.base.constraint.far_end == "initial_ball"  # the polyhedron is fixed per episode
         self._one: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None  # one horizon's (A, b)
         self._dec = self.action_map.decision_index
         self._palm_site = self.action_map.site_id
@@ -135,16 +138,15 @@ class ShieldedEnv(gymnasium.Wrapper):
         assert self._compiled is not None
         if not math.isfinite(float(executed.sum())):  # NaN/inf: hold the palm (as the reference's FALLBACK)
             return self._fallback(executed)
-        A, b = self._one_horizon()
+        A, b = self._one if self._one is not None and self._fixed_geometry else self._one_horizon()
         start = time.perf_counter()
-        out, code = self._compiled.step(self.base.data, executed, A, b, self._palm_view)
+        out, code = self._compiled.step(self._data, executed, A, b, self._palm_view)
         if code == INSIDE:
             return executed, Projection(executed[self._dec], ShieldStatus.INACTIVE, 0.0, 0.0)
         solve_us = (time.perf_counter() - start) * 1e6
         if code == FAILED:
             return self._fallback(executed, solve_us)
-        a0 = executed[self._dec]
-        correction = float(np.sqrt(np.dot(out - a0, out - a0)))
+        correction = self._compiled.correction
         executed[self._dec] = out
         status = ShieldStatus.PROJECTED if code == PROJECTED else ShieldStatus.RECOVERING
         return executed, Projection(executed[self._dec], status, correction, solve_us)
@@ -174,11 +176,15 @@ class ShieldedEnv(gymnasium.Wrapper):
             palm = np.concatenate([palm] * self._stack)  # np.tile costs ~10x more for this
         poly = self._polytope()
         result = self.shield.project(a0, amap, poly, palm, self._hold)
+        lin = np.minimum(np.maximum(a0, -1.0), 1.0)  # where the map was linearised
         for _ in range(self.config.relinearize):
             if result.status not in (ShieldStatus.PROJECTED, ShieldStatus.RECOVERING):
                 break
+            if not np.max(np.abs(result.action - lin)) > self.config.relinearize_tol:
+                break  # the map's error is second order in the move: negligible for a small one
             # The map is linear around the policy's action; re-linearise around the projected one and project
             # the policy's action again (Gauss-Newton on the non-linear palm map).
+            lin = np.minimum(np.maximum(result.action, -1.0), 1.0)
             trial = executed.copy()
             trial[self._dec] = result.action
             amap = self.action_map.at(self.base.data, trial, self.config.lead_time)
@@ -188,7 +194,6 @@ class ShieldedEnv(gymnasium.Wrapper):
             result = again._replace(solve_us=result.solve_us + again.solve_us)
         if result.status is not ShieldStatus.INACTIVE:
             executed[self._dec] = result.action
-        self.last_map = amap
         return executed, result
 
     def step(self, action: NDArray) -> tuple[Any, float, bool, bool, dict[str, Any]]:

@@ -17,13 +17,12 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
+import mujoco
 import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
 if TYPE_CHECKING:
-    import mujoco
-
     from shield.action_map import PredictiveActionMap
 
 Array = NDArray[np.float64]
@@ -93,7 +92,7 @@ def chain_fk(q: Array, fkf: Array, fki: NDArray[np.int64], out: Array) -> None:
 
 
 @nb.njit(cache=True)
-def _solve_small(A: Array, B: Array) -> tuple:  # type: ignore[type-arg]
+def _solve_small(A: Array, B: Array) -> tuple:
     """(A⁻¹ B, ok) by Gaussian elimination with partial pivoting (numba's LAPACK path costs ~5 µs at 8 x 8);
     ok False when A is singular (as np.linalg.solve's LinAlgError)."""
     n = A.shape[0]
@@ -129,7 +128,7 @@ def _solve_small(A: Array, B: Array) -> tuple:  # type: ignore[type-arg]
 
 
 @nb.njit(cache=True)
-def _affine_power(A: Array, B: Array, t: int) -> tuple:  # type: ignore[type-arg]
+def _affine_power(A: Array, B: Array, t: int) -> tuple:
     """(A, B)^t for the affine map x -> A x + B w (w fixed): (A^t, (Σ_{i<t} A^i) B), by squaring."""
     m = A.shape[0]
     LA, LB = np.eye(m), np.zeros(B.shape)
@@ -167,8 +166,20 @@ def _lock_pattern(
 
 @nb.njit(cache=True)
 def refresh(
-    minv: Array, J: Array, lock: NDArray[np.bool_], nd: int, h: float, substeps: int, multiples: NDArray[np.int64],
-    cf: Array, RA: Array, RS: Array, MK: Array, SD: Array, DI: Array, MC: Array,
+    minv: Array,
+    J: Array,
+    lock: NDArray[np.bool_],
+    nd: int,
+    h: float,
+    substeps: int,
+    multiples: NDArray[np.int64],
+    cf: Array,
+    RA: Array,
+    RS: Array,
+    MK: Array,
+    SD: Array,
+    DI: Array,
+    MC: Array,
 ) -> None:
     """The state-independent part of the prediction for this inertia, Jacobian and lock pattern, into the
     caches: MC = the inverse inertia with the locked dofs welded (Schur complement, zero locked rows; see
@@ -267,12 +278,31 @@ def refresh(
 
 @nb.njit(cache=True)
 def predict_cached(
-    q: Array, v: Array, qacc: Array, u_prev: Array, u_cmd: Array, lock: NDArray[np.bool_], nd: int,
-    cf: Array, ci: NDArray[np.int64], RA: Array, RS: Array, MK: Array, SD: Array, DI: Array, MC: Array,
-    JC: Array, fk_q: Array, fkf: Array, fki: NDArray[np.int64], p0: Array, M: Array,
+    q: Array,
+    v: Array,
+    qacc: Array,
+    u_prev: Array,
+    u_cmd: Array,
+    lock: NDArray[np.bool_],
+    nd: int,
+    cf: Array,
+    ci: NDArray[np.int64],
+    RA: Array,
+    RS: Array,
+    MK: Array,
+    SD: Array,
+    DI: Array,
+    MC: Array,
+    fk_q: Array,
+    fkf: Array,
+    fki: NDArray[np.int64],
+    p0: Array,
+    free: NDArray[np.bool_],
 ) -> None:
-    """`PredictiveActionMap.at` from the caches of `refresh`: fills p0 [3K] and M [3K, nd]. Scalar loops (no
-    temporaries): this runs every constrained step."""
+    """The predicted palm positions of `PredictiveActionMap.at` from the caches of `refresh`: fills p0 [3K]
+    with the palm at every horizon for the policy's own command, and free [K, n] with the dofs still within
+    their limits there (see `decision_columns`). Scalar loops (no temporaries): this runs every constrained
+    step."""
     n = q.shape[0]
     damp, force = cf[n : 2 * n], cf[2 * n : 3 * n]
     lo, hi = cf[3 * n : 4 * n], cf[4 * n : 5 * n]
@@ -303,7 +333,6 @@ def predict_cached(
         bw[i] = h * vi
     qk = fk_q.copy()
     pos = np.empty(3)
-    free = np.empty(n, dtype=np.bool_)
     for k in range(RA.shape[0]):
         for i in range(n):
             dqi = 0.0
@@ -313,18 +342,28 @@ def predict_cached(
             for j in range(m2):
                 dqi += RS[k, i, j] * bw[j]
             qi = q[i] + dqi
-            free[i] = True
+            free[k, i] = True
             if ci[i]:
-                free[i] = lo[i] <= qi <= hi[i]
+                free[k, i] = lo[i] <= qi <= hi[i]
                 qi = min(max(qi, lo[i]), hi[i])
             qk[fk_index[i]] = qi
         chain_fk(qk, fkf, fki, pos)
-        for r in range(3):  # M_k = J[:, free] MK_k[free]: a dof past its limit does not move
-            acc = pos[r]
+        p0[3 * k : 3 * k + 3] = pos
+
+
+@nb.njit(cache=True)
+def decision_columns(MK: Array, JC: Array, free: NDArray[np.bool_], u_cmd: Array, p0: Array, M: Array) -> None:
+    """Turns the predicted palm positions in p0 (from `predict_cached`) into the affine map: fills M [3K, nd]
+    with J[:, free_k] MK_k[free_k] (a dof past its limit by horizon k does not move) and sets p0 = pos − M a_dec,
+    so that p0 + M a_dec is the predicted position itself. Only needed when the prediction is outside."""
+    K, n, nd = MK.shape[0], MK.shape[1], MK.shape[2]
+    for k in range(K):
+        for r in range(3):
+            acc = p0[3 * k + r]
             for j in range(nd):
                 mj = 0.0
                 for i in range(n):
-                    if free[i]:
+                    if free[k, i]:
                         mj += JC[r, i] * MK[k, i, j]
                 M[3 * k + r, j] = mj
                 acc -= mj * u_cmd[j]
@@ -332,7 +371,7 @@ def predict_cached(
 
 
 @nb.njit(cache=True)
-def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, max_iter: int = 100) -> tuple:  # type: ignore[type-arg]
+def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, max_iter: int = 100) -> tuple:
     """`shield.projection.active_set_qp` compiled (the same iterations; see there): (x, code), code OPTIMAL,
     INFEASIBLE or ERROR (iterations ran out, or a singular active set: where the reference raises). Scalar loops
     and `_solve_small` (n <= 9 here)."""
@@ -340,21 +379,32 @@ def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, ma
     m = G.shape[0]
     sq = np.sqrt(P)
     Gz = np.empty((m, n))
+    for i in range(m):
+        for j in range(n):
+            Gz[i, j] = G[i, j] / sq[j]
+    z = np.empty(n)
+    for j in range(n):
+        z[j] = -q[j] / sq[j]
+    zs, code = _active_set_core(Gz, h, z, tol, max_iter)
+    return zs / sq, code
+
+
+@nb.njit(cache=True)
+def _active_set_core(Gz: Array, h: Array, z: Array, tol: float = 1e-11, max_iter: int = 100) -> tuple:
+    """The dual active-set iterations of `active_set_qp` on the scaled problem: the Euclidean projection of z
+    (modified in place) onto {Gz z <= h}. Returns (z, code)."""
+    m, n = Gz.shape
     inv_norm = np.empty(m)
     for i in range(m):
         acc = 0.0
         for j in range(n):
-            Gz[i, j] = G[i, j] / sq[j]
             acc += Gz[i, j] * Gz[i, j]
         if acc < 1e-24:  # a zero row holds iff h >= 0 (see the reference)
             if h[i] < -tol:
-                return np.zeros(n), INFEASIBLE
+                return z, INFEASIBLE
             inv_norm[i] = 0.0
         else:
             inv_norm[i] = 1.0 / math.sqrt(acc)
-    z = np.empty(n)
-    for j in range(n):
-        z[j] = -q[j] / sq[j]
     active = np.empty(n + 1, dtype=np.int64)
     u = np.empty(n + 1)
     na = 0
@@ -371,7 +421,7 @@ def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, ma
             if acc > worst:
                 worst, p = acc, i
         if not worst > tol:
-            return z / sq, OPTIMAL
+            return z, OPTIMAL
         gp[:] = Gz[p]
         slack_p = -h[p]
         for j in range(n):
@@ -398,7 +448,7 @@ def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, ma
                     Ng[a, 0] = acc
                 sol, regular = _solve_small(NN, Ng)
                 if not regular:
-                    return z / sq, ERROR
+                    return z, ERROR
                 for a in range(na):
                     rs[a] = sol[a, 0]
                 for j in range(n):
@@ -419,7 +469,7 @@ def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, ma
                     partial = u[j] / rs[j]
                     drop = j
             if math.isinf(full) and math.isinf(partial):
-                return z / sq, INFEASIBLE
+                return z, INFEASIBLE
             t = min(full, partial)
             if not math.isinf(full):
                 for j in range(n):
@@ -430,7 +480,7 @@ def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, ma
             u_p += t
             if full <= partial:
                 if na == n + 1:  # cannot happen for independent active rows; guards the fixed buffers
-                    return z / sq, ERROR
+                    return z, ERROR
                 active[na] = p
                 u[na] = u_p
                 na += 1
@@ -439,74 +489,69 @@ def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, ma
                 active[j] = active[j + 1]
                 u[j] = u[j + 1]
             na -= 1
-    return z / sq, ERROR
-
-
-@nb.njit(cache=True)
-def _rows(p0: Array, M: Array, A: Array, b: Array, k_hard: int, k_soft: int) -> tuple[Array, Array, Array]:
-    """Rows G a <= h of the polyhedron for horizons [0, k_hard + k_soft), and per row whether it is soft (the
-    far horizons)."""
-    nd = M.shape[1]
-    F = A.shape[0]
-    K = k_hard + k_soft
-    m = F * K
-    G = np.empty((m, nd))
-    h = np.empty(m)
-    soft = np.zeros(m)
-    for k in range(K):
-        for f in range(F):
-            r = F * k + f
-            a0_, a1_, a2_ = A[f, 0], A[f, 1], A[f, 2]
-            for j in range(nd):
-                G[r, j] = a0_ * M[3 * k, j] + a1_ * M[3 * k + 1, j] + a2_ * M[3 * k + 2, j]
-            h[r] = b[f] - (a0_ * p0[3 * k] + a1_ * p0[3 * k + 1] + a2_ * p0[3 * k + 2])
-            if k >= k_hard:
-                soft[r] = 1.0
-    return G, h, soft
+    return z, ERROR
 
 
 @nb.njit(cache=True)
 def _solve(
-    G: Array, h: Array, soft: Array, a0: Array, w: Array, use_slack: bool, penalty: float, slack_quadratic: float
-) -> tuple:  # type: ignore[type-arg]
-    """min (a − a0)ᵀW(a − a0) [+ penalty·s + slack_quadratic·s²] s.t. G a − soft·s <= h, |a| <= 1, s >= 0."""
+    p0: Array,
+    M: Array,
+    A: Array,
+    b: Array,
+    k_hard: int,
+    k_soft: int,
+    soft_first: bool,
+    a0: Array,
+    w: Array,
+    use_slack: bool,
+    penalty: float,
+    slack_quadratic: float,
+) -> tuple:
+    """min (a − a0)ᵀW(a − a0) [+ penalty·s + slack_quadratic·s²] over |a| <= 1 (and s >= 0), subject to the
+    polyhedron A p <= b at horizons [0, k_hard + k_soft) of p = p0_k + M_k a, the last k_soft of them softened
+    by s (soft_first: the first horizon's rows too). The scaled rows of `active_set_qp` are built directly (one
+    pass, no intermediate G). Returns (a, code)."""
     nd = a0.shape[0]
-    m = G.shape[0]
-    if not use_slack:
-        Gf = np.empty((m + 2 * nd, nd))
-        hf = np.empty(m + 2 * nd)
-        Gf[:m] = G
-        hf[:m] = h
-        for i in range(nd):
-            Gf[m + i] = 0.0
-            Gf[m + i, i] = 1.0
-            hf[m + i] = 1.0
-            Gf[m + nd + i] = 0.0
-            Gf[m + nd + i, i] = -1.0
-            hf[m + nd + i] = 1.0
-        x, code = active_set_qp(2.0 * w, -2.0 * w * a0, Gf, hf)
-        return x, code, 0.0
-    n = nd + 1
-    Gf = np.zeros((m + 2 * nd + 1, n))
-    hf = np.empty(m + 2 * nd + 1)
-    Gf[:m, :nd] = G
-    Gf[:m, nd] = -soft
-    hf[:m] = h
-    for i in range(nd):
-        Gf[m + i, i] = 1.0
-        hf[m + i] = 1.0
-        Gf[m + nd + i, i] = -1.0
-        hf[m + nd + i] = 1.0
-    Gf[m + 2 * nd, nd] = -1.0  # s >= 0
-    hf[m + 2 * nd] = 0.0
-    P = np.empty(n)
-    P[:nd] = 2.0 * w
-    P[nd] = 2.0 * slack_quadratic
-    qv = np.empty(n)
-    qv[:nd] = -2.0 * w * a0
-    qv[nd] = penalty
-    x, code = active_set_qp(P, qv, Gf, hf)
-    return x[:nd].copy(), code, x[nd]
+    F = A.shape[0]
+    K = k_hard + k_soft
+    n = nd + 1 if use_slack else nd
+    m = F * K + 2 * nd + (1 if use_slack else 0)
+    sq = np.empty(n)
+    for j in range(nd):
+        sq[j] = math.sqrt(2.0 * w[j])
+    if use_slack:
+        sq[nd] = math.sqrt(2.0 * slack_quadratic)
+    Gz = np.zeros((m, n))
+    h = np.empty(m)
+    for k in range(K):
+        softened = k >= k_hard or (soft_first and k == 0)
+        for f in range(F):
+            r = F * k + f
+            a0_, a1_, a2_ = A[f, 0], A[f, 1], A[f, 2]
+            for j in range(nd):
+                Gz[r, j] = (a0_ * M[3 * k, j] + a1_ * M[3 * k + 1, j] + a2_ * M[3 * k + 2, j]) / sq[j]
+            h[r] = b[f] - (a0_ * p0[3 * k] + a1_ * p0[3 * k + 1] + a2_ * p0[3 * k + 2])
+            if use_slack and softened:
+                Gz[r, nd] = -1.0 / sq[nd]
+    r = F * K
+    for i in range(nd):  # the box
+        Gz[r + i, i] = 1.0 / sq[i]
+        h[r + i] = 1.0
+        Gz[r + nd + i, i] = -1.0 / sq[i]
+        h[r + nd + i] = 1.0
+    if use_slack:  # s >= 0
+        Gz[r + 2 * nd, nd] = -1.0 / sq[nd]
+        h[r + 2 * nd] = 0.0
+    z = np.empty(n)
+    for j in range(nd):
+        z[j] = 2.0 * w[j] * a0[j] / sq[j]  # −q/sq with q = −2 w a0
+    if use_slack:
+        z[nd] = -penalty / sq[nd]
+    z, code = _active_set_core(Gz, h, z)
+    a = np.empty(nd)
+    for j in range(nd):
+        a[j] = z[j] / sq[j]
+    return a, code
 
 
 @nb.njit(cache=True)
@@ -523,7 +568,7 @@ def project(
     slack_penalty: float,
     slack_quadratic: float,
     inside_tol: float,
-) -> tuple:  # type: ignore[type-arg]
+) -> tuple:
     """`Shield.project` for predict="dynamics", closed_form: (action [nd], status code). A, b: one horizon's
     polyhedron (stacked over the K horizons of p0/M here); the box is [-1, 1]."""
     nd = a0.shape[0]
@@ -547,22 +592,18 @@ def project(
         return a0.copy(), INSIDE
     kh = K if k_hard == 0 or k_hard > K else k_hard
     slack = False
-    G, h, soft = _rows(p0, M, A, b, kh, K - kh)
     if kh < K:
-        x, code, _ = _solve(G, h, soft, a0c, w, True, soft_penalty, slack_quadratic)
+        x, code = _solve(p0, M, A, b, kh, K - kh, False, a0c, w, True, soft_penalty, slack_quadratic)
     else:
-        x, code, _ = _solve(G, h, soft, a0c, w, False, 0.0, slack_quadratic)
+        x, code = _solve(p0, M, A, b, kh, 0, False, a0c, w, False, 0.0, slack_quadratic)
     if code == INFEASIBLE:  # drop the far horizons one by one, the near ones hard
         slack = True
         for k in range(kh - 1, 0, -1):
-            G, h, soft = _rows(p0, M, A, b, k, 0)
-            x, code, _ = _solve(G, h, soft, a0c, w, False, 0.0, slack_quadratic)
+            x, code = _solve(p0, M, A, b, k, 0, False, a0c, w, False, 0.0, slack_quadratic)
             if code != INFEASIBLE:
                 break
         if code == INFEASIBLE:
-            G, h, soft = _rows(p0, M, A, b, 1, 0)
-            soft[:F] = 1.0
-            x, code, _ = _solve(G, h, soft, a0c, w, True, slack_penalty, slack_quadratic)
+            x, code = _solve(p0, M, A, b, 1, 0, True, a0c, w, True, slack_penalty, slack_quadratic)
     if code != OPTIMAL:
         return a0.copy(), FAILED
     a = np.minimum(np.maximum(x, -1.0), 1.0)
@@ -574,7 +615,7 @@ def project(
 
 
 @nb.njit(cache=True)
-def _cache_views(cache: Array, K: int, n: int, nd: int) -> tuple:  # type: ignore[type-arg]
+def _cache_views(cache: Array, K: int, n: int, nd: int) -> tuple:
     """(RA, RS, MK, SD, DI, MC, MI, JC) as views into the flat cache (layout of `cache_size`)."""
     o = 0
     RA = cache[o : o + K * n * 2 * n].reshape((K, n, 2 * n))
@@ -602,20 +643,37 @@ def cache_size(K: int, n: int, nd: int) -> int:
 
 @nb.njit(cache=True)
 def shield_kernel(
-    qpos: Array, qvel: Array, qacc: Array, ctrl: Array, action: Array, minv_full: Array, jac_full: Array,
-    do_refresh: bool, A: Array, b: Array, palm: Array, out: Array, cf: Array, ci: NDArray[np.int64],
-    fkf: Array, fki: NDArray[np.int64], multiples: NDArray[np.int64], cache: Array, LK: NDArray[np.bool_],
-    w: Array, params: Array,
+    qpos: Array,
+    qvel: Array,
+    qacc: Array,
+    ctrl: Array,
+    action: Array,
+    minv_full: Array,
+    jac_full: Array,
+    do_refresh: bool,
+    A: Array,
+    b: Array,
+    palm: Array,
+    out: Array,
+    cf: Array,
+    ci: NDArray[np.int64],
+    fkf: Array,
+    fki: NDArray[np.int64],
+    multiples: NDArray[np.int64],
+    cache: Array,
+    LK: NDArray[np.bool_],
+    w: Array,
+    params: Array,
 ) -> int:
-    """One step of the predictive shield: writes the decision actions to execute into out [nd] and returns
-    the status code.
+    """One step of the predictive shield: writes the decision actions to execute into out[:nd] and the
+    correction |a − a0| into out[nd], and returns the status code.
 
     do_refresh: minv_full / jac_full were just computed (mj_solveM, mj_jacSite); the chain's inverse inertia
     and Jacobian and the matrices of `refresh` are rebuilt from them (also whenever the lock pattern changes).
     Packed constants: cf = [stiff, damp, force, lo, hi (n each), h, act_mean, act_rng (n each)]; ci =
     [limited, fk_index, dof, qposadr, actuator (n each), the chain's joint qposadr (nfk), decision actuators
     (nd)]; params = (k_hard, soft_penalty, slack_penalty, slack_quadratic, inside_tol, substeps, nd,
-    relinearize).
+    relinearize, relinearize_tol).
     """
     n = LK.shape[0]
     nd = int(params[6])
@@ -649,14 +707,32 @@ def shield_kernel(
         fk_q[i] = qpos[ci[5 * n + i]]
     p0 = np.empty(3 * K)
     M = np.empty((3 * K, nd))
-    predict_cached(q, v, qa, u_prev, u_cmd, lock, nd, cf, ci, RA, RS, MK, SD, DI, MC, JC, fk_q, fkf, fki, p0, M)
+    free = np.empty((K, n), dtype=np.bool_)
+    predict_cached(q, v, qa, u_prev, u_cmd, lock, nd, cf, ci, RA, RS, MK, SD, DI, MC, fk_q, fkf, fki, p0, free)
     a0 = np.empty(nd)
     for j in range(nd):
         a0[j] = action[ci[5 * n + nfk + j]]
+    worst = -math.inf  # the inside test needs only the predicted positions (p0 + M a0 is the position itself)
+    for k in range(K):
+        for f in range(A.shape[0]):
+            worst = max(worst, A[f, 0] * p0[3 * k] + A[f, 1] * p0[3 * k + 1] + A[f, 2] * p0[3 * k + 2] - b[f])
+    if worst <= params[4] and math.isfinite(p0.sum()):  # (max() skips a NaN: check it)
+        out[:nd] = a0
+        out[nd] = 0.0
+        return INSIDE
+    decision_columns(MK, JC, free, u_cmd, p0, M)
     a, status = project(a0, p0, M, A, b, palm, w, int(params[0]), params[1], params[2], params[3], params[4])
+    lin = u_cmd[:nd].copy()  # where the map was linearised
     for _ in range(int(params[7])):  # relinearize: the map around the projected action, project a0 again
         if status != PROJECTED and status != RECOVERING:
             break
+        move = 0.0
+        for j in range(nd):
+            move = max(move, abs(a[j] - lin[j]))
+        if not move > params[8]:
+            break
+        for j in range(nd):
+            lin[j] = min(max(a[j], -1.0), 1.0)
         u_try = u_cmd.copy()
         for j in range(nd):
             u_try[j] = min(max(a[j], -1.0), 1.0)
@@ -668,12 +744,17 @@ def shield_kernel(
         if changed:
             refresh(MI, JC, lock, nd, cf[5 * n], int(params[5]), multiples, cf, RA, RS, MK, SD, DI, MC)
             LK[:] = lock
-        predict_cached(q, v, qa, u_prev, u_try, lock, nd, cf, ci, RA, RS, MK, SD, DI, MC, JC, fk_q, fkf, fki, p0, M)
+        predict_cached(q, v, qa, u_prev, u_try, lock, nd, cf, ci, RA, RS, MK, SD, DI, MC, fk_q, fkf, fki, p0, free)
+        decision_columns(MK, JC, free, u_try, p0, M)
         a2, status2 = project(a0, p0, M, A, b, palm, w, int(params[0]), params[1], params[2], params[3], params[4])
         if status2 == FAILED:
             break
         a, status = a2, status2
-    out[:] = a
+    corr = 0.0
+    for j in range(nd):
+        out[j] = a[j]
+        corr += (a[j] - a0[j]) ** 2
+    out[nd] = math.sqrt(corr)  # the correction |a − a0|, for the telemetry
     return status
 
 
@@ -700,9 +781,8 @@ class CompiledPredictiveShield:
         soft_penalty: float = 100.0,
         refresh_every: int = 1,
         relinearize: int = 0,
+        relinearize_tol: float = 0.0,
     ) -> None:
-        import mujoco
-
         from shield.projection import INSIDE_TOL, SLACK_PENALTY, SLACK_QUADRATIC
 
         if refresh_every < 1:
@@ -723,11 +803,17 @@ class CompiledPredictiveShield:
             mujoco.mju_quat2Mat(mats[k], m.body_quat[b])
         local = {b: k for k, b in enumerate(bodies)}
         self.fkf = np.concatenate(
-            [m.body_pos[bodies].ravel(), mats.ravel(), m.jnt_axis[joints].ravel(), m.jnt_pos[joints].ravel(),
-             m.site_pos[amap.site_id]]
+            [
+                m.body_pos[bodies].ravel(),
+                mats.ravel(),
+                m.jnt_axis[joints].ravel(),
+                m.jnt_pos[joints].ravel(),
+                m.site_pos[amap.site_id],
+            ]
         ).astype(np.float64)
         self.fki = np.array(
-            [len(bodies), len(joints)] + [local[int(m.jnt_bodyid[j])] for j in joints]
+            [len(bodies), len(joints)]
+            + [local[int(m.jnt_bodyid[j])] for j in joints]
             + [int(m.jnt_type[j]) for j in joints],
             dtype=np.int64,
         )
@@ -736,8 +822,15 @@ class CompiledPredictiveShield:
         pos = {int(j): k for k, j in enumerate(joints)}
         fk_index = [pos[int(j)] for j in m.actuator_trnid[acts, 0]]
         self.ci = np.concatenate(
-            [amap._limited.astype(np.int64), fk_index, amap._dof, amap._qpos, acts,
-             [m.jnt_qposadr[j] for j in joints], amap.decision]
+            [
+                amap._limited.astype(np.int64),
+                fk_index,
+                amap._dof,
+                amap._qpos,
+                acts,
+                [m.jnt_qposadr[j] for j in joints],
+                amap.decision,
+            ]
         ).astype(np.int64)
         self.cf = np.concatenate(
             [amap._stiff, amap._damp, amap._force, amap._lo, amap._hi, [amap._h], amap._mean_a, amap._rng_a]
@@ -751,12 +844,23 @@ class CompiledPredictiveShield:
         self._jac = np.zeros((3, m.nv))
         self.w = np.asarray(weights, dtype=np.float64)
         self.params = np.array(
-            [hard_horizons, soft_penalty, SLACK_PENALTY, SLACK_QUADRATIC, INSIDE_TOL, self.substeps, nd, relinearize],
+            [
+                hard_horizons,
+                soft_penalty,
+                SLACK_PENALTY,
+                SLACK_QUADRATIC,
+                INSIDE_TOL,
+                self.substeps,
+                nd,
+                relinearize,
+                relinearize_tol,
+            ],
             dtype=np.float64,
         )
-        self.out = np.zeros(nd)
+        self.out = np.zeros(nd + 1)  # the decision actions, then the correction
+        self._action_out = self.out[:nd]
         self._age = self.refresh_every  # forces a refresh on the first step
-        self._views: tuple | None = None  # type: ignore[type-arg]
+        self._views: tuple | None = None
         self._data: mujoco.MjData | None = None
         # Load (or compile) the machine code now, not inside the first timed roll-out step.
         scratch = mujoco.MjData(m)
@@ -770,10 +874,9 @@ class CompiledPredictiveShield:
         self._age = self.refresh_every
 
     def step(self, data: mujoco.MjData, action: Array, A: Array, b: Array, palm: Array) -> tuple[Array, int]:
-        """(decision actions to execute [nd], status code) for `action` [nu] in the current state of `data`.
-        The returned array is reused by the next call: copy it to keep it."""
-        import mujoco
-
+        """(decision actions to execute [nd], status code) for `action` [nu] in the current state of `data`;
+        `correction` then holds |executed − policy| of the decision part. The returned array is reused by the
+        next call: copy it to keep it."""
         if self._data is not data:  # cache the MjData views (each attribute access builds a new array)
             self._data = data
             self._views = (data.qpos, data.qvel, data.qacc, data.ctrl)
@@ -786,16 +889,38 @@ class CompiledPredictiveShield:
             self._age = 0
         self._age += 1
         status = shield_kernel(
-            qpos, qvel, qacc, ctrl, action, self._minv, self._jac, refresh_now, A, b, palm, self.out,
-            self.cf, self.ci, self.fkf, self.fki, self.multiples, self.cache, self.LK, self.w, self.params,
+            qpos,
+            qvel,
+            qacc,
+            ctrl,
+            action,
+            self._minv,
+            self._jac,
+            refresh_now,
+            A,
+            b,
+            palm,
+            self.out,
+            self.cf,
+            self.ci,
+            self.fkf,
+            self.fki,
+            self.multiples,
+            self.cache,
+            self.LK,
+            self.w,
+            self.params,
         )
-        return self.out, status
+        return self._action_out, status
+
+    @property
+    def correction(self) -> float:
+        """|executed − policy| of the decision actions at the last `step`."""
+        return float(self.out[-1])
 
     def map(self, data: mujoco.MjData, action: Array) -> tuple[Array, Array]:
         """The stacked map (p0 [3K], M [3K, nd]) for this step, refreshed now: `PredictiveActionMap.at`'s
         numbers (for tests)."""
-        import mujoco
-
         mujoco.mj_solveM(self.model, data, self._minv, self._unit)
         mujoco.mj_jacSite(self.model, data, self._jac, None, self.amap.site_id)
         n = self.LK.shape[0]
@@ -809,11 +934,34 @@ class CompiledPredictiveShield:
         u_prev = (data.ctrl[acts] - mean) / rng
         u_cmd = np.clip(action[acts], -1.0, 1.0)
         lock = _lock_pattern(MI, q, v, qa, u_prev, u_cmd, self.cf, self.ci)
-        refresh(MI, JC, lock, self.nd, float(self.cf[5 * n]), self.substeps, self.multiples, self.cf,
-                RA, RS, MK, SD, DI, MC)
+        refresh(
+            MI, JC, lock, self.nd, float(self.cf[5 * n]), self.substeps, self.multiples, self.cf, RA, RS, MK, SD, DI, MC
+        )
         self.LK[:] = lock
         fk_q = data.qpos[self.ci[5 * n : 5 * n + nfk]]
         p0, M = np.empty(3 * K), np.empty((3 * K, self.nd))
-        predict_cached(q, v, qa, u_prev, u_cmd, lock, self.nd, self.cf, self.ci, RA, RS, MK, SD, DI, MC, JC, fk_q,
-                       self.fkf, self.fki, p0, M)
+        free = np.empty((K, n), dtype=np.bool_)
+        predict_cached(
+            q,
+            v,
+            qa,
+            u_prev,
+            u_cmd,
+            lock,
+            self.nd,
+            self.cf,
+            self.ci,
+            RA,
+            RS,
+            MK,
+            SD,
+            DI,
+            MC,
+            fk_q,
+            self.fkf,
+            self.fki,
+            p0,
+            free,
+        )
+        decision_columns(MK, JC, free, u_cmd, p0, M)
         return p0, M

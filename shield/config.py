@@ -130,6 +130,14 @@ class ShieldConfig(Frozen):
         ge=0,
         description="extra passes that re-linearise the map around the projected action and project again",
     )
+    relinearize_tol: float = Field(
+        0.05,
+        ge=0,
+        description=(
+            "re-linearise only when the projection moved a decision action by more than this (action units): "
+            "the map's error is second order in the move"
+        ),
+    )
     lead_time: float = Field(
         0.0,
         ge=0,

@@ -468,8 +468,9 @@ class Shield:
         try:
             hard = self.config.hard_horizons or self.k
             soft_rows = self._rows * (self.k - hard) if hard < self.k else 0
-            qp = build_qp(a0c, self.weights, amap, poly, slack=False, soft_rows=soft_rows,
-                          soft_penalty=self.config.soft_penalty)
+            qp = build_qp(
+                a0c, self.weights, amap, poly, slack=False, soft_rows=soft_rows, soft_penalty=self.config.soft_penalty
+            )
             x, infeasible = self._solver(qp.G.shape[0]).solve(qp)
             if x is not None or not infeasible:
                 return x, False

@@ -60,7 +60,13 @@ def test_map_and_projection_equal_reference(env, joints) -> None:  # type: ignor
     config = ShieldConfig(**{**CHAIN, "joints": joints}, backend="python")
     ref = ShieldedEnv(env, config)
     fast = compiled.CompiledPredictiveShield(
-        ref.action_map, ref.shield.weights, config.hard_horizons, config.soft_penalty, 1, config.relinearize
+        ref.action_map,
+        ref.shield.weights,
+        config.hard_horizons,
+        config.soft_penalty,
+        1,
+        config.relinearize,
+        config.relinearize_tol,
     )
     rng = np.random.default_rng(1)
     ref.reset(seed=2)
