@@ -603,7 +603,12 @@ def project(
             if code != INFEASIBLE:
                 break
         if code == INFEASIBLE:
-            x, code = _solve(p0, M, A, b, 1, 0, True, a0c, w, True, slack_penalty, slack_quadratic)
+            # steer back at the last hard horizon (see Shield._solve)
+            last = kh - 1
+            x, code = _solve(
+                p0[3 * last : 3 * last + 3], M[3 * last : 3 * last + 3], A, b, 1, 0, True, a0c, w, True,
+                slack_penalty, slack_quadratic,
+            )
     if code != OPTIMAL:
         return a0.copy(), FAILED
     a = np.minimum(np.maximum(x, -1.0), 1.0)
@@ -783,7 +788,7 @@ class CompiledPredictiveShield:
         relinearize: int = 0,
         relinearize_tol: float = 0.0,
     ) -> None:
-        from shield.projection import INSIDE_TOL, SLACK_PENALTY, SLACK_QUADRATIC
+        from shield.projection import INSIDE_TOL, PREDICTIVE_SLACK_PENALTY, SLACK_QUADRATIC
 
         if refresh_every < 1:
             raise ValueError(f"refresh_every must be >= 1, got {refresh_every}")
@@ -847,7 +852,7 @@ class CompiledPredictiveShield:
             [
                 hard_horizons,
                 soft_penalty,
-                SLACK_PENALTY,
+                PREDICTIVE_SLACK_PENALTY,
                 SLACK_QUADRATIC,
                 INSIDE_TOL,
                 self.substeps,

@@ -58,6 +58,11 @@ Array = NDArray[np.float64]
 #: 100 > 16, so the soft problem minimises the worst violation first, then the action change. Larger values
 #: (1e4 was tried) make OSQP's dual variables huge and ADMM needs thousands of iterations.
 SLACK_PENALTY = 100.0
+#: The same bound for the predictive map, whose first horizon is one env step ahead: there the palm moves only
+#: ~5 mm per unit action (the heavy slides in 10 ms), so minimising the violation first needs rho > 16 / 0.005
+#: ~ 3,200. With 100 the recovery traded violation for action change and could drift further out for dozens
+#: of steps.
+PREDICTIVE_SLACK_PENALTY = 1e4
 #: Quadratic on the slack (per m²), so that the problem is strictly convex; negligible next to SLACK_PENALTY.
 SLACK_QUADRATIC = 1.0
 #: Metres by which a commanded point may exceed a half-space and still count as inside (solver round-off:
@@ -104,6 +109,7 @@ def build_qp(
     slack: bool = True,
     soft_rows: int = 0,
     soft_penalty: float = SLACK_PENALTY,
+    slack_penalty: float = SLACK_PENALTY,
 ) -> QpData:
     """The shield's QP for this step (see the module docstring). slack=False fixes s at 0 (the hard QP).
 
@@ -118,7 +124,7 @@ def build_qp(
     h = poly.b - poly.A @ amap.p0
     P = np.concatenate([2.0 * weights, [2.0 * SLACK_QUADRATIC]])
     soft = slack or soft_rows > 0
-    q = np.concatenate([-2.0 * weights * a0, [SLACK_PENALTY if slack else (soft_penalty if soft else 0.0)]])
+    q = np.concatenate([-2.0 * weights * a0, [slack_penalty if slack else (soft_penalty if soft else 0.0)]])
     lb = np.concatenate([amap.lo, [0.0]])
     ub = np.concatenate([amap.hi, [math.inf if soft else 0.0]])
     return QpData(P=P, q=q, G=G, h=h, lb=lb, ub=ub)
@@ -394,6 +400,14 @@ def make_solver(config: ShieldConfig, m: int, n: int) -> QpSolver:
 
 
 # -- the shield ----------------------------------------------------------------------------------------------
+def _one_horizon(amap: AffineMap, poly: Polytope, k: int, rows: int) -> tuple[AffineMap, Polytope]:
+    """The map and the polyhedron of horizon k alone (0-based)."""
+    return (
+        AffineMap(amap.p0[3 * k : 3 * k + 3], amap.M[3 * k : 3 * k + 3], amap.lo, amap.hi),
+        Polytope(poly.A[:rows, :3], poly.b[:rows]),
+    )
+
+
 def _first_horizons(amap: AffineMap, poly: Polytope, k: int, rows: int) -> tuple[AffineMap, Polytope]:
     """The map and the stacked polyhedron restricted to the first k horizons (rows per horizon: `rows`)."""
     return (
@@ -424,6 +438,7 @@ class Shield:
         self.weights = np.asarray(w, dtype=np.float64)
         k = len(config.horizons) if config.predict == "dynamics" else 1  # the polyhedron is stacked per horizon
         self.k = k
+        self.slack_penalty = PREDICTIVE_SLACK_PENALTY if config.predict == "dynamics" else SLACK_PENALTY
         self._rows = config.sides + 2
         self._solvers: dict[int, QpSolver] = {}
         self._m0 = self._rows * k
@@ -481,8 +496,10 @@ class Shield:
                 x, infeasible = self._solver(qp.G.shape[0]).solve(qp)
                 if x is not None or not infeasible:
                     return x, True
-            sub_map, sub_poly = _first_horizons(amap, poly, 1, self._rows)
-            qp = build_qp(a0c, self.weights, sub_map, sub_poly, slack=True)
+            # Steer back at the last hard horizon, where the actions have authority (one step ahead the heavy
+            # arm barely moves: a greedy one-step recovery chatters between the box corners).
+            sub_map, sub_poly = _one_horizon(amap, poly, min(self.k, hard) - 1, self._rows)
+            qp = build_qp(a0c, self.weights, sub_map, sub_poly, slack=True, slack_penalty=self.slack_penalty)
             x, _ = self._solver(qp.G.shape[0]).solve(qp)
             return x, True
         except Exception:  # a solver failure must never take the roll-out down; FALLBACK is reported instead
