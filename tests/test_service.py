@@ -207,8 +207,8 @@ def test_learner_sees_the_shielded_action():
     off = RolloutRunner(load_config(None, TINY), num_envs=4).run(params, 0, range(4))
     first_on = np.array([r.episode.actions[0] for r in on.records])
     first_off = np.array([r.episode.actions[0] for r in off.records])  # same reset, same noise: same sample
-    np.testing.assert_array_equal(first_on[:, 3:], first_off[:, 3:])  # only translation is touched
-    assert np.abs(first_on[:, :3] - first_off[:, :3]).max() > 1e-3
+    np.testing.assert_array_equal(first_on[:, 8:], first_off[:, 8:])  # only the palm chain's 8 are touched
+    assert np.abs(first_on[:, :8] - first_off[:, :8]).max() > 1e-3
     metrics = on.shield.metrics()
     assert metrics["shield/steps"] > 0 and 0 < metrics["shield/intervention_rate"] <= 1
 
