@@ -10,6 +10,9 @@ the slowdown (goal <= 5 %), the measured violations (% of constrained steps with
 environment), and the shield's telemetry (intervention rate, statuses, per-call time p50/p99). Policies:
 `init` (a fresh learner's policy), `bc` (behaviour cloning on 25 scripted-expert demos, built on first use and
 cached with --bc-params), `trained` (--policy-file).
+
+Then, in one process, what the slowdown is made of (`decompose`): the changed trajectory (the shielded hand
+stays near the ball: more contacts), the shield's call slowing the physics after it, and its own compute.
 """
 
 from __future__ import annotations
@@ -48,6 +51,64 @@ def policy_params(name: str, policy_file: Path | None, bc_cache: Path | None) ->
     if bc_cache is not None:
         np.savez(bc_cache, **params)
     return params
+
+
+def decompose(params: dict[str, np.ndarray], radius: float, episodes: int = 8) -> dict[str, float]:
+    """Where the slowdown comes from, in one process (µs per env step, means over the same episodes):
+    `off` the unshielded run's env.step; `shielded` the shielded run's env.step without the shield's own call;
+    `shield` that call; `replay` the shielded run's executed actions replayed without any shield. So
+    replay / off is what the changed trajectory costs (more contacts when the hand stays near the ball),
+    shielded / replay what the shield's call costs the physics after it (caches), and shield / replay its own
+    compute share."""
+    import time
+
+    from learner.networks import NumpyPolicy
+    from service.env import ConstrainedRelocateEnv
+    from service.shielded import ShieldedEnv
+    from shield.config import ShieldConfig
+
+    policy = NumpyPolicy(params)
+
+    def run(shielded: bool) -> tuple[float, float, list[list[np.ndarray]]]:
+        env = ShieldedEnv(ConstrainedRelocateEnv(radius=radius), ShieldConfig(enabled=shielded))
+        t_env = t_shield = 0.0
+        steps = 0
+        executed: list[list[np.ndarray]] = []
+        for e in range(episodes):
+            rng = np.random.default_rng(e)
+            obs, _ = env.reset(seed=e)
+            acts = []
+            for _ in range(200):
+                a = policy.mean(obs[None])[0] + rng.standard_normal(30).astype(np.float32) * policy.std
+                t0 = time.perf_counter()
+                ex, _ = env.shield_action(a)
+                t1 = time.perf_counter()
+                obs, _, term, trunc, info = env.env.step(ex)
+                t2 = time.perf_counter()
+                env._active = bool(info["constraint_active"])
+                t_shield += t1 - t0
+                t_env += t2 - t1
+                steps += 1
+                acts.append(ex)
+                if term or trunc:
+                    break
+            executed.append(acts)
+        env.close()
+        return 1e6 * t_env / steps, 1e6 * t_shield / steps, executed
+
+    off, _, _ = run(False)
+    shielded, shield, executed = run(True)
+    env = ConstrainedRelocateEnv(radius=radius)
+    t_env, steps = 0.0, 0
+    for e, acts in enumerate(executed):
+        env.reset(seed=e)
+        for a in acts:
+            t0 = time.perf_counter()
+            env.step(a)
+            t_env += time.perf_counter() - t0
+            steps += 1
+    env.close()
+    return {"off": off, "shielded": shielded, "shield": shield, "replay": 1e6 * t_env / steps}
 
 
 def violation_pct(result) -> float:  # type: ignore[no-untyped-def]
@@ -114,6 +175,15 @@ def main() -> None:
     for pool in pools.values():
         pool.shutdown()
     cluster.shutdown()
+    print("\nin one process, the same episodes (µs per env step): what the slowdown is made of")
+    print(f"{'policy':<8} {'off':>7} {'replay':>7} {'shielded':>8} {'shield':>7} | trajectory  after-call  own compute")
+    for name in args.policies:
+        d = decompose(policy_params(name, args.policy_file, args.bc_params), args.radius)
+        print(
+            f"{name:<8} {d['off']:>7.1f} {d['replay']:>7.1f} {d['shielded']:>8.1f} {d['shield']:>7.1f} | "
+            f"{100 * (d['replay'] / d['off'] - 1):>9.1f}% {100 * (d['shielded'] / d['replay'] - 1):>10.1f}% "
+            f"{100 * d['shield'] / d['replay']:>11.1f}%"
+        )
 
 
 if __name__ == "__main__":
