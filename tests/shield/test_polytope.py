@@ -11,8 +11,11 @@ from shield.polytope import inscribed_prism
 
 
 def random_geometry(rng: np.random.Generator, axial: str = "normalized") -> CylinderGeometry:
+    """Axis length 0.1-0.4 m: long enough that the largest margin the tests use (0.3 · 0.15 m) leaves axial
+    room (the normalized span is 1.2 lengths; a shorter axis is refused by `inscribed_prism`, as it should)."""
     x_h = rng.uniform(-0.3, 0.3, 3)
-    x_b = x_h + rng.normal(size=3) * rng.uniform(0.05, 0.4)
+    direction = rng.normal(size=3)
+    x_b = x_h + direction / np.linalg.norm(direction) * rng.uniform(0.1, 0.4)
     return CylinderGeometry(x_h, x_b, rng.uniform(0.02, 0.15), -0.1, 1.1, axial)
 
 
