@@ -1,15 +1,17 @@
-"""`ShieldedEnv`: a gymnasium wrapper that projects the policy's translation action through the QP shield.
+"""`ShieldedEnv`: a gymnasium wrapper that projects the policy's arm actions through the QP shield.
 
-Per step: read this step's affine map (palm position commanded by the shield's decision actions, the policy's
-other commands fixed) from the simulator state, the polyhedron inscribed in this episode's cylinder, project,
-step the wrapped environment with the projected action and report it in `info["executed_action"]`: the learner
-trains on, and computes log-probabilities for, the action that was actually executed.
-The shield acts only while the constraint is active (the environment's `info["constraint_active"]`).
+Per step: read this step's affine map (the palm position the shield's decision actions lead to, the policy's
+other commands fixed) from the simulator state, and the polyhedron inscribed in this episode's cylinder. Then
+project, step the wrapped environment with the projected action, and report it in `info["executed_action"]`:
+the learner trains on, and computes log-probabilities for, the action that was actually executed. The shield
+acts only while the constraint is active (the environment's `info["constraint_active"]`).
 
-The per-step cost matters (issue 6 asks for <= 5 % slower roll-outs), so the common path is lean: one copy of
-the action, the affine map (three MuJoCo calls on a scratch MjData, ~10 numpy calls), one matmul to see that
-the commanded point is already inside; the polyhedron is built once per episode and the hold action is
-computed only when the shield falls back.
+Two implementations of the same step (`ShieldConfig.backend`):
+- compiled (default): `shield.compiled.CompiledPredictiveShield`, one numba call per step;
+- python: `PredictiveActionMap` / `ArmActionMap` and `Shield.project`, the reference the compiled path is
+  tested against.
+
+The polyhedron is built once per episode, and the hold action is computed only when the shield falls back.
 """
 
 from __future__ import annotations

@@ -1,9 +1,10 @@
-"""The QP shield: project the translation action so that the palm position it commands stays in the
-polyhedron.
+"""The QP shield: project the decision actions so that the palm position they lead to stays in the
+polyhedron. This is the Python reference; `shield.compiled` is its numba twin, tested equal.
 
 Per step, with the affine map p(a) = p0 + M a (`shield.action_map`) and the polyhedron {x : A x <= b}
-(`shield.polytope`), over the n decision actions a (the three translation actions, or those and the three arm
-hinges with `ShieldConfig.joints = "arm"`):
+(`shield.polytope`), over the n decision actions a (`ShieldConfig.joints`: the 3 slides, the 6 arm joints, or
+the 8 joints of the palm chain; with `predict="dynamics"` p0/M and the polyhedron are stacked over the
+horizons, the later ones optionally soft):
 
     hard:  minimise (a − a0)ᵀ W (a − a0)  subject to  A (p0 + M a) <= b,  lo <= a <= hi
 
