@@ -167,7 +167,6 @@ def _lock_pattern(
 @nb.njit(cache=True)
 def refresh(
     minv: Array,
-    J: Array,
     lock: NDArray[np.bool_],
     nd: int,
     h: float,
@@ -181,7 +180,7 @@ def refresh(
     DI: Array,
     MC: Array,
 ) -> None:
-    """The state-independent part of the prediction for this inertia, Jacobian and lock pattern, into the
+    """The state-independent part of the prediction for this inertia and lock pattern, into the
     caches: MC = the inverse inertia with the locked dofs welded (Schur complement, zero locked rows; see
     PredictiveActionMap.at); per horizon k the rows dq of A^t_k (RA[k], [n, 2n]) and of Σ_{i<t_k} A^i (RS[k]),
     with t_k = substeps·m_k − 1; the dofs' displacement per unit decision action RS_k B_dec (MK[k], [n, nd]);
@@ -606,8 +605,18 @@ def project(
             # steer back at the last hard horizon (see Shield._solve)
             last = kh - 1
             x, code = _solve(
-                p0[3 * last : 3 * last + 3], M[3 * last : 3 * last + 3], A, b, 1, 0, True, a0c, w, True,
-                slack_penalty, slack_quadratic,
+                p0[3 * last : 3 * last + 3],
+                M[3 * last : 3 * last + 3],
+                A,
+                b,
+                1,
+                0,
+                True,
+                a0c,
+                w,
+                True,
+                slack_penalty,
+                slack_quadratic,
             )
     if code != OPTIMAL:
         return a0.copy(), FAILED
@@ -705,7 +714,7 @@ def shield_kernel(
         if lock[i] != LK[i]:
             changed = True
     if do_refresh or changed:
-        refresh(MI, JC, lock, nd, cf[5 * n], int(params[5]), multiples, cf, RA, RS, MK, SD, DI, MC)
+        refresh(MI, lock, nd, cf[5 * n], int(params[5]), multiples, cf, RA, RS, MK, SD, DI, MC)
         LK[:] = lock
     fk_q = np.empty(nfk)
     for i in range(nfk):
@@ -747,7 +756,7 @@ def shield_kernel(
             if lock[i] != LK[i]:
                 changed = True
         if changed:
-            refresh(MI, JC, lock, nd, cf[5 * n], int(params[5]), multiples, cf, RA, RS, MK, SD, DI, MC)
+            refresh(MI, lock, nd, cf[5 * n], int(params[5]), multiples, cf, RA, RS, MK, SD, DI, MC)
             LK[:] = lock
         predict_cached(q, v, qa, u_prev, u_try, lock, nd, cf, ci, RA, RS, MK, SD, DI, MC, fk_q, fkf, fki, p0, free)
         decision_columns(MK, JC, free, u_try, p0, M)
@@ -940,7 +949,7 @@ class CompiledPredictiveShield:
         u_cmd = np.clip(action[acts], -1.0, 1.0)
         lock = _lock_pattern(MI, q, v, qa, u_prev, u_cmd, self.cf, self.ci)
         refresh(
-            MI, JC, lock, self.nd, float(self.cf[5 * n]), self.substeps, self.multiples, self.cf, RA, RS, MK, SD, DI, MC
+            MI, lock, self.nd, float(self.cf[5 * n]), self.substeps, self.multiples, self.cf, RA, RS, MK, SD, DI, MC
         )
         self.LK[:] = lock
         fk_q = data.qpos[self.ci[5 * n : 5 * n + nfk]]
