@@ -1,15 +1,16 @@
 """The predictive shield's per-step work, compiled with numba: the same numbers as the Python reference
-(`PredictiveActionMap.at` followed by `Shield.project` with `solver="closed_form"`), in a few µs.
+(`PredictiveActionMap.at` followed by `Shield.project` with `solver="closed_form"`, re-linearisation included):
+5-10 µs inside the kernel when the prediction is inside, 10-30 µs when it projects.
 
 Why: issue 6 asks for <= 5 % slower roll-outs, i.e. about 10 µs per ~230 µs env step. In Python the predictive
-map and the active-set QP cost 100-500 µs per constrained step (dozens of small numpy calls). Here one call does
+map and the active-set QP cost 300-1,200 µs per constrained step (dozens of small numpy calls). Here one call does
 everything after the two MuJoCo queries the map needs (`mj_solveM` for the chain's inverse inertia and
 `mj_jacSite`), including the exact forward kinematics of the palm's chain (`chain_fk`, the product of the
 chain's joint transforms read from the model: no scratch `MjData`).
 
 The Python reference stays the specification and the test oracle (tests/shield/test_compiled.py compares the
 two on states met in roll-outs). numba caches the machine code next to this file (`cache=True`), so only the
-first process after an install pays the compile (~10-20 s).
+first process after an install pays the compile (~20-40 s).
 """
 
 from __future__ import annotations
