@@ -29,7 +29,7 @@ import numpy as np
 from service.env import ConstrainedRelocateEnv
 from service.shielded import ShieldedEnv
 from shield.config import ShieldConfig
-from shield.projection import INSIDE_TOL, QpData, build_qp, make_solver
+from shield.projection import INSIDE_TOL, QpData, bounds_as_rows, build_qp, make_solver
 
 Act = Callable[[ConstrainedRelocateEnv, np.ndarray, np.random.Generator], np.ndarray]
 
@@ -222,7 +222,7 @@ def solver_times(problems: list[QpData], config: ShieldConfig, passes: int = 5) 
         if name == "compiled":
 
             def solve(qp: QpData) -> None:
-                G, h = _bounds_as_rows(qp)
+                G, h = bounds_as_rows(qp)
                 compiled.active_set_qp(qp.P, qp.q, G, h)
 
         else:
@@ -237,12 +237,6 @@ def solver_times(problems: list[QpData], config: ShieldConfig, passes: int = 5) 
         per_problem = np.median(times, axis=0)
         out[name] = (float(np.percentile(per_problem, 50)), float(np.percentile(per_problem, 99)))
     return out
-
-
-def _bounds_as_rows(qp: QpData) -> tuple[np.ndarray, np.ndarray]:
-    eye = np.eye(qp.P.shape[0])
-    finite = np.isfinite(qp.ub)
-    return np.vstack([qp.G, eye[finite], -eye]), np.concatenate([qp.h, qp.ub[finite], -qp.lb])
 
 
 def main() -> None:

@@ -128,9 +128,12 @@ class ShieldedEnv(gymnasium.Wrapper):
         return self.base.hold_action()[self._dec]
 
     def _one_horizon(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """The polyhedron of one horizon (the compiled path stacks it itself)."""
+        """The polyhedron of one horizon (the compiled path stacks it itself): fixed per episode unless the far
+        end follows the ball."""
+        if self._one is not None and self._fixed_geometry:
+            return self._one
         poly = self._polytope()
-        if self._one is None or self.base.constraint.far_end == "current_ball":
+        if self._one is None or not self._fixed_geometry:
             rows = self.config.sides + 2
             self._one = (np.ascontiguousarray(poly.A[:rows, :3]), np.ascontiguousarray(poly.b[:rows]))
         return self._one
@@ -140,7 +143,7 @@ class ShieldedEnv(gymnasium.Wrapper):
         assert self._compiled is not None
         if not math.isfinite(float(executed.sum())):  # NaN/inf: hold the palm (as the reference's FALLBACK)
             return self._fallback(executed)
-        A, b = self._one if self._one is not None and self._fixed_geometry else self._one_horizon()
+        A, b = self._one_horizon()
         start = time.perf_counter()
         out, code = self._compiled.step(self._data, executed, A, b, self._palm_view)
         if code == INSIDE:

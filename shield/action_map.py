@@ -69,6 +69,16 @@ class AffineMap:
         return self.p0 + np.minimum(np.maximum(a, self.lo), self.hi) @ self.M.T
 
 
+def chain_bodies(model: mujoco.MjModel, site_id: int) -> list[int]:
+    """The bodies from the world's child down to the body carrying the site (its kinematic chain)."""
+    bodies = []
+    body = int(model.site_bodyid[site_id])
+    while body > 0:
+        bodies.append(body)
+        body = int(model.body_parentid[body])
+    return bodies[::-1]
+
+
 def _actuator_ids(model: mujoco.MjModel, names: tuple[str, ...]) -> NDArray[np.int64]:
     ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in names]
     if min(ids) < 0:
@@ -115,11 +125,7 @@ class ArmActionMap:
 
         self.t_act = _actuator_ids(model, TRANSLATION_ACTUATORS)
         # Every actuated 1-dof joint on the palm's chain (other than the slides) is part of the offset p0.
-        chain = set()
-        body = int(model.site_bodyid[self.site_id])
-        while body > 0:
-            chain.add(body)
-            body = int(model.body_parentid[body])
+        chain = set(chain_bodies(model, self.site_id))
         offset = [
             i
             for i in range(model.nu)
@@ -312,9 +318,11 @@ class PredictiveActionMap:
         self._jac = np.zeros((3, model.nv))
         self._substeps = frame_skip * horizons[0]
         self._h = float(model.opt.timestep)
-        n_dec = {"translation": 3, "arm": 6, "chain": n}[joints]
-        self._dec_local = np.arange(n_dec)  # the decision actuators are the first n_dec of acts
-        self.decision = acts[:n_dec].copy()
+        sizes = {"translation": 3, "arm": 6, "chain": n}
+        if joints not in sizes:
+            raise ValueError(f"joints must be one of {sorted(sizes)}, got {joints!r}")
+        n_dec = sizes[joints]
+        self.decision = acts[:n_dec].copy()  # the decision actuators are the first n_dec of the chain's
         self.decision_index = _index(self.decision)
         self._box_lo, self._box_hi = -np.ones(n_dec), np.ones(n_dec)  # force commands: the whole action box
         self._scratch = mujoco.MjData(model)
@@ -336,25 +344,15 @@ class PredictiveActionMap:
         m, n, dof, acts = self.model, self._n, self._dof, self._acts
         mujoco.mj_solveM(m, data, self._minv, self._unit)
         minv = self._minv[:, dof]
-        # Linear system in x = (dq [n], v [n], 1, a_t [3]); acc = C @ x.
         u_prev = (data.ctrl[acts] - self._mean_a) / self._rng_a
-        u_fix = np.minimum(np.maximum(action[acts], -1.0), 1.0)
+        u_cmd = np.minimum(np.maximum(action[acts], -1.0), 1.0)
         nd = self._nd
-        u_fix[:nd] = 0.0
+        a_dec = u_cmd[:nd].copy()  # the decision actuators are the first nd of the chain's
         v_now = data.qvel[dof]
-        C = np.empty((n, 2 * n + 1 + nd))
-        C[:, :n] = minv * self._neg_stiff
-        C[:, n : 2 * n] = minv * self._neg_damp
-        C[:, 2 * n] = data.qacc[dof] + minv @ (self._force * (u_fix - u_prev) + self._damp * v_now)
-        C[:, 2 * n + 1 :] = minv[:, :nd] * self._force_t
-        # Lock dofs resting on a limit and pushed into it by the current command.
         q = data.qpos[self._qpos]
-        x0 = np.zeros(2 * n + 1 + nd)
-        x0[n : 2 * n] = v_now
-        x0[2 * n] = 1.0
-        a_dec = np.minimum(np.maximum(action[self.decision], -1.0), 1.0)
-        x0[2 * n + 1 :] = a_dec
-        push = C @ x0
+        # Lock dofs resting on a limit and pushed into it by this step's command (acceleration with it: qacc +
+        # Minv·force·(u_cmd − u_prev)).
+        push = data.qacc[dof] + minv @ (self._force * (u_cmd - u_prev))
         lock = self._limited & (
             ((q <= self._lo + 2e-3) & (v_now <= 1e-2) & (push <= 0))
             | ((q >= self._hi - 2e-3) & (v_now >= -1e-2) & (push >= 0))
@@ -368,10 +366,19 @@ class PredictiveActionMap:
             # step at reset. The measured qacc already holds the limit's force.
             minv = minv - minv[:, lock] @ np.linalg.solve(minv[np.ix_(lock, lock)], minv[lock, :])
             minv[lock] = 0.0
-            C[:, :n] = minv * self._neg_stiff
-            C[:, n : 2 * n] = minv * self._neg_damp
-            C[:, 2 * n] = data.qacc[dof] + minv @ (self._force * (u_fix - u_prev) + self._damp * v_now)
-            C[:, 2 * n + 1 :] = minv[:, :nd] * self._force_t
+        # Linear system in x = (dq [n], v [n], 1, a_dec [nd]); acc = C @ x.
+        u_fix = u_cmd.copy()
+        u_fix[:nd] = 0.0
+        C = np.empty((n, 2 * n + 1 + nd))
+        C[:, :n] = minv * self._neg_stiff
+        C[:, n : 2 * n] = minv * self._neg_damp
+        C[:, 2 * n] = data.qacc[dof] + minv @ (self._force * (u_fix - u_prev) + self._damp * v_now)
+        C[:, 2 * n + 1 :] = minv[:, :nd] * self._force_t
+        x0 = np.zeros(2 * n + 1 + nd)
+        x0[n : 2 * n] = v_now
+        x0[2 * n] = 1.0
+        x0[2 * n + 1 :] = a_dec
+        if locked:  # a locked dof does not move
             C[lock, 2 * n] = 0.0
             x0[n : 2 * n][lock] = 0.0
         h = self._h

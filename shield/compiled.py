@@ -23,6 +23,9 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
+from shield.action_map import chain_bodies
+from shield.projection import INSIDE_TOL, PREDICTIVE_SLACK_PENALTY, SLACK_QUADRATIC
+
 if TYPE_CHECKING:
     from shield.action_map import PredictiveActionMap
 
@@ -38,11 +41,11 @@ def chain_fk(q: Array, fkf: Array, fki: NDArray[np.int64], out: Array) -> None:
     """World position of a site at the end of a serial chain of bodies (MuJoCo's kinematics, restricted),
     written into out [3].
 
-    Packed constants (`pack_chain`): fki = [B, nj, jnt_body (nj), jnt_type (nj)], fkf = [body_pos (B x 3),
-    body_mat (B x 9), jnt_axis (nj x 3), jnt_pos (nj x 3), site_pos (3)]. Bodies from the world down, each with
-    its offset in the parent frame; joints in model order; q [nj] their positions. A slide moves the frame along
-    its axis; a hinge rotates it about its anchor (as mj_kinematics). Scalar loops: numba's small-matrix
-    products call BLAS, ~0.3 µs each, and allocate.
+    Packed constants (built by `CompiledPredictiveShield`): fki = [B, nj, jnt_body (nj), jnt_type (nj)],
+    fkf = [body_pos (B x 3), body_mat (B x 9), jnt_axis (nj x 3), jnt_pos (nj x 3), site_pos (3)]. Bodies from
+    the world down, each with its offset in the parent frame; joints in model order; q [nj] their positions.
+    A slide moves the frame along its axis; a hinge rotates it about its anchor (as mj_kinematics). Scalar
+    loops: numba's small-matrix products call BLAS, ~0.3 µs each, and allocate.
     """
     B, nj = fki[0], fki[1]
     o_mat, o_ax = 3 * B, 12 * B
@@ -657,6 +660,89 @@ def cache_size(K: int, n: int, nd: int) -> int:
 
 
 @nb.njit(cache=True)
+def _relock(
+    MI: Array,
+    q: Array,
+    v: Array,
+    qa: Array,
+    u_prev: Array,
+    u_cmd: Array,
+    force_refresh: bool,
+    nd: int,
+    substeps: int,
+    multiples: NDArray[np.int64],
+    cf: Array,
+    ci: NDArray[np.int64],
+    cache: Array,
+    LK: NDArray[np.bool_],
+) -> NDArray[np.bool_]:
+    """The lock pattern for the command u_cmd; `refresh` the caches if it changed since the last one (LK) or
+    force_refresh. Returns the pattern."""
+    n = LK.shape[0]
+    lock = _lock_pattern(MI, q, v, qa, u_prev, u_cmd, cf, ci)
+    changed = force_refresh
+    for i in range(n):
+        if lock[i] != LK[i]:
+            changed = True
+    if changed:
+        RA, RS, MK, SD, DI, MC, _, _ = _cache_views(cache, multiples.shape[0], n, nd)
+        refresh(MI, lock, nd, cf[5 * n], substeps, multiples, cf, RA, RS, MK, SD, DI, MC)
+        LK[:] = lock
+    return lock
+
+
+@nb.njit(cache=True)
+def _prepare(
+    qpos: Array,
+    qvel: Array,
+    qacc: Array,
+    ctrl: Array,
+    action: Array,
+    minv_full: Array,
+    jac_full: Array,
+    do_refresh: bool,
+    cf: Array,
+    ci: NDArray[np.int64],
+    fkf: Array,
+    fki: NDArray[np.int64],
+    multiples: NDArray[np.int64],
+    cache: Array,
+    LK: NDArray[np.bool_],
+    nd: int,
+    substeps: int,
+) -> tuple:
+    """Gather the chain's state and commands from the MjData arrays, refresh the caches if asked (or if the
+    lock pattern changed), and predict the palm at every horizon for the policy's command (`predict_cached`).
+    Returns (q, v, qacc, u_prev, u_cmd, fk_q, lock, p0 [3K], free [K, n]); the packing is `shield_kernel`'s."""
+    n = LK.shape[0]
+    K = multiples.shape[0]
+    RA, RS, MK, SD, DI, MC, MI, JC = _cache_views(cache, K, n, nd)
+    dof, qadr, acts = ci[2 * n : 3 * n], ci[3 * n : 4 * n], ci[4 * n : 5 * n]
+    nfk = ci.shape[0] - 5 * n - nd
+    mean, rng = cf[5 * n + 1 : 6 * n + 1], cf[6 * n + 1 : 7 * n + 1]
+    q, v, qa = np.empty(n), np.empty(n), np.empty(n)
+    u_prev, u_cmd = np.empty(n), np.empty(n)
+    for i in range(n):
+        q[i], v[i], qa[i] = qpos[qadr[i]], qvel[dof[i]], qacc[dof[i]]
+        u_prev[i] = (ctrl[acts[i]] - mean[i]) / rng[i]
+        u_cmd[i] = min(max(action[acts[i]], -1.0), 1.0)
+    if do_refresh:
+        for i in range(n):
+            for j in range(n):
+                MI[i, j] = minv_full[i, dof[j]]
+            for r in range(3):
+                JC[r, i] = jac_full[r, dof[i]]
+    lock = _relock(MI, q, v, qa, u_prev, u_cmd, do_refresh, nd, substeps, multiples, cf, ci, cache, LK)
+    fk_q = np.empty(nfk)
+    for i in range(nfk):
+        fk_q[i] = qpos[ci[5 * n + i]]
+    p0 = np.empty(3 * K)
+    free = np.empty((K, n), dtype=np.bool_)
+    predict_cached(q, v, qa, u_prev, u_cmd, lock, nd, cf, ci, RA, RS, MK, SD, DI, MC, fk_q, fkf, fki, p0, free)
+    return q, v, qa, u_prev, u_cmd, fk_q, lock, p0, free
+
+
+@nb.njit(cache=True)
 def shield_kernel(
     qpos: Array,
     qvel: Array,
@@ -693,37 +779,29 @@ def shield_kernel(
     n = LK.shape[0]
     nd = int(params[6])
     K = multiples.shape[0]
+    substeps = int(params[5])
+    q, v, qa, u_prev, u_cmd, fk_q, lock, p0, free = _prepare(
+        qpos,
+        qvel,
+        qacc,
+        ctrl,
+        action,
+        minv_full,
+        jac_full,
+        do_refresh,
+        cf,
+        ci,
+        fkf,
+        fki,
+        multiples,
+        cache,
+        LK,
+        nd,
+        substeps,
+    )
     RA, RS, MK, SD, DI, MC, MI, JC = _cache_views(cache, K, n, nd)
-    dof, qadr, acts = ci[2 * n : 3 * n], ci[3 * n : 4 * n], ci[4 * n : 5 * n]
-    nfk = ci.shape[0] - 5 * n - nd
-    mean, rng = cf[5 * n + 1 : 6 * n + 1], cf[6 * n + 1 : 7 * n + 1]
-    q, v, qa = np.empty(n), np.empty(n), np.empty(n)
-    u_prev, u_cmd = np.empty(n), np.empty(n)
-    for i in range(n):
-        q[i], v[i], qa[i] = qpos[qadr[i]], qvel[dof[i]], qacc[dof[i]]
-        u_prev[i] = (ctrl[acts[i]] - mean[i]) / rng[i]
-        u_cmd[i] = min(max(action[acts[i]], -1.0), 1.0)
-    if do_refresh:
-        for i in range(n):
-            for j in range(n):
-                MI[i, j] = minv_full[i, dof[j]]
-            for r in range(3):
-                JC[r, i] = jac_full[r, dof[i]]
-    lock = _lock_pattern(MI, q, v, qa, u_prev, u_cmd, cf, ci)
-    changed = False
-    for i in range(n):
-        if lock[i] != LK[i]:
-            changed = True
-    if do_refresh or changed:
-        refresh(MI, lock, nd, cf[5 * n], int(params[5]), multiples, cf, RA, RS, MK, SD, DI, MC)
-        LK[:] = lock
-    fk_q = np.empty(nfk)
-    for i in range(nfk):
-        fk_q[i] = qpos[ci[5 * n + i]]
-    p0 = np.empty(3 * K)
     M = np.empty((3 * K, nd))
-    free = np.empty((K, n), dtype=np.bool_)
-    predict_cached(q, v, qa, u_prev, u_cmd, lock, nd, cf, ci, RA, RS, MK, SD, DI, MC, fk_q, fkf, fki, p0, free)
+    nfk = fk_q.shape[0]
     a0 = np.empty(nd)
     for j in range(nd):
         a0[j] = action[ci[5 * n + nfk + j]]
@@ -746,19 +824,11 @@ def shield_kernel(
             move = max(move, abs(a[j] - lin[j]))
         if not move > params[8]:
             break
-        for j in range(nd):
-            lin[j] = min(max(a[j], -1.0), 1.0)
         u_try = u_cmd.copy()
         for j in range(nd):
             u_try[j] = min(max(a[j], -1.0), 1.0)
-        lock = _lock_pattern(MI, q, v, qa, u_prev, u_try, cf, ci)
-        changed = False
-        for i in range(n):
-            if lock[i] != LK[i]:
-                changed = True
-        if changed:
-            refresh(MI, lock, nd, cf[5 * n], int(params[5]), multiples, cf, RA, RS, MK, SD, DI, MC)
-            LK[:] = lock
+        lin = u_try[:nd].copy()
+        lock = _relock(MI, q, v, qa, u_prev, u_try, False, nd, substeps, multiples, cf, ci, cache, LK)
         predict_cached(q, v, qa, u_prev, u_try, lock, nd, cf, ci, RA, RS, MK, SD, DI, MC, fk_q, fkf, fki, p0, free)
         decision_columns(MK, JC, free, u_try, p0, M)
         a2, status2 = project(a0, p0, M, A, b, palm, w, int(params[0]), params[1], params[2], params[3], params[4])
@@ -798,18 +868,11 @@ class CompiledPredictiveShield:
         relinearize: int = 0,
         relinearize_tol: float = 0.0,
     ) -> None:
-        from shield.projection import INSIDE_TOL, PREDICTIVE_SLACK_PENALTY, SLACK_QUADRATIC
-
         if refresh_every < 1:
             raise ValueError(f"refresh_every must be >= 1, got {refresh_every}")
         m = amap.model
         self.model, self.amap, self.refresh_every = m, amap, int(refresh_every)
-        bodies = []
-        body = int(m.site_bodyid[amap.site_id])
-        while body > 0:
-            bodies.append(body)
-            body = int(m.body_parentid[body])
-        bodies.reverse()
+        bodies = chain_bodies(m, amap.site_id)
         joints = [j for b in bodies for j in range(m.body_jntadr[b], m.body_jntadr[b] + m.body_jntnum[b])]
         if any(m.jnt_type[j] not in (SLIDE, HINGE) for j in joints):
             raise ValueError("the compiled shield needs a chain of slide and hinge joints to the palm site")
@@ -938,45 +1001,27 @@ class CompiledPredictiveShield:
         numbers (for tests)."""
         mujoco.mj_solveM(self.model, data, self._minv, self._unit)
         mujoco.mj_jacSite(self.model, data, self._jac, None, self.amap.site_id)
-        n = self.LK.shape[0]
-        dof, qadr, acts = self.ci[2 * n : 3 * n], self.ci[3 * n : 4 * n], self.ci[4 * n : 5 * n]
-        nfk = self.ci.shape[0] - 5 * n - self.nd
-        mean, rng = self.cf[5 * n + 1 : 6 * n + 1], self.cf[6 * n + 1 : 7 * n + 1]
-        K = len(self.multiples)
-        RA, RS, MK, SD, DI, MC, MI, JC = _cache_views(self.cache, K, n, self.nd)
-        MI[:], JC[:] = self._minv[:, dof], self._jac[:, dof]
-        q, v, qa = data.qpos[qadr], data.qvel[dof], data.qacc[dof]
-        u_prev = (data.ctrl[acts] - mean) / rng
-        u_cmd = np.clip(action[acts], -1.0, 1.0)
-        lock = _lock_pattern(MI, q, v, qa, u_prev, u_cmd, self.cf, self.ci)
-        refresh(
-            MI, lock, self.nd, float(self.cf[5 * n]), self.substeps, self.multiples, self.cf, RA, RS, MK, SD, DI, MC
-        )
-        self.LK[:] = lock
-        fk_q = data.qpos[self.ci[5 * n : 5 * n + nfk]]
-        p0, M = np.empty(3 * K), np.empty((3 * K, self.nd))
-        free = np.empty((K, n), dtype=np.bool_)
-        predict_cached(
-            q,
-            v,
-            qa,
-            u_prev,
-            u_cmd,
-            lock,
-            self.nd,
+        n, K = self.LK.shape[0], len(self.multiples)
+        _, _, _, _, u_cmd, _, _, p0, free = _prepare(
+            data.qpos,
+            data.qvel,
+            data.qacc,
+            data.ctrl,
+            np.asarray(action, dtype=np.float64),
+            self._minv,
+            self._jac,
+            True,
             self.cf,
             self.ci,
-            RA,
-            RS,
-            MK,
-            SD,
-            DI,
-            MC,
-            fk_q,
             self.fkf,
             self.fki,
-            p0,
-            free,
+            self.multiples,
+            self.cache,
+            self.LK,
+            self.nd,
+            self.substeps,
         )
+        _, _, MK, _, _, _, _, JC = _cache_views(self.cache, K, n, self.nd)
+        M = np.empty((3 * K, self.nd))
         decision_columns(MK, JC, free, u_cmd, p0, M)
         return p0, M

@@ -131,7 +131,7 @@ def build_qp(
     return QpData(P=P, q=q, G=G, h=h, lb=lb, ub=ub)
 
 
-def _rows(qp: QpData) -> tuple[Array, Array]:
+def bounds_as_rows(qp: QpData) -> tuple[Array, Array]:
     """(G, h) with the bounds as rows; an unbounded variable (ub = inf) gets no upper row."""
     eye = np.eye(qp.P.shape[0])
     finite = np.isfinite(qp.ub)
@@ -247,12 +247,12 @@ def enumerate_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-9) -> A
 
 def solve_enumerate(qp: QpData) -> Array | None:
     """`enumerate_qp` on a QpData (bounds as rows)."""
-    return enumerate_qp(qp.P, qp.q, *_rows(qp))
+    return enumerate_qp(qp.P, qp.q, *bounds_as_rows(qp))
 
 
 def solve_active_set(qp: QpData) -> Array | None:
     """`active_set_qp` on a QpData (bounds as rows)."""
-    return active_set_qp(qp.P, qp.q, *_rows(qp))
+    return active_set_qp(qp.P, qp.q, *bounds_as_rows(qp))
 
 
 # -- solvers -------------------------------------------------------------------------------------------------
