@@ -57,16 +57,20 @@ class TaskResult(NamedTuple):
     shield: ShieldTelemetry | None  # merged over the runner's environments; None without the shield
 
 
-def make_env(config: RunConfig) -> gymnasium.Env:
-    """The environment a worker steps: the constrained task, wrapped by the shield when it is enabled."""
-    env: gymnasium.Env = ConstrainedRelocateEnv(
-        constraint=config.constraint, nonfinite_action=config.env.nonfinite_action, horizon=config.env.horizon
-    )
+def make_envs(config: RunConfig, num_envs: int) -> list[gymnasium.Env]:
+    """A worker's environments. With the shield enabled they share one compiled shield (a slot each), so that
+    each step shields all their actions in one call (`service.shielded.step_envs`)."""
+    envs: list[gymnasium.Env] = [
+        ConstrainedRelocateEnv(
+            constraint=config.constraint, nonfinite_action=config.env.nonfinite_action, horizon=config.env.horizon
+        )
+        for _ in range(num_envs)
+    ]
     if config.shield.enabled:
-        from service.shielded import ShieldedEnv
+        from service.shielded import shield_envs
 
-        env = ShieldedEnv(env, config.shield)
-    return env
+        return list(shield_envs(envs, config.shield))
+    return envs
 
 
 class RolloutRunner:
@@ -75,7 +79,11 @@ class RolloutRunner:
     def __init__(self, config: RunConfig, num_envs: int | None = None) -> None:
         self.config = config
         self.num_envs = num_envs or config.rollout.envs_per_worker
-        self.envs = [make_env(config) for _ in range(self.num_envs)]
+        self.envs = make_envs(config, self.num_envs)
+        if config.shield.enabled:
+            from service.shielded import step_envs
+
+            self._step_envs = step_envs
         self.horizon = config.env.horizon
         self._policy: NumpyPolicy | None = None
         self._policy_version: object = None
@@ -90,6 +98,12 @@ class RolloutRunner:
     def inject_hang(self, seconds: float) -> None:
         """Make the next `run` sleep `seconds` before it starts (a hung worker): for timeout tests."""
         self._hang_s = seconds
+
+    @staticmethod
+    def _step_envs(envs: list[gymnasium.Env], actions: NDArray) -> list[tuple]:
+        """Step each environment with its row of actions (the shielded runner's replaces this: one shield call
+        for all of them)."""
+        return [env.step(a) for env, a in zip(envs, actions, strict=True)]
 
     def ping(self) -> int:
         return self.num_envs
@@ -158,9 +172,10 @@ class RolloutRunner:
             if not deterministic:
                 actions += noise[active, t] * policy.std
             still_active = []
+            stepped = self._step_envs([envs[j] for j in active], actions)
             for row, j in enumerate(active):
                 obs_buf[j, t] = current[j]
-                obs, reward, term, trunc, info = envs[j].step(actions[row])
+                obs, reward, term, trunc, info = stepped[row]
                 executed = info.get("executed_action")  # the shield's action, when there is a shield
                 act_buf[j, t] = actions[row] if executed is None else executed
                 rew_buf[j, t] = reward

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium
@@ -26,7 +27,7 @@ from numpy.typing import NDArray
 
 from service.env import ConstrainedRelocateEnv
 from shield.action_map import ArmActionMap, PredictiveActionMap
-from shield.compiled import FAILED, INSIDE, PROJECTED, CompiledPredictiveShield
+from shield.compiled import FAILED, INSIDE, PROJECTED, RECOVERING, CompiledPredictiveShield
 from shield.config import ShieldConfig
 from shield.geometry import MIN_SEGMENT_LENGTH, CylinderGeometry
 from shield.polytope import Polytope, inscribed_prism
@@ -42,7 +43,16 @@ class ShieldedEnv(gymnasium.Wrapper):
     decision part). `config.enabled=False` passes actions through (status inactive), for A/B runs.
     """
 
-    def __init__(self, env: gymnasium.Env, config: ShieldConfig) -> None:
+    def __init__(
+        self,
+        env: gymnasium.Env,
+        config: ShieldConfig,
+        *,
+        num_slots: int = 1,
+        shared: tuple[CompiledPredictiveShield, int] | None = None,
+    ) -> None:
+        """num_slots: build the compiled shield with room for this many environments (slot 0 is this one's);
+        shared: (compiled shield, slot) of another `ShieldedEnv` to use instead (see `shield_envs`)."""
         super().__init__(env)
         base = env.unwrapped
         if not isinstance(base, ConstrainedRelocateEnv):
@@ -61,6 +71,8 @@ class ShieldedEnv(gymnasium.Wrapper):
             )
         self._stack = len(config.horizons) if config.predict == "dynamics" else 1
         self._compiled: CompiledPredictiveShield | None = None
+        self._slot = 0
+        self._data = self.base.data
         if (
             config.enabled
             and config.backend == "compiled"
@@ -68,16 +80,21 @@ class ShieldedEnv(gymnasium.Wrapper):
             and config.solver == "closed_form"
         ):
             assert isinstance(self.action_map, PredictiveActionMap)
-            self._compiled = CompiledPredictiveShield(
-                self.action_map,
-                self.shield.weights,
-                config.hard_horizons,
-                config.soft_penalty,
-                config.refresh_every,
-                config.relinearize,
-                config.relinearize_tol,
-            )
-        self._data = self.base.data
+            if shared is not None:
+                self._compiled, self._slot = shared
+            else:
+                self._compiled = CompiledPredictiveShield(
+                    self.action_map,
+                    self.shield.weights,
+                    config.hard_horizons,
+                    config.soft_penalty,
+                    config.refresh_every,
+                    config.relinearize,
+                    config.relinearize_tol,
+                    num_slots=num_slots,
+                    faces=config.sides + 2,
+                )
+            self._compiled.bind(self._slot, self._data, base.model)
         self._palm_view = self._data.site_xpos[self.action_map.site_id]
         self._fixed_geometry = self.base.constraint.far_end == "initial_ball"  # the polyhedron is fixed per episode
         self._one: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None  # one horizon's (A, b)
@@ -100,7 +117,7 @@ class ShieldedEnv(gymnasium.Wrapper):
         self._one = None
         self.action_map.reset()
         if self._compiled is not None:
-            self._compiled.reset()
+            self._compiled.reset(self._slot)
         return obs, info
 
     def _polytope(self) -> Polytope:
@@ -136,22 +153,22 @@ class ShieldedEnv(gymnasium.Wrapper):
         if self._one is None or not self._fixed_geometry:
             rows = self.config.sides + 2
             self._one = (np.ascontiguousarray(poly.A[:rows, :3]), np.ascontiguousarray(poly.b[:rows]))
+            if self._compiled is not None:
+                self._compiled.set_polytope(self._slot, *self._one)
         return self._one
 
     def _shield_compiled(self, executed: NDArray[np.float64]) -> tuple[NDArray[np.float64], Projection]:
         """The compiled path (`shield.compiled`): the same result as the reference below, in one call."""
         assert self._compiled is not None
-        if not math.isfinite(float(executed.sum())):  # NaN/inf: hold the palm (as the reference's FALLBACK)
-            return self._fallback(executed)
         A, b = self._one_horizon()
         start = time.perf_counter()
-        out, code = self._compiled.step(self._data, executed, A, b, self._palm_view)
+        out, code = self._compiled.step(self._data, executed, A, b, self._palm_view, self._slot)
         if code == INSIDE:
             return executed, Projection(executed[self._dec], ShieldStatus.INACTIVE, 0.0, 0.0)
         solve_us = (time.perf_counter() - start) * 1e6
         if code == FAILED:
             return self._fallback(executed, solve_us)
-        correction = self._compiled.correction
+        correction = self._compiled.correction(self._slot)
         executed[self._dec] = out
         status = ShieldStatus.PROJECTED if code == PROJECTED else ShieldStatus.RECOVERING
         return executed, Projection(executed[self._dec], status, correction, solve_us)
@@ -202,7 +219,12 @@ class ShieldedEnv(gymnasium.Wrapper):
         return executed, result
 
     def step(self, action: NDArray) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        executed, result = self.shield_action(action)
+        return self._step_executed(*self.shield_action(action))
+
+    def _step_executed(
+        self, executed: NDArray[np.float64], result: Projection
+    ) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        """The rest of `step` once the shield has decided: telemetry, the env step, the info fields."""
         if self.config.enabled and self._active:
             self.telemetry.record(result)
         obs, reward, terminated, truncated, info = self.env.step(executed)
@@ -211,3 +233,61 @@ class ShieldedEnv(gymnasium.Wrapper):
         info["shield_status"] = result.status.value
         info["shield_correction"] = result.correction
         return obs, reward, terminated, truncated, info
+
+
+def shield_envs(envs: Sequence[gymnasium.Env], config: ShieldConfig) -> list[ShieldedEnv]:
+    """Wrap each environment with the shield. With the compiled backend they share one compiled shield (a slot
+    each, their own caches), so that `step_envs` shields all their actions in one call."""
+    if not envs:
+        return []
+    first = ShieldedEnv(envs[0], config, num_slots=len(envs))
+    compiled = first._compiled
+    rest = [
+        ShieldedEnv(env, config, shared=None if compiled is None else (compiled, slot))
+        for slot, env in enumerate(envs[1:], start=1)
+    ]
+    return [first, *rest]
+
+
+_STATUS = {PROJECTED: ShieldStatus.PROJECTED, RECOVERING: ShieldStatus.RECOVERING}
+
+
+def step_envs(envs: Sequence[ShieldedEnv], actions: NDArray) -> list[tuple[Any, float, bool, bool, dict[str, Any]]]:
+    """`[env.step(a) for env, a in zip(envs, actions)]`, with all of this step's shield calls in one compiled
+    call when the environments share a compiled shield (`shield_envs`): the same results (tested).
+
+    The telemetry's solve time of an environment is then its share of that call (the call's time over the
+    environments the shield was active in); `info["executed_action"]` rows are views of one fresh array."""
+    compiled = envs[0]._compiled if envs else None
+    if compiled is None or any(env._compiled is not compiled for env in envs):
+        return [env.step(a) for env, a in zip(envs, actions, strict=True)]
+    if len(actions) != len(envs):
+        raise ValueError(f"step_envs: {len(envs)} environments but {len(actions)} actions")
+    executed = np.array(actions, dtype=np.float64, order="C")  # a copy: the caller's array is never written
+    slots = np.full(len(envs), -1, dtype=np.int64)  # -1: the shield is not active for this env
+    shielded = 0
+    for r, env in enumerate(envs):
+        if env._active and env.config.enabled:
+            if env._one is None or not env._fixed_geometry:
+                env._one_horizon()  # the slot's polyhedron for this episode (or this step)
+            slots[r] = env._slot
+            shielded += 1
+    codes: list[int] = []
+    share = 0.0
+    if shielded:
+        start = time.perf_counter()
+        codes = compiled.step_many(slots, executed).tolist()
+        share = (time.perf_counter() - start) * 1e6 / shielded
+    results = []
+    for r, env in enumerate(envs):
+        row = executed[r]
+        if slots[r] < 0:
+            result = Projection(row[env._dec], ShieldStatus.INACTIVE, 0.0, 0.0)
+        elif codes[r] == INSIDE:
+            result = Projection(row[env._dec], ShieldStatus.INACTIVE, 0.0, 0.0)
+        elif codes[r] == FAILED:
+            row, result = env._fallback(row, share)
+        else:
+            result = Projection(row[env._dec], _STATUS[codes[r]], compiled.correction(env._slot), share)
+        results.append(env._step_executed(row, result))
+    return results

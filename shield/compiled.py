@@ -513,7 +513,8 @@ def _solve(
     """min (a − a0)ᵀW(a − a0) [+ penalty·s + slack_quadratic·s²] over |a| <= 1 (and s >= 0), subject to the
     polyhedron A p <= b at horizons [0, k_hard + k_soft) of p = p0_k + M_k a, the last k_soft of them softened
     by s (soft_first: the first horizon's rows too). The scaled rows of `active_set_qp` are built directly (one
-    pass, no intermediate G). Returns (a, code)."""
+    pass, no intermediate G), without the rows no action in the box can violate (most faces, at the near
+    horizons: the same solution, fewer rows to scan). Returns (a, code)."""
     nd = a0.shape[0]
     F = A.shape[0]
     K = k_hard + k_soft
@@ -526,17 +527,26 @@ def _solve(
         sq[nd] = math.sqrt(2.0 * slack_quadratic)
     Gz = np.zeros((m, n))
     h = np.empty(m)
+    inv_sq = 1.0 / sq
+    r = 0
     for k in range(K):
         softened = k >= k_hard or (soft_first and k == 0)
         for f in range(F):
-            r = F * k + f
             a0_, a1_, a2_ = A[f, 0], A[f, 1], A[f, 2]
+            hr = b[f] - (a0_ * p0[3 * k] + a1_ * p0[3 * k + 1] + a2_ * p0[3 * k + 2])
+            reach = 0.0  # max over the box |a| <= 1 of the row's G a
             for j in range(nd):
-                Gz[r, j] = (a0_ * M[3 * k, j] + a1_ * M[3 * k + 1, j] + a2_ * M[3 * k + 2, j]) / sq[j]
-            h[r] = b[f] - (a0_ * p0[3 * k] + a1_ * p0[3 * k + 1] + a2_ * p0[3 * k + 2])
+                g = a0_ * M[3 * k, j] + a1_ * M[3 * k + 1, j] + a2_ * M[3 * k + 2, j]
+                Gz[r, j] = g * inv_sq[j]
+                reach += abs(g)
+            if hr >= reach:  # no action in the box violates it (the slack only relaxes): redundant, dropped
+                continue
+            h[r] = hr
             if use_slack and softened:
-                Gz[r, nd] = -1.0 / sq[nd]
-    r = F * K
+                Gz[r, nd] = -inv_sq[nd]
+            r += 1
+    m = r + 2 * nd + (1 if use_slack else 0)
+    Gz[r:m] = 0.0  # a dropped row may have been written there
     for i in range(nd):  # the box
         Gz[r + i, i] = 1.0 / sq[i]
         h[r + i] = 1.0
@@ -545,6 +555,7 @@ def _solve(
     if use_slack:  # s >= 0
         Gz[r + 2 * nd, nd] = -1.0 / sq[nd]
         h[r + 2 * nd] = 0.0
+    Gz, h = Gz[:m], h[:m]
     z = np.empty(n)
     for j in range(nd):
         z[j] = 2.0 * w[j] * a0[j] / sq[j]  # −q/sq with q = −2 w a0
@@ -767,7 +778,8 @@ def shield_kernel(
     params: Array,
 ) -> int:
     """One step of the predictive shield: writes the decision actions to execute into out[:nd] and the
-    correction |a − a0| into out[nd], and returns the status code.
+    correction |a − a0| into out[nd], and returns the status code (FAILED, out untouched, for a non-finite
+    action: the caller holds the palm).
 
     do_refresh: minv_full / jac_full were just computed (mj_solveM, mj_jacSite); the chain's inverse inertia
     and Jacobian and the matrices of `refresh` are rebuilt from them (also whenever the lock pattern changes).
@@ -776,6 +788,8 @@ def shield_kernel(
     (nd)]; params = (k_hard, soft_penalty, slack_penalty, slack_quadratic, inside_tol, substeps, nd,
     relinearize, relinearize_tol).
     """
+    if not math.isfinite(action.sum()):  # the caller holds the palm
+        return FAILED
     n = LK.shape[0]
     nd = int(params[6])
     K = multiples.shape[0]
@@ -843,11 +857,93 @@ def shield_kernel(
     return status
 
 
-class CompiledPredictiveShield:
-    """`PredictiveActionMap.at` + `Shield.project` (predict="dynamics", solver="closed_form") in one compiled
-    call per step, for one environment.
+@nb.njit(cache=True)
+def shield_batch(
+    slots: NDArray[np.int64],
+    actions: Array,
+    qpos: nb.typed.List,
+    qvel: nb.typed.List,
+    qacc: nb.typed.List,
+    ctrl: nb.typed.List,
+    palm: nb.typed.List,
+    minv_full: Array,
+    jac_full: Array,
+    do_refresh: NDArray[np.bool_],
+    A: Array,
+    b: Array,
+    out: Array,
+    codes: NDArray[np.int64],
+    cf: Array,
+    ci: NDArray[np.int64],
+    fkf: Array,
+    fki: NDArray[np.int64],
+    multiples: NDArray[np.int64],
+    cache: Array,
+    LK: NDArray[np.bool_],
+    w: Array,
+    params: Array,
+) -> None:
+    """`shield_kernel` for several environments in one call: row r of `actions` [k, nu] belongs to slot
+    slots[r] (-1: skip the row, code INSIDE), whose state is read from the slot's MjData arrays (the typed
+    lists) and whose caches are row slots[r] of the stacked arrays (out, cache, LK, minv_full, jac_full,
+    A [S, F, 3], b [S, F], do_refresh). A projected (or recovering) row gets its decision actions written back
+    in place; codes[r] is the status. A non-finite row is left alone with FAILED: the caller holds the palm
+    (as the reference)."""
+    nd = int(params[6])
+    dec = ci[ci.shape[0] - nd :]
+    for r in range(slots.shape[0]):
+        e = slots[r]
+        row = actions[r]
+        if e < 0:
+            codes[r] = INSIDE
+            continue
+        code = shield_kernel(
+            qpos[e],
+            qvel[e],
+            qacc[e],
+            ctrl[e],
+            row,
+            minv_full[e],
+            jac_full[e],
+            do_refresh[e],
+            A[e],
+            b[e],
+            palm[e],
+            out[e],
+            cf,
+            ci,
+            fkf,
+            fki,
+            multiples,
+            cache[e],
+            LK[e],
+            w,
+            params,
+        )
+        codes[r] = code
+        if code == PROJECTED or code == RECOVERING:
+            for j in range(nd):
+                row[dec[j]] = out[e, j]
 
-    `step(data, action, A, b, palm) -> (decision actions [nd], status code)`; A, b: one horizon's polyhedron.
+
+def _float_list(arrays: list[Array]) -> nb.typed.List:
+    typed = nb.typed.List.empty_list(nb.types.float64[::1])
+    for a in arrays:
+        typed.append(a)
+    return typed
+
+
+class CompiledPredictiveShield:
+    """`PredictiveActionMap.at` + `Shield.project` (predict="dynamics", solver="closed_form") compiled, for
+    `num_slots` environments of the same model, each with its own caches (a slot).
+
+    - `step(data, action, A, b, palm, slot)`: one environment, one call: (decision actions [nd], status code);
+      A, b: one horizon's polyhedron.
+    - `step_many(slots, actions)`: several environments' actions in one call (what a roll-out worker uses: the
+      Python wrapper and the dispatch are paid once per step of all its environments, and the kernel's code and
+      constants stay in cache). Each slot must be `bind`-ed to its MjData and given its polyhedron
+      (`set_polytope`) first.
+
     The constants come from the reference map `amap` (a `PredictiveActionMap`), so both read the model the
     same way; the chain's forward-kinematics constants are read from the model here.
 
@@ -867,9 +963,13 @@ class CompiledPredictiveShield:
         refresh_every: int = 1,
         relinearize: int = 0,
         relinearize_tol: float = 0.0,
+        num_slots: int = 1,
+        faces: int = 1,
     ) -> None:
         if refresh_every < 1:
             raise ValueError(f"refresh_every must be >= 1, got {refresh_every}")
+        if num_slots < 1 or faces < 1:
+            raise ValueError(f"num_slots and faces must be >= 1, got {num_slots}, {faces}")
         m = amap.model
         self.model, self.amap, self.refresh_every = m, amap, int(refresh_every)
         bodies = chain_bodies(m, amap.site_id)
@@ -915,11 +1015,13 @@ class CompiledPredictiveShield:
         ).astype(np.float64)
         self.nd, self.substeps = nd, int(amap._substeps)
         self.multiples = np.array([h // amap.horizons[0] for h in amap.horizons], dtype=np.int64)
-        self.cache = np.zeros(cache_size(len(self.multiples), n, nd))
-        self.LK = np.zeros(n, dtype=np.bool_)
-        self._minv = np.zeros((n, m.nv))
+        S = self.num_slots = int(num_slots)
+        self.caches = np.zeros((S, cache_size(len(self.multiples), n, nd)))
+        self.locks = np.zeros((S, n), dtype=np.bool_)
+        self._minv = np.zeros((S, n, m.nv))
+        self._jac = np.zeros((S, 3, m.nv))
+        self._refresh = np.zeros(S, dtype=np.bool_)
         self._unit = amap._unit
-        self._jac = np.zeros((3, m.nv))
         self.w = np.asarray(weights, dtype=np.float64)
         self.params = np.array(
             [
@@ -935,93 +1037,165 @@ class CompiledPredictiveShield:
             ],
             dtype=np.float64,
         )
-        self.out = np.zeros(nd + 1)  # the decision actions, then the correction
-        self._action_out = self.out[:nd]
-        self._age = self.refresh_every  # forces a refresh on the first step
-        self._views: tuple | None = None
-        self._data: mujoco.MjData | None = None
+        self.outs = np.zeros((S, nd + 1))  # per slot: the decision actions, then the correction
+        self.A = np.zeros((S, faces, 3))  # per slot: one horizon's polyhedron, for step_many
+        self.b = np.full((S, faces), np.inf)
+        self._age = [self.refresh_every] * S  # forces a refresh on each slot's first step
+        self._data: list[mujoco.MjData | None] = [None] * S
+        self._models: list[mujoco.MjModel] = [m] * S
+        self._state: list[tuple[Array, ...]] = [()] * S  # (qpos, qvel, qacc, ctrl) of the bound MjData
+        # the slots' MjData arrays (a view is valid as long as its MjData: MuJoCo never moves them)
+        self._views = [_float_list([np.zeros(size) for _ in range(S)]) for size in (m.nq, m.nv, m.nv, m.nu, 3)]
+        self._slot_views = [
+            (self._minv[s], self._jac[s], self.outs[s], self.caches[s], self.locks[s]) for s in range(S)
+        ]
         # Load (or compile) the machine code now, not inside the first timed roll-out step.
         scratch = mujoco.MjData(m)
         mujoco.mj_forward(m, scratch)
         self.step(scratch, np.zeros(m.nu), np.array([[1.0, 0.0, 0.0]]), np.array([1.0]), np.zeros(3))
-        self.reset()
-        self._data = self._views = None
+        self.bind(0, scratch)
+        self.step_many(np.zeros(1, dtype=np.int64), np.zeros((1, m.nu)))
+        for s in range(S):
+            self.reset(s)
+            self._data[s] = None
 
-    def reset(self) -> None:
-        """Refresh on the next step (call at every episode reset: the configuration jumps)."""
-        self._age = self.refresh_every
+    def bind(self, slot: int, data: mujoco.MjData, model: mujoco.MjModel | None = None) -> None:
+        """Make `slot` read the state of `data` (of `model`: an identical copy of the shield's by default)."""
+        model = self.model if model is None else model
+        if model.nv != self.model.nv or model.nu != self.model.nu or model.nq != self.model.nq:
+            raise ValueError("bind: the model's sizes differ from the shield's model")
+        site = self.amap.site_id
+        arrays = (data.qpos, data.qvel, data.qacc, data.ctrl, data.site_xpos[site])
+        for views, array in zip(self._views, arrays, strict=True):
+            views[slot] = array
+        self._data[slot], self._models[slot], self._state[slot] = data, model, arrays[:4]
 
-    def step(self, data: mujoco.MjData, action: Array, A: Array, b: Array, palm: Array) -> tuple[Array, int]:
+    def set_polytope(self, slot: int, A: Array, b: Array) -> None:
+        """One horizon's polyhedron A p <= b for `slot` (used by `step_many`)."""
+        if A.shape != self.A.shape[1:]:
+            raise ValueError(f"set_polytope: A must be {self.A.shape[1:]}, got {A.shape}")
+        self.A[slot], self.b[slot] = A, b
+
+    def reset(self, slot: int = 0) -> None:
+        """Refresh on the slot's next step (call at every episode reset: the configuration jumps)."""
+        self._age[slot] = self.refresh_every
+
+    def _due(self, slot: int) -> bool:
+        """Whether this step refreshes the slot's caches; if so, compute its inverse inertia and Jacobian."""
+        due = self._age[slot] >= self.refresh_every
+        if due:
+            data, model = self._data[slot], self._models[slot]
+            mujoco.mj_solveM(model, data, self._minv[slot], self._unit)
+            mujoco.mj_jacSite(model, data, self._jac[slot], None, self.amap.site_id)
+            self._age[slot] = 0
+        self._age[slot] += 1
+        return due
+
+    def step(
+        self, data: mujoco.MjData, action: Array, A: Array, b: Array, palm: Array, slot: int = 0
+    ) -> tuple[Array, int]:
         """(decision actions to execute [nd], status code) for `action` [nu] in the current state of `data`;
-        `correction` then holds |executed − policy| of the decision part. The returned array is reused by the
-        next call: copy it to keep it."""
-        if self._data is not data:  # cache the MjData views (each attribute access builds a new array)
-            self._data = data
-            self._views = (data.qpos, data.qvel, data.qacc, data.ctrl)
-        assert self._views is not None
-        qpos, qvel, qacc, ctrl = self._views
-        refresh_now = self._age >= self.refresh_every
-        if refresh_now:
-            mujoco.mj_solveM(self.model, data, self._minv, self._unit)
-            mujoco.mj_jacSite(self.model, data, self._jac, None, self.amap.site_id)
-            self._age = 0
-        self._age += 1
+        `correction(slot)` then holds |executed − policy| of the decision part. The returned array is reused by
+        the next call: copy it to keep it."""
+        if self._data[slot] is not data:
+            self.bind(slot, data)
+        minv, jac, out, cache, lock = self._slot_views[slot]
+        qpos, qvel, qacc, ctrl = self._state[slot]
         status = shield_kernel(
             qpos,
             qvel,
             qacc,
             ctrl,
             action,
-            self._minv,
-            self._jac,
-            refresh_now,
+            minv,
+            jac,
+            self._due(slot),
             A,
             b,
             palm,
-            self.out,
+            out,
             self.cf,
             self.ci,
             self.fkf,
             self.fki,
             self.multiples,
-            self.cache,
-            self.LK,
+            cache,
+            lock,
             self.w,
             self.params,
         )
-        return self._action_out, status
+        return out[: self.nd], status
 
-    @property
-    def correction(self) -> float:
-        """|executed − policy| of the decision actions at the last `step`."""
-        return float(self.out[-1])
+    def step_many(self, slots: NDArray[np.int64], actions: Array) -> NDArray[np.int64]:
+        """Shield row r of `actions` [k, nu] (float64, C order) for slot slots[r] (-1: skip it), in place:
+        projected rows get their decision actions replaced. Returns the status codes [k]; a non-finite row is
+        FAILED and left unchanged (the caller holds the palm)."""
+        if actions.dtype != np.float64 or not actions.flags.c_contiguous or len(actions) != len(slots):
+            raise ValueError("step_many: actions must be C-ordered float64 [len(slots), nu]")
+        refresh = self._refresh
+        for s in slots.tolist():
+            if s >= 0:
+                refresh[s] = self._due(s)
+        codes = np.empty(len(slots), dtype=np.int64)
+        qpos, qvel, qacc, ctrl, palm = self._views
+        shield_batch(
+            slots,
+            actions,
+            qpos,
+            qvel,
+            qacc,
+            ctrl,
+            palm,
+            self._minv,
+            self._jac,
+            refresh,
+            self.A,
+            self.b,
+            self.outs,
+            codes,
+            self.cf,
+            self.ci,
+            self.fkf,
+            self.fki,
+            self.multiples,
+            self.caches,
+            self.locks,
+            self.w,
+            self.params,
+        )
+        return codes
 
-    def map(self, data: mujoco.MjData, action: Array) -> tuple[Array, Array]:
+    def correction(self, slot: int = 0) -> float:
+        """|executed − policy| of the decision actions at the slot's last step."""
+        return float(self.outs[slot, -1])
+
+    def map(self, data: mujoco.MjData, action: Array, slot: int = 0) -> tuple[Array, Array]:
         """The stacked map (p0 [3K], M [3K, nd]) for this step, refreshed now: `PredictiveActionMap.at`'s
         numbers (for tests)."""
-        mujoco.mj_solveM(self.model, data, self._minv, self._unit)
-        mujoco.mj_jacSite(self.model, data, self._jac, None, self.amap.site_id)
-        n, K = self.LK.shape[0], len(self.multiples)
+        minv, jac, _, cache, lock = self._slot_views[slot]
+        mujoco.mj_solveM(self.model, data, minv, self._unit)
+        mujoco.mj_jacSite(self.model, data, jac, None, self.amap.site_id)
+        n, K = lock.shape[0], len(self.multiples)
         _, _, _, _, u_cmd, _, _, p0, free = _prepare(
             data.qpos,
             data.qvel,
             data.qacc,
             data.ctrl,
             np.asarray(action, dtype=np.float64),
-            self._minv,
-            self._jac,
+            minv,
+            jac,
             True,
             self.cf,
             self.ci,
             self.fkf,
             self.fki,
             self.multiples,
-            self.cache,
-            self.LK,
+            cache,
+            lock,
             self.nd,
             self.substeps,
         )
-        _, _, MK, _, _, _, _, JC = _cache_views(self.cache, K, n, self.nd)
+        _, _, MK, _, _, _, _, JC = _cache_views(cache, K, n, self.nd)
         M = np.empty((3 * K, self.nd))
         decision_columns(MK, JC, free, u_cmd, p0, M)
         return p0, M

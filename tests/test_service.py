@@ -213,6 +213,18 @@ def test_learner_sees_the_shielded_action():
     assert metrics["shield/steps"] > 0 and 0 < metrics["shield/intervention_rate"] <= 1
 
 
+def test_shielded_episodes_do_not_depend_on_batch_shape():
+    """With the shield on, a worker's environments share one compiled shield (a slot each, stepped in one
+    call): the episodes are the same with 1 or 3 environments per worker, waves and env reuse included."""
+    params = _params(log_std=0.5)
+    config = load_config(None, ["env.horizon=30", "shield.enabled=true"])
+    one = RolloutRunner(config, num_envs=1).run(params, 0, range(4))
+    three = RolloutRunner(config, num_envs=3).run(params, 0, range(4))
+    _same(one.records, three.records)
+    assert one.shield.status_counts == three.shield.status_counts
+    assert three.shield.status_counts["projected"] > 0
+
+
 def test_train_with_shield_logs_shield_metrics(ray_cluster, tmp_path):
     config = load_config(
         "cpo_shield",

@@ -124,6 +124,47 @@ def test_backends_agree_through_the_wrapper(env) -> None:  # type: ignore[no-unt
         e.close()
 
 
+def test_batched_step_equals_one_env_at_a_time() -> None:
+    """`step_envs` over environments sharing one compiled shield (one call per step) gives exactly what
+    stepping independent ShieldedEnvs one by one gives: statuses, executed actions, observations, telemetry.
+    Also when only some of them step (finished episodes), and with a non-finite row (the palm is held)."""
+    from service.env import ConstrainedRelocateEnv
+    from service.shielded import ShieldedEnv, shield_envs, step_envs
+
+    config = ShieldConfig(enabled=True)  # the default: compiled, refresh every 10 steps
+    batched = shield_envs([ConstrainedRelocateEnv(radius=0.05, nonfinite_action="hold") for _ in range(3)], config)
+    assert len({id(e._compiled) for e in batched}) == 1 and [e._slot for e in batched] == [0, 1, 2]
+    single = [ShieldedEnv(ConstrainedRelocateEnv(radius=0.05, nonfinite_action="hold"), config) for _ in range(3)]
+    for k in range(3):
+        batched[k].reset(seed=k)
+        single[k].reset(seed=k)
+    rng = np.random.default_rng(0)
+    seen: set[str] = set()
+    for t in range(120):
+        rows = [0, 2] if 40 <= t < 50 else [0, 1, 2]  # env 1 sits out ten steps
+        a = rng.uniform(-1, 1, (len(rows), 30))
+        if t == 30:
+            a[1, 3] = np.nan
+        got = step_envs([batched[k] for k in rows], a)
+        want = [single[k].step(x) for k, x in zip(rows, a, strict=True)]
+        for (o0, r0, *_, i0), (o1, r1, *_, i1) in zip(got, want, strict=True):
+            assert i0["shield_status"] == i1["shield_status"]
+            np.testing.assert_array_equal(i0["executed_action"], i1["executed_action"])
+            np.testing.assert_array_equal(o0, o1)
+            assert r0 == r1
+            seen.add(i0["shield_status"])
+    assert {"projected", "fallback", "inactive"} <= seen
+    for b, s in zip(batched, single, strict=True):
+        mb, ms = b.telemetry.metrics(), s.telemetry.metrics()
+        assert all(mb[k] == ms[k] for k in mb if k.startswith("shield/status") or k == "shield/steps")
+    with pytest.raises(ValueError, match="2 environments but 3 actions"):
+        step_envs(batched[:2], np.zeros((3, 30)))
+    with pytest.raises(ValueError, match="C-ordered float64"):
+        batched[0]._compiled.step_many(np.zeros(2, dtype=np.int64), np.zeros((2, 30), dtype=np.float32))
+    for e in batched + single:
+        e.close()
+
+
 def test_nonfinite_map_gives_failed() -> None:
     """A non-finite prediction reaches `project` as FAILED (the wrapper then holds the palm), never NaN."""
     A = np.array([[1.0, 0.0, 0.0]])
