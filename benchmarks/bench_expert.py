@@ -32,9 +32,7 @@ def geometric_violations(palms: np.ndarray, x_h: np.ndarray, x_b: np.ndarray, ra
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=100, help="seeded episodes to run")
     parser.add_argument("--first-seed", type=int, default=0, help="seed of the first episode")
     args = parser.parse_args()
@@ -83,10 +81,7 @@ def main() -> None:
     success_arr = np.array(success)
     failed = np.flatnonzero(~success_arr) + args.first_seed
     print(f"episodes {args.episodes} (seeds {args.first_seed}..{args.first_seed + args.episodes - 1})")
-    print(
-        f"episode success        {100 * success_arr.mean():.1f} %   (goal >= 80 %)   "
-        f"failed seeds {failed.tolist()}"
-    )
+    print(f"episode success        {100 * success_arr.mean():.1f} %   (goal >= 80 %)   failed seeds {failed.tolist()}")
     print("violations / episode   " + "   ".join(f"r={r:.2f}: {np.mean(violations[r]):.1f}" for r in RADII))
     print(f"  env's own count at r={env.constraint.radius:.2f}: {np.mean(env_violations):.1f}")
     print(f"steps to lift-off      mean {np.nanmean(lift):.1f}, max {np.nanmax(lift):.0f}")

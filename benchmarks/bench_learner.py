@@ -28,16 +28,12 @@ def synthetic_batch(rng: np.random.Generator, learner: Learner) -> Batch:
         actions = policy.sample(obs, rng).actions
         rewards = -np.sum((actions[:, :3] - obs[:, :3]) ** 2, axis=1)
         costs = 0.01 * (np.abs(actions[:, 0]) > 1.0)
-        episodes.append(
-            Episode(obs, actions, rewards, costs, rng.normal(size=OBS_DIM).astype(np.float32), False)
-        )
+        episodes.append(Episode(obs, actions, rewards, costs, rng.normal(size=OBS_DIM).astype(np.float32), False))
     return Batch.from_episodes(episodes)
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads during the update")
     parser.add_argument("--repeats", type=int, default=3, help="updates per setting (first one warms up)")
     parser.add_argument("--algorithm", default="cpo", choices=["cpo", "trpo", "trpo_rp"])

@@ -12,7 +12,8 @@ environment), and the shield's telemetry (intervention rate, statuses, per-call 
 cached with --bc-params), `trained` (--policy-file).
 
 Then, in one process, what the slowdown is made of (`decompose`): the changed trajectory (the shielded hand
-stays near the ball: more contacts), the shield's call slowing the physics after it, and its own compute.
+stays near the ball: more contacts), which is not the shield's compute, and the shield's cost on the same
+trajectory, of which its compiled call.
 """
 
 from __future__ import annotations
@@ -53,62 +54,66 @@ def policy_params(name: str, policy_file: Path | None, bc_cache: Path | None) ->
     return params
 
 
-def decompose(params: dict[str, np.ndarray], radius: float, episodes: int = 8) -> dict[str, float]:
-    """Where the slowdown comes from, in one process (µs per env step, means over the same episodes):
-    `off` the unshielded run's env.step; `shielded` the shielded run's env.step without the shield's own call;
-    `shield` that call; `replay` the shielded run's executed actions replayed without any shield. So
-    replay / off is what the changed trajectory costs (more contacts when the hand stays near the ball),
-    shielded / replay what the shield's call costs the physics after it (caches), and shield / replay its own
-    compute share."""
+def decompose(params: dict[str, np.ndarray], radius: float, episodes: int = 3, num_envs: int = 8) -> dict[str, float]:
+    """Where the slowdown comes from, in one process, as a worker steps (µs per env step, `num_envs`
+    environments in lock-step). Three sets of environments, stepped in turn at every step (the order rotates),
+    so machine load hits all alike: `off` (no shield, its own trajectory), `shielded` (`step_envs`: one
+    compiled call for all) and `replay` (no shield, executing the shielded set's actions: the shielded
+    trajectory). So replay / off is what the changed trajectory costs (more contacts when the hand stays near
+    the ball: not the shield's compute) and shielded / replay the shield's cost on the same trajectory; of
+    that, `call` is the compiled call itself."""
     import time
 
     from learner.networks import NumpyPolicy
     from service.env import ConstrainedRelocateEnv
-    from service.shielded import ShieldedEnv
+    from service.shielded import shield_envs, step_envs
     from shield.config import ShieldConfig
 
     policy = NumpyPolicy(params)
+    off = [ConstrainedRelocateEnv(radius=radius) for _ in range(num_envs)]
+    replay = [ConstrainedRelocateEnv(radius=radius) for _ in range(num_envs)]
+    shielded = shield_envs([ConstrainedRelocateEnv(radius=radius) for _ in range(num_envs)], ShieldConfig(enabled=True))
+    compiled = shielded[0]._compiled
+    assert compiled is not None
+    inner = compiled.step_many
+    spent = {"off": 0.0, "shielded": 0.0, "replay": 0.0, "call": 0.0}
 
-    def run(shielded: bool) -> tuple[float, float, list[list[np.ndarray]]]:
-        env = ShieldedEnv(ConstrainedRelocateEnv(radius=radius), ShieldConfig(enabled=shielded))
-        t_env = t_shield = 0.0
-        steps = 0
-        executed: list[list[np.ndarray]] = []
-        for e in range(episodes):
-            rng = np.random.default_rng(e)
-            obs, _ = env.reset(seed=e)
-            acts = []
-            for _ in range(200):
-                a = policy.mean(obs[None])[0] + rng.standard_normal(30).astype(np.float32) * policy.std
+    def timed_call(*args):  # type: ignore[no-untyped-def]
+        t0 = time.perf_counter()
+        codes = inner(*args)
+        spent["call"] += time.perf_counter() - t0
+        return codes
+
+    compiled.step_many = timed_call  # type: ignore[method-assign]
+    steps = 0
+    for e in range(episodes):
+        seeds = [1000 * e + k for k in range(num_envs)]
+        obs_off = np.stack([env.reset(seed=s)[0] for env, s in zip(off, seeds, strict=True)])
+        obs_on = np.stack([env.reset(seed=s)[0] for env, s in zip(shielded, seeds, strict=True)])
+        for env, s in zip(replay, seeds, strict=True):
+            env.reset(seed=s)
+        rng = np.random.default_rng(e)
+        executed: list[np.ndarray] = []
+        for t in range(200):  # the horizon; these episodes do not terminate early
+            noise = rng.standard_normal((num_envs, 30)).astype(np.float32) * policy.std
+            a_off = policy.mean(obs_off) + noise
+            a_on = policy.mean(obs_on) + noise
+            for key in ("off", "shielded", "replay")[t % 3 :] + ("off", "shielded", "replay")[: t % 3]:
                 t0 = time.perf_counter()
-                ex, _ = env.shield_action(a)
-                t1 = time.perf_counter()
-                obs, _, term, trunc, info = env.env.step(ex)
-                t2 = time.perf_counter()
-                env._active = bool(info["constraint_active"])
-                t_shield += t1 - t0
-                t_env += t2 - t1
-                steps += 1
-                acts.append(ex)
-                if term or trunc:
-                    break
-            executed.append(acts)
-        env.close()
-        return 1e6 * t_env / steps, 1e6 * t_shield / steps, executed
-
-    off, _, _ = run(False)
-    shielded, shield, executed = run(True)
-    env = ConstrainedRelocateEnv(radius=radius)
-    t_env, steps = 0.0, 0
-    for e, acts in enumerate(executed):
-        env.reset(seed=e)
-        for a in acts:
-            t0 = time.perf_counter()
-            env.step(a)
-            t_env += time.perf_counter() - t0
-            steps += 1
-    env.close()
-    return {"off": off, "shielded": shielded, "shield": shield, "replay": 1e6 * t_env / steps}
+                if key == "off":
+                    out = [env.step(a) for env, a in zip(off, a_off, strict=True)]
+                elif key == "shielded":
+                    out = step_envs(shielded, a_on)
+                else:
+                    out = [env.step(a) for env, a in zip(replay, executed, strict=True)]
+                spent[key] += time.perf_counter() - t0
+                if key == "off":
+                    obs_off = np.stack([o[0] for o in out])
+                elif key == "shielded":
+                    obs_on = np.stack([o[0] for o in out])
+                    executed = [o[4]["executed_action"] for o in out]
+            steps += num_envs
+    return {k: 1e6 * v / steps for k, v in spent.items()}
 
 
 def violation_pct(result) -> float:  # type: ignore[no-untyped-def]
@@ -175,14 +180,17 @@ def main() -> None:
     for pool in pools.values():
         pool.shutdown()
     cluster.shutdown()
-    print("\nin one process, the same episodes (µs per env step): what the slowdown is made of")
-    print(f"{'policy':<8} {'off':>7} {'replay':>7} {'shielded':>8} {'shield':>7} | trajectory  after-call  own compute")
+    print("\nin one process, 8 environments in lock-step (µs per env step): what the slowdown is made of")
+    print(
+        f"{'policy':<8} {'off':>7} {'replay':>7} {'shielded':>8} {'call':>6} | trajectory (replay/off)  "
+        "shield on the same trajectory (shielded/replay): total, of which the compiled call"
+    )
     for name in args.policies:
         d = decompose(policy_params(name, args.policy_file, args.bc_params), args.radius)
         print(
-            f"{name:<8} {d['off']:>7.1f} {d['replay']:>7.1f} {d['shielded']:>8.1f} {d['shield']:>7.1f} | "
-            f"{100 * (d['replay'] / d['off'] - 1):>9.1f}% {100 * (d['shielded'] / d['replay'] - 1):>10.1f}% "
-            f"{100 * d['shield'] / d['replay']:>11.1f}%"
+            f"{name:<8} {d['off']:>7.1f} {d['replay']:>7.1f} {d['shielded']:>8.1f} {d['call']:>6.1f} | "
+            f"{100 * (d['replay'] / d['off'] - 1):>+22.1f}%  {100 * (d['shielded'] / d['replay'] - 1):>+10.1f}%, "
+            f"{100 * d['call'] / d['replay']:.1f}%"
         )
 
 

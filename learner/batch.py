@@ -103,13 +103,9 @@ class Batch(NamedTuple):
         """Raise ValueError if shapes disagree, lengths do not add up, or any value is not finite."""
         t = self.num_steps
         if self.obs.ndim != 2 or self.actions.ndim != 2 or self.actions.shape[0] != t:
-            raise ValueError(
-                f"obs must be [T, D] and actions [T, A], got {self.obs.shape} and {self.actions.shape}"
-            )
+            raise ValueError(f"obs must be [T, D] and actions [T, A], got {self.obs.shape} and {self.actions.shape}")
         if self.rewards.shape != (t,) or self.costs.shape != (t,):
-            raise ValueError(
-                f"rewards and costs must be [T={t}], got {self.rewards.shape} and {self.costs.shape}"
-            )
+            raise ValueError(f"rewards and costs must be [T={t}], got {self.rewards.shape} and {self.costs.shape}")
         e = self.num_episodes
         if self.last_obs.shape != (e, self.obs.shape[1]) or self.terminated.shape != (e,):
             raise ValueError(
@@ -117,17 +113,11 @@ class Batch(NamedTuple):
                 f"got {self.last_obs.shape} and {self.terminated.shape}"
             )
         if np.any(self.episode_lengths < 1) or int(self.episode_lengths.sum()) != t:
-            raise ValueError(
-                f"episode_lengths must be >= 1 and sum to T={t}, got sum {self.episode_lengths.sum()}"
-            )
+            raise ValueError(f"episode_lengths must be >= 1 and sum to T={t}, got sum {self.episode_lengths.sum()}")
         if obs_dim is not None and self.obs.shape[1] != obs_dim:
-            raise ValueError(
-                f"batch observations have {self.obs.shape[1]} dims, the learner expects {obs_dim}"
-            )
+            raise ValueError(f"batch observations have {self.obs.shape[1]} dims, the learner expects {obs_dim}")
         if act_dim is not None and self.actions.shape[1] != act_dim:
-            raise ValueError(
-                f"batch actions have {self.actions.shape[1]} dims, the learner expects {act_dim}"
-            )
+            raise ValueError(f"batch actions have {self.actions.shape[1]} dims, the learner expects {act_dim}")
         for name in ("obs", "actions", "rewards", "costs", "last_obs"):
             if not np.all(np.isfinite(getattr(self, name))):
                 raise ValueError(f"batch {name} contains NaN or inf")

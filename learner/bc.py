@@ -44,8 +44,7 @@ def behaviour_clone(
     actions = np.asarray(actions, dtype=np.float32)
     if obs.ndim != 2 or actions.ndim != 2 or obs.shape[0] != actions.shape[0] or obs.shape[0] == 0:
         raise ValueError(
-            f"demonstrations must be obs[N, D] and actions[N, A] with N >= 1, got {obs.shape} "
-            f"and {actions.shape}"
+            f"demonstrations must be obs[N, D] and actions[N, A] with N >= 1, got {obs.shape} and {actions.shape}"
         )
     if obs.shape[1] != policy.obs_dim or actions.shape[1] != policy.act_dim:
         raise ValueError(

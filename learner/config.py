@@ -27,16 +27,12 @@ class LearnerConfig(Frozen):
     gamma: float = Field(0.995, gt=0, le=1, description="reward discount factor (paper: 0.995)")
     cost_gamma: float = Field(0.995, gt=0, le=1, description="cost discount factor gamma_c (paper: 0.995)")
     gae_lambda: float = Field(0.97, ge=0, le=1, description="GAE lambda for reward advantages (paper: 0.97)")
-    cost_gae_lambda: float = Field(
-        0.97, ge=0, le=1, description="GAE lambda for cost advantages (paper: 0.97)"
-    )
+    cost_gae_lambda: float = Field(0.97, ge=0, le=1, description="GAE lambda for cost advantages (paper: 0.97)")
     # The authors' experiment configs say 0.002, but the runs behind the published logs used 0.01
     # (see /work/shared/reference/README.md, "KL step 0.01").
     kl_delta: float = Field(0.01, gt=0, description="trust-region size delta: mean KL(old || new) <= delta")
     cg_iters: int = Field(10, ge=1, description="conjugate-gradient iterations per solve (paper code: 10)")
-    cg_damping: float = Field(
-        1e-4, ge=0, description="damping added to Fisher-vector products (paper code: 1e-4)"
-    )
+    cg_damping: float = Field(1e-4, ge=0, description="damping added to Fisher-vector products (paper code: 1e-4)")
     line_search_steps: int = Field(
         15, ge=1, description="maximum backtracking steps of the line search (rllab/Achiam CPO: 15)"
     )
@@ -68,9 +64,7 @@ class LearnerConfig(Frozen):
             "ablation only)"
         ),
     )
-    reward_penalty: float = Field(
-        1.0, ge=0, description="trpo_rp only: multiplier k of the penalised reward r - k*c"
-    )
+    reward_penalty: float = Field(1.0, ge=0, description="trpo_rp only: multiplier k of the penalised reward r - k*c")
     fvp_subsample: float = Field(
         0.2,
         gt=0,
@@ -92,9 +86,7 @@ class LearnerConfig(Frozen):
         -0.5,
         description="initial log std of the Gaussian policy (behaviour cloning overwrites it from the demos)",
     )
-    obs_clip: float = Field(
-        10.0, gt=0, description="normalised observations are clipped to [-obs_clip, obs_clip]"
-    )
+    obs_clip: float = Field(10.0, gt=0, description="normalised observations are clipped to [-obs_clip, obs_clip]")
     value_lr: float = Field(1e-3, gt=0, description="Adam learning rate of the value fits (paper: 0.001)")
     value_epochs: int = Field(
         2, ge=1, description="passes over the batch per value fit (authors: 2, with minibatches of 64)"
@@ -116,9 +108,7 @@ class LearnerConfig(Frozen):
         for name in ("policy_hidden", "value_hidden"):
             sizes = getattr(self, name)
             if len(sizes) == 0 or any(h < 1 for h in sizes):
-                raise ValueError(
-                    f"{name} must be a non-empty list of positive layer sizes, got {list(sizes)}"
-                )
+                raise ValueError(f"{name} must be a non-empty list of positive layer sizes, got {list(sizes)}")
         return self
 
     @property
@@ -134,12 +124,8 @@ class BCConfig(Frozen):
     epochs: int = Field(5, ge=1, description="passes over the demonstrations (authors: 5)")
     batch_size: int = Field(32, ge=1, description="minibatch size (authors: 32)")
     lr: float = Field(1e-3, gt=0, description="Adam learning rate (paper: 0.001)")
-    min_std: float = Field(
-        0.05, gt=0, description="lower clip of the log-std initialised from the demo actions' std"
-    )
-    max_std: float = Field(
-        1.0, gt=0, description="upper clip of the log-std initialised from the demo actions' std"
-    )
+    min_std: float = Field(0.05, gt=0, description="lower clip of the log-std initialised from the demo actions' std")
+    max_std: float = Field(1.0, gt=0, description="upper clip of the log-std initialised from the demo actions' std")
 
     @model_validator(mode="after")
     def _std_range(self) -> BCConfig:

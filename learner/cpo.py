@@ -120,9 +120,7 @@ def cpo_step(
         if c < 0:
             return trpo(CpoCase.TRUST_REGION_FEASIBLE)
         step = -np.sqrt(2 * delta / s) * w
-        return CpoSolution(
-            _into_trust_region(step, matvec, delta), CpoCase.INFEASIBLE_RECOVERY, np.nan, np.nan
-        )
+        return CpoSolution(_into_trust_region(step, matvec, delta), CpoCase.INFEASIBLE_RECOVERY, np.nan, np.nan)
 
     # The dual is concave and piecewise in lam: on region (a) = {lam c + r > 0} nu > 0 and
     #   L_a(lam) = -1/2 (A / lam + B lam) + r c / s,

@@ -127,9 +127,7 @@ class Learner:
         # Initialise from a private copy of torch's RNG so constructing a learner never disturbs global state.
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.seed)
-            self.policy = GaussianPolicy(
-                obs_dim, act_dim, config.policy_hidden, config.init_log_std, config.obs_clip
-            )
+            self.policy = GaussianPolicy(obs_dim, act_dim, config.policy_hidden, config.init_log_std, config.obs_clip)
             self.value = ValueNet(obs_dim, config.value_hidden)
             self.cost_value = ValueNet(obs_dim, config.value_hidden)
         # Fused Adam: the same update in one kernel per step; ~20 % faster value fits on CPU.
@@ -154,9 +152,7 @@ class Learner:
             "iteration": self.iteration,
         }
 
-    def behaviour_clone(
-        self, obs: NDArray[np.floating], actions: NDArray[np.floating], config: BCConfig
-    ) -> BCResult:
+    def behaviour_clone(self, obs: NDArray[np.floating], actions: NDArray[np.floating], config: BCConfig) -> BCResult:
         """Pre-train the policy on demonstrations (see `learner.bc.behaviour_clone`).
 
         One thread: minibatches of 32 gain nothing from more, and on a busy machine OpenMP's barriers between
@@ -259,15 +255,11 @@ class Learner:
             weights = np.ones(batch.num_steps)
             horizon = float(lengths.mean())
         else:
-            starts = np.repeat(
-                np.cumsum(batch.episode_lengths) - batch.episode_lengths, batch.episode_lengths
-            )
+            starts = np.repeat(np.cumsum(batch.episode_lengths) - batch.episode_lengths, batch.episode_lengths)
             weights = np.power(cfg.cost_gamma, (np.arange(batch.num_steps) - starts).astype(np.float64))
             g = cfg.cost_gamma
             horizon = float(np.mean((1 - g**lengths) / (1 - g))) if g < 1 else float(lengths.mean())
-        per_episode = np.bincount(
-            batch.episode_index, weights=batch.costs * weights, minlength=batch.num_episodes
-        )
+        per_episode = np.bincount(batch.episode_index, weights=batch.costs * weights, minlength=batch.num_episodes)
         return float(per_episode.mean()), horizon
 
     @torch.no_grad()
@@ -332,9 +324,7 @@ class Learner:
         sub = torch.randperm(n, generator=self.generator)[:n_sub] if n_sub < n else slice(None)
         x_sub, mean_old_sub = x[sub], mean_old[sub]
         fvp = FisherVectorProduct(
-            lambda: gaussian_kl(
-                mean_old_sub, log_std_old, policy.mean_from_normalized(x_sub), policy.log_std
-            ),
+            lambda: gaussian_kl(mean_old_sub, log_std_old, policy.mean_from_normalized(x_sub), policy.log_std),
             params,
             cfg.cg_damping,
         )
@@ -469,8 +459,7 @@ class Learner:
         """Restore a `state_dict()`; raises ValueError if it belongs to a learner of another shape."""
         if metadata.get("format") != STATE_FORMAT or metadata.get("version") != STATE_VERSION:
             raise ValueError(
-                f"not a {STATE_FORMAT} v{STATE_VERSION} state: {metadata.get('format')!r} "
-                f"v{metadata.get('version')!r}"
+                f"not a {STATE_FORMAT} v{STATE_VERSION} state: {metadata.get('format')!r} v{metadata.get('version')!r}"
             )
         if (metadata["obs_dim"], metadata["act_dim"]) != (self.obs_dim, self.act_dim):
             raise ValueError(
@@ -497,8 +486,6 @@ class Learner:
                 if name.startswith(prefix + "."):
                     _, idx, key = name.split(".", 2)
                     per_param.setdefault(int(idx), {})[key] = torch.from_numpy(np.array(value))
-            opt.load_state_dict(
-                {"state": per_param, "param_groups": metadata["optimizer_param_groups"][prefix]}
-            )
+            opt.load_state_dict({"state": per_param, "param_groups": metadata["optimizer_param_groups"][prefix]})
         self.generator.set_state(torch.from_numpy(np.array(arrays["generator"], dtype=np.uint8)))
         self.iteration = int(metadata["iteration"])

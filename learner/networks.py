@@ -98,9 +98,7 @@ class GaussianPolicy(nn.Module):
 
     activation = "tanh"
 
-    def __init__(
-        self, obs_dim: int, act_dim: int, hidden: Sequence[int], init_log_std: float, obs_clip: float
-    ):
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int], init_log_std: float, obs_clip: float):
         super().__init__()
         self.obs_dim, self.act_dim, self.hidden = obs_dim, act_dim, tuple(hidden)
         self.norm = RunningNorm(obs_dim, obs_clip)
@@ -224,9 +222,7 @@ class NumpyPolicy:
     precision the torch policy itself computes in; pass dtype=np.float64 for a reference evaluation.
     """
 
-    def __init__(
-        self, params: Mapping[str, NDArray[np.floating]], dtype: type[np.floating] = np.float32
-    ) -> None:
+    def __init__(self, params: Mapping[str, NDArray[np.floating]], dtype: type[np.floating] = np.float32) -> None:
         missing = {"obs_mean", "obs_std", "obs_clip", "log_std", "layers.0.weight"} - set(params)
         if missing:
             raise ValueError(f"policy parameters lack {sorted(missing)}; got keys {sorted(params)}")
@@ -239,8 +235,7 @@ class NumpyPolicy:
         n_layers = sum(1 for k in params if k.startswith("layers.") and k.endswith(".weight"))
         # Transposed, contiguous weights: each layer is then one [B, in] @ [in, out] matmul.
         self.weights_t = [
-            np.ascontiguousarray(np.asarray(params[f"layers.{i}.weight"], dtype=dtype).T)
-            for i in range(n_layers)
+            np.ascontiguousarray(np.asarray(params[f"layers.{i}.weight"], dtype=dtype).T) for i in range(n_layers)
         ]
         self.biases = [np.asarray(params[f"layers.{i}.bias"], dtype=dtype) for i in range(n_layers)]
         self.obs_dim = self.weights_t[0].shape[0]

@@ -35,9 +35,7 @@ def _digest(arrays: Mapping[str, NDArray[Any]]) -> str:
     return h.hexdigest()
 
 
-def arrays_to_bytes(
-    arrays: Mapping[str, NDArray[Any]], metadata: Mapping[str, Any], kind: str, version: int
-) -> bytes:
+def arrays_to_bytes(arrays: Mapping[str, NDArray[Any]], metadata: Mapping[str, Any], kind: str, version: int) -> bytes:
     """Serialise named arrays and JSON-able metadata; `kind`/`version` are checked again on load."""
     contiguous = {k: np.array(v, order="C", copy=None) for k, v in arrays.items()}  # keeps 0-d arrays 0-d
     header = {"format": kind, "version": version, "sha256": _digest(contiguous), "metadata": dict(metadata)}
@@ -53,21 +51,15 @@ def arrays_from_bytes(data: bytes, kind: str, version: int) -> tuple[dict[str, N
         raise ValueError(f"{kind}: {len(data)} bytes is too short to be a safetensors file (truncated?)")
     header_len = int.from_bytes(data[:8], "little")
     if header_len > len(data) - 8:
-        raise ValueError(
-            f"{kind}: header claims {header_len} bytes but only {len(data) - 8} follow (truncated?)"
-        )
+        raise ValueError(f"{kind}: header claims {header_len} bytes but only {len(data) - 8} follow (truncated?)")
     try:
         raw_header = json.loads(data[8 : 8 + header_len])
         header = json.loads(raw_header["__metadata__"][_HEADER_KEY])
         arrays = st_load(data)
     except Exception as exc:  # safetensors, json and key errors all mean the same thing here
-        raise ValueError(
-            f"{kind}: not a readable dexsafe safetensors blob ({type(exc).__name__}: {exc})"
-        ) from exc
+        raise ValueError(f"{kind}: not a readable dexsafe safetensors blob ({type(exc).__name__}: {exc})") from exc
     if header.get("format") != kind or header.get("version") != version:
-        raise ValueError(
-            f"expected {kind} v{version}, got {header.get('format')!r} v{header.get('version')!r}"
-        )
+        raise ValueError(f"expected {kind} v{version}, got {header.get('format')!r} v{header.get('version')!r}")
     if _digest(arrays) != header.get("sha256"):
         raise ValueError(f"{kind}: array data does not match its checksum (corrupted in transit or on disk)")
     return dict(arrays), dict(header["metadata"])

@@ -31,7 +31,7 @@ from shield.compiled import FAILED, INSIDE, PROJECTED, RECOVERING, CompiledPredi
 from shield.config import ShieldConfig
 from shield.geometry import MIN_SEGMENT_LENGTH, CylinderGeometry
 from shield.polytope import Polytope, inscribed_prism
-from shield.projection import Projection, Shield, ShieldStatus
+from shield.projection import INSIDE_TOL, Projection, Shield, ShieldStatus
 from shield.telemetry import ShieldTelemetry
 
 
@@ -210,6 +210,8 @@ class ShieldedEnv(gymnasium.Wrapper):
             trial = executed.copy()
             trial[self._dec] = result.action
             amap = self.action_map.at(self.base.data, trial, self.config.lead_time)
+            if np.max(poly.A @ (amap.p0 + amap.M @ lin) - poly.b) <= INSIDE_TOL:
+                break  # the projected action is already inside at every horizon under its own map: keep it
             again = self.shield.project(a0, amap, poly, palm, self._hold)
             if again.status is ShieldStatus.FALLBACK:
                 break
@@ -219,19 +221,21 @@ class ShieldedEnv(gymnasium.Wrapper):
         return executed, result
 
     def step(self, action: NDArray) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        return self._step_executed(*self.shield_action(action))
+        executed, result = self.shield_action(action)
+        return self._step_executed(executed, result.status.value, result.correction, result.solve_us)
 
     def _step_executed(
-        self, executed: NDArray[np.float64], result: Projection
+        self, executed: NDArray[np.float64], status: str, correction: float, solve_us: float
     ) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        """The rest of `step` once the shield has decided: telemetry, the env step, the info fields."""
-        if self.config.enabled and self._active:
-            self.telemetry.record(result)
+        """The rest of `step` once the shield has decided (status: a `ShieldStatus` value): telemetry, the env
+        step, the info fields."""
+        if self._active and self.config.enabled:
+            self.telemetry.count(status, correction, solve_us)
         obs, reward, terminated, truncated, info = self.env.step(executed)
         self._active = bool(info["constraint_active"])
         info["executed_action"] = executed
-        info["shield_status"] = result.status.value
-        info["shield_correction"] = result.correction
+        info["shield_status"] = status
+        info["shield_correction"] = correction
         return obs, reward, terminated, truncated, info
 
 
@@ -249,7 +253,8 @@ def shield_envs(envs: Sequence[gymnasium.Env], config: ShieldConfig) -> list[Shi
     return [first, *rest]
 
 
-_STATUS = {PROJECTED: ShieldStatus.PROJECTED, RECOVERING: ShieldStatus.RECOVERING}
+_STATUS = {PROJECTED: ShieldStatus.PROJECTED.value, RECOVERING: ShieldStatus.RECOVERING.value}
+_INACTIVE = ShieldStatus.INACTIVE.value
 
 
 def step_envs(envs: Sequence[ShieldedEnv], actions: NDArray) -> list[tuple[Any, float, bool, bool, dict[str, Any]]]:
@@ -264,30 +269,30 @@ def step_envs(envs: Sequence[ShieldedEnv], actions: NDArray) -> list[tuple[Any, 
     if len(actions) != len(envs):
         raise ValueError(f"step_envs: {len(envs)} environments but {len(actions)} actions")
     executed = np.array(actions, dtype=np.float64, order="C")  # a copy: the caller's array is never written
-    slots = np.full(len(envs), -1, dtype=np.int64)  # -1: the shield is not active for this env
-    shielded = 0
-    for r, env in enumerate(envs):
+    slots = []  # per env its slot, -1 where the shield is not active
+    for env in envs:
         if env._active and env.config.enabled:
             if env._one is None or not env._fixed_geometry:
                 env._one_horizon()  # the slot's polyhedron for this episode (or this step)
-            slots[r] = env._slot
-            shielded += 1
-    codes: list[int] = []
+            slots.append(env._slot)
+        else:
+            slots.append(-1)
+    shielded = len(slots) - slots.count(-1)
+    codes = [INSIDE] * len(envs)
     share = 0.0
     if shielded:
         start = time.perf_counter()
-        codes = compiled.step_many(slots, executed).tolist()
+        codes = compiled.step_many(np.array(slots, dtype=np.int64), executed).tolist()
         share = (time.perf_counter() - start) * 1e6 / shielded
+        corrections = compiled.outs[:, -1].tolist()
     results = []
     for r, env in enumerate(envs):
-        row = executed[r]
-        if slots[r] < 0:
-            result = Projection(row[env._dec], ShieldStatus.INACTIVE, 0.0, 0.0)
-        elif codes[r] == INSIDE:
-            result = Projection(row[env._dec], ShieldStatus.INACTIVE, 0.0, 0.0)
-        elif codes[r] == FAILED:
+        code, row = codes[r], executed[r]
+        if code == INSIDE:
+            results.append(env._step_executed(row, _INACTIVE, 0.0, 0.0))
+        elif code == FAILED:
             row, result = env._fallback(row, share)
+            results.append(env._step_executed(row, result.status.value, result.correction, result.solve_us))
         else:
-            result = Projection(row[env._dec], _STATUS[codes[r]], compiled.correction(env._slot), share)
-        results.append(env._step_executed(row, result))
+            results.append(env._step_executed(row, _STATUS[code], corrections[slots[r]], share))
     return results

@@ -844,6 +844,12 @@ def shield_kernel(
         lin = u_try[:nd].copy()
         lock = _relock(MI, q, v, qa, u_prev, u_try, False, nd, substeps, multiples, cf, ci, cache, LK)
         predict_cached(q, v, qa, u_prev, u_try, lock, nd, cf, ci, RA, RS, MK, SD, DI, MC, fk_q, fkf, fki, p0, free)
+        worst = -math.inf  # p0 is now the prediction for the projected action itself
+        for k in range(K):
+            for f in range(A.shape[0]):
+                worst = max(worst, A[f, 0] * p0[3 * k] + A[f, 1] * p0[3 * k + 1] + A[f, 2] * p0[3 * k + 2] - b[f])
+        if worst <= params[4]:
+            break  # it is already inside at every horizon under its own map: keep it (as the reference)
         decision_columns(MK, JC, free, u_try, p0, M)
         a2, status2 = project(a0, p0, M, A, b, palm, w, int(params[0]), params[1], params[2], params[3], params[4])
         if status2 == FAILED:

@@ -13,6 +13,8 @@ import numpy as np
 
 from shield.projection import Projection, ShieldStatus
 
+_INACTIVE = ShieldStatus.INACTIVE.value
+
 
 @dataclass
 class ShieldTelemetry:
@@ -25,13 +27,18 @@ class ShieldTelemetry:
     solve_us: list[float] = field(default_factory=list)
 
     def record(self, result: Projection) -> None:
+        self.count(result.status.value, result.correction, result.solve_us)
+
+    def count(self, status: str, correction: float, solve_us: float) -> None:
+        """`record` from the parts (status: a `ShieldStatus` value): what the roll-out loop calls per step."""
         self.steps += 1
-        self.status_counts[result.status.value] += 1
-        if result.status is not ShieldStatus.INACTIVE:
-            self.corrections_sum += result.correction
-            self.correction_max = max(self.correction_max, result.correction)
-        if result.solve_us > 0:
-            self.solve_us.append(result.solve_us)
+        self.status_counts[status] += 1
+        if status != _INACTIVE:
+            self.corrections_sum += correction
+            if correction > self.correction_max:
+                self.correction_max = correction
+        if solve_us > 0:
+            self.solve_us.append(solve_us)
 
     @property
     def interventions(self) -> int:
