@@ -1,8 +1,8 @@
 """Shield benchmark: measured violations (from the environment's info, not the shield's prediction) with the
 shield off and on, roll-out throughput off vs on, and per-solve times of every solver.
 
-    /work/venv/bin/python benchmarks/bench_shield.py [--episodes 3] [--radii 0.03 0.05 0.10]
-        [--policies random random_translation expert bc] [--bc-params /tmp/bc.npz]
+    python benchmarks/bench_shield.py [--episodes 3] [--radii 0.03 0.05 0.10]
+        [--policies random random_translation expert bc] [--bc-params /tmp/bc.npz] [--set relinearize_tol=0.2]
 
 Every shield setting runs in the same process on the same episode seeds, interleaved episode by episode (the
 order rotates), so machine load hits all settings alike. Throughput is reported for the whole roll-out loop
@@ -25,7 +25,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
 
+from service.config import apply_override
 from service.env import ConstrainedRelocateEnv
 from service.shielded import ShieldedEnv
 from shield.config import ShieldConfig
@@ -258,8 +260,17 @@ def main() -> None:
     parser.add_argument("--margin", type=float, default=ShieldConfig().margin)
     parser.add_argument("--bc-params", type=Path, default=None, help="cache file (.npz) for the BC policy")
     parser.add_argument("--no-solver-times", action="store_true")
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="shield key of every shielded setting"
+    )
     args = parser.parse_args()
-    on = ShieldConfig(enabled=True, lead_time=args.lead_time, margin=args.margin)
+    tree = ShieldConfig(enabled=True, lead_time=args.lead_time, margin=args.margin).model_dump(mode="json")
+    for assignment in args.set:
+        tree = apply_override(tree, assignment)
+    try:
+        on = ShieldConfig.model_validate(tree)
+    except ValidationError as e:
+        parser.error(f"--set: {e}")
     steady = {"predict": "steady_state", "joints": "translation", "solver": "closed_form"}
     all_settings = {
         "off": ShieldConfig(enabled=False),
