@@ -99,9 +99,14 @@ def chain_fk(q: Array, fkf: Array, fki: NDArray[np.int64], out: Array) -> None:
 def _solve_small(A: Array, B: Array) -> tuple:
     """(A⁻¹ B, ok) by Gaussian elimination with partial pivoting (numba's LAPACK path costs ~5 µs at 8 x 8);
     ok False when A is singular (as np.linalg.solve's LinAlgError)."""
-    n = A.shape[0]
-    M = A.copy()
     X = B.copy()
+    return X, _eliminate(A.copy(), X, A.shape[0])
+
+
+@nb.njit(cache=True)
+def _eliminate(M: Array, X: Array, n: int) -> bool:
+    """Overwrite X[:n] with M[:n, :n]⁻¹ X[:n] (M[:n, :n] destroyed), by Gaussian elimination with partial
+    pivoting; False when it is singular. In place, on the leading block: callers reuse buffers."""
     for c in range(n):
         piv = c
         for r in range(c + 1, n):
@@ -113,7 +118,7 @@ def _solve_small(A: Array, B: Array) -> tuple:
             for k in range(X.shape[1]):
                 X[c, k], X[piv, k] = X[piv, k], X[c, k]
         if M[c, c] == 0.0:
-            return X, False
+            return False
         inv = 1.0 / M[c, c]
         for r in range(c + 1, n):
             f = M[r, c] * inv
@@ -128,7 +133,7 @@ def _solve_small(A: Array, B: Array) -> tuple:
             for j in range(c + 1, n):
                 acc -= M[c, j] * X[j, k]
             X[c, k] = acc / M[c, c]
-    return X, True
+    return True
 
 
 @nb.njit(cache=True)
@@ -374,6 +379,29 @@ def decision_columns(MK: Array, JC: Array, free: NDArray[np.bool_], u_cmd: Array
 
 
 @nb.njit(cache=True)
+def qp_work(m: int, n: int) -> tuple:
+    """Work buffers for QPs of up to m rows and n variables (`_solve`, `_active_set_core`): made once per call
+    of `shield_batch` (or per face count, for `step`) and reused by every QP of every row. A numba allocation
+    costs about 50 ns, and a step's QPs made about 90 of them. Layout: (Gz flat [m·n], h [m], inv_norm [m],
+    sq [n], inv_sq [n], z [n], d [n], gp [n], u [n+1], rs [n+1], NN [n+1, n+1], Ng [n+1, 1], active [n+1])."""
+    return (
+        np.empty(m * n),
+        np.empty(m),
+        np.empty(m),
+        np.empty(n),
+        np.empty(n),
+        np.empty(n),
+        np.empty(n),
+        np.empty(n),
+        np.empty(n + 1),
+        np.empty(n + 1),
+        np.empty((n + 1, n + 1)),
+        np.empty((n + 1, 1)),
+        np.empty(n + 1, dtype=np.int64),
+    )
+
+
+@nb.njit(cache=True)
 def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, max_iter: int = 100) -> tuple:
     """`shield.projection.active_set_qp` compiled (the same iterations; see there): (x, code), code OPTIMAL,
     INFEASIBLE or ERROR (iterations ran out, or a singular active set: where the reference raises). Scalar loops
@@ -388,16 +416,16 @@ def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, ma
     z = np.empty(n)
     for j in range(n):
         z[j] = -q[j] / sq[j]
-    zs, code = _active_set_core(Gz, h, z, tol, max_iter)
+    zs, code = _active_set_core(Gz, h, z, qp_work(m, n), tol, max_iter)
     return zs / sq, code
 
 
 @nb.njit(cache=True)
-def _active_set_core(Gz: Array, h: Array, z: Array, tol: float = 1e-11, max_iter: int = 100) -> tuple:
+def _active_set_core(Gz: Array, h: Array, z: Array, work: tuple, tol: float = 1e-11, max_iter: int = 100) -> tuple:
     """The dual active-set iterations of `active_set_qp` on the scaled problem: the Euclidean projection of z
-    (modified in place) onto {Gz z <= h}. Returns (z, code)."""
+    (modified in place) onto {Gz z <= h}. Returns (z, code). work: `qp_work` buffers for at least m x n."""
     m, n = Gz.shape
-    inv_norm = np.empty(m)
+    inv_norm = work[2]
     for i in range(m):
         acc = 0.0
         for j in range(n):
@@ -408,11 +436,9 @@ def _active_set_core(Gz: Array, h: Array, z: Array, tol: float = 1e-11, max_iter
             inv_norm[i] = 0.0
         else:
             inv_norm[i] = 1.0 / math.sqrt(acc)
-    active = np.empty(n + 1, dtype=np.int64)
-    u = np.empty(n + 1)
+    u, rs, NN, Ng, active = work[8], work[9], work[10], work[11], work[12]
+    d, gp = work[6][:n], work[7][:n]
     na = 0
-    d = np.empty(n)
-    gp = np.empty(n)
     for _ in range(max_iter):
         p = -1
         worst = -math.inf
@@ -432,10 +458,7 @@ def _active_set_core(Gz: Array, h: Array, z: Array, tol: float = 1e-11, max_iter
         tiny = 1e-12 / inv_norm[p] ** 2
         u_p = 0.0
         while True:
-            rs = np.zeros(na)
             if na > 0:
-                NN = np.empty((na, na))
-                Ng = np.empty((na, 1))
                 for a in range(na):
                     ra = active[a]
                     for c in range(a, na):
@@ -449,11 +472,10 @@ def _active_set_core(Gz: Array, h: Array, z: Array, tol: float = 1e-11, max_iter
                     for j in range(n):
                         acc += Gz[ra, j] * gp[j]
                     Ng[a, 0] = acc
-                sol, regular = _solve_small(NN, Ng)
-                if not regular:
+                if not _eliminate(NN, Ng, na):
                     return z, ERROR
                 for a in range(na):
-                    rs[a] = sol[a, 0]
+                    rs[a] = Ng[a, 0]
                 for j in range(n):
                     acc = gp[j]
                     for a in range(na):
@@ -509,25 +531,27 @@ def _solve(
     use_slack: bool,
     penalty: float,
     slack_quadratic: float,
+    work: tuple,
 ) -> tuple:
     """min (a − a0)ᵀW(a − a0) [+ penalty·s + slack_quadratic·s²] over |a| <= 1 (and s >= 0), subject to the
     polyhedron A p <= b at horizons [0, k_hard + k_soft) of p = p0_k + M_k a, the last k_soft of them softened
     by s (soft_first: the first horizon's rows too). The scaled rows of `active_set_qp` are built directly (one
     pass, no intermediate G), without the rows no action in the box can violate (most faces, at the near
-    horizons: the same solution, fewer rows to scan). Returns (a, code)."""
+    horizons: the same solution, fewer rows to scan). Returns (a, code). work: `qp_work` buffers."""
     nd = a0.shape[0]
     F = A.shape[0]
     K = k_hard + k_soft
     n = nd + 1 if use_slack else nd
     m = F * K + 2 * nd + (1 if use_slack else 0)
-    sq = np.empty(n)
+    sq, inv_sq = work[3][:n], work[4][:n]
     for j in range(nd):
         sq[j] = math.sqrt(2.0 * w[j])
     if use_slack:
         sq[nd] = math.sqrt(2.0 * slack_quadratic)
-    Gz = np.zeros((m, n))
-    h = np.empty(m)
-    inv_sq = 1.0 / sq
+    for j in range(n):
+        inv_sq[j] = 1.0 / sq[j]
+    Gz = work[0][: m * n].reshape((m, n))
+    h = work[1][:m]
     r = 0
     for k in range(K):
         softened = k >= k_hard or (soft_first and k == 0)
@@ -542,8 +566,8 @@ def _solve(
             if hr >= reach:  # no action in the box violates it (the slack only relaxes): redundant, dropped
                 continue
             h[r] = hr
-            if use_slack and softened:
-                Gz[r, nd] = -inv_sq[nd]
+            if use_slack:
+                Gz[r, nd] = -inv_sq[nd] if softened else 0.0
             r += 1
     m = r + 2 * nd + (1 if use_slack else 0)
     Gz[r:m] = 0.0  # a dropped row may have been written there
@@ -556,12 +580,12 @@ def _solve(
         Gz[r + 2 * nd, nd] = -1.0 / sq[nd]
         h[r + 2 * nd] = 0.0
     Gz, h = Gz[:m], h[:m]
-    z = np.empty(n)
+    z = work[5][:n]
     for j in range(nd):
         z[j] = 2.0 * w[j] * a0[j] / sq[j]  # −q/sq with q = −2 w a0
     if use_slack:
         z[nd] = -penalty / sq[nd]
-    z, code = _active_set_core(Gz, h, z)
+    z, code = _active_set_core(Gz, h, z, work)
     a = np.empty(nd)
     for j in range(nd):
         a[j] = z[j] / sq[j]
@@ -582,15 +606,19 @@ def project(
     slack_penalty: float,
     slack_quadratic: float,
     inside_tol: float,
+    work: tuple,
 ) -> tuple:
     """`Shield.project` for predict="dynamics", closed_form: (action [nd], status code). A, b: one horizon's
-    polyhedron (stacked over the K horizons of p0/M here); the box is [-1, 1]."""
+    polyhedron (stacked over the K horizons of p0/M here); the box is [-1, 1]. work: `qp_work` buffers for
+    len(A)·K + 2·nd + 1 rows and nd + 1 variables."""
     nd = a0.shape[0]
     F = A.shape[0]
     K = p0.shape[0] // 3
     if not math.isfinite(a0.sum() + p0.sum() + M.sum() + palm.sum()):
         return a0.copy(), FAILED
-    a0c = np.minimum(np.maximum(a0, -1.0), 1.0)
+    a0c = np.empty(nd)
+    for j in range(nd):
+        a0c[j] = min(max(a0[j], -1.0), 1.0)
     worst = -math.inf
     for k in range(K):  # the common case, inside: no solver (scalar loops, no temporaries)
         x = p0[3 * k]
@@ -607,13 +635,13 @@ def project(
     kh = K if k_hard == 0 or k_hard > K else k_hard
     slack = False
     if kh < K:
-        x, code = _solve(p0, M, A, b, kh, K - kh, False, a0c, w, True, soft_penalty, slack_quadratic)
+        x, code = _solve(p0, M, A, b, kh, K - kh, False, a0c, w, True, soft_penalty, slack_quadratic, work)
     else:
-        x, code = _solve(p0, M, A, b, kh, 0, False, a0c, w, False, 0.0, slack_quadratic)
+        x, code = _solve(p0, M, A, b, kh, 0, False, a0c, w, False, 0.0, slack_quadratic, work)
     if code == INFEASIBLE:  # drop the far horizons one by one, the near ones hard
         slack = True
         for k in range(kh - 1, 0, -1):
-            x, code = _solve(p0, M, A, b, k, 0, False, a0c, w, False, 0.0, slack_quadratic)
+            x, code = _solve(p0, M, A, b, k, 0, False, a0c, w, False, 0.0, slack_quadratic, work)
             if code != INFEASIBLE:
                 break
         if code == INFEASIBLE:
@@ -632,14 +660,18 @@ def project(
                 True,
                 slack_penalty,
                 slack_quadratic,
+                work,
             )
     if code != OPTIMAL:
         return a0.copy(), FAILED
-    a = np.minimum(np.maximum(x, -1.0), 1.0)
+    a = x  # a fresh array from _solve: clipped in place
     for i in range(nd):
+        a[i] = min(max(a[i], -1.0), 1.0)
         if (a[i] >= 1.0 and a0[i] > 1.0) or (a[i] <= -1.0 and a0[i] < -1.0):
             a[i] = a0[i]
-    outside = np.max(A @ palm - b) > 0.0
+    outside = False
+    for f in range(F):
+        outside = outside or A[f, 0] * palm[0] + A[f, 1] * palm[1] + A[f, 2] * palm[2] - b[f] > 0.0
     return a, RECOVERING if (slack or outside) else PROJECTED
 
 
@@ -776,6 +808,7 @@ def shield_kernel(
     LK: NDArray[np.bool_],
     w: Array,
     params: Array,
+    work: tuple,
 ) -> int:
     """One step of the predictive shield: writes the decision actions to execute into out[:nd] and the
     correction |a − a0| into out[nd], and returns the status code (FAILED, out untouched, for a non-finite
@@ -786,7 +819,7 @@ def shield_kernel(
     Packed constants: cf = [stiff, damp, force, lo, hi (n each), h, act_mean, act_rng (n each)]; ci =
     [limited, fk_index, dof, qposadr, actuator (n each), the chain's joint qposadr (nfk), decision actuators
     (nd)]; params = (k_hard, soft_penalty, slack_penalty, slack_quadratic, inside_tol, substeps, nd,
-    relinearize, relinearize_tol).
+    relinearize, relinearize_tol); work = `qp_work(len(A)·K + 2·nd + 1, nd + 1)`, reused by every QP.
     """
     if not math.isfinite(action.sum()):  # the caller holds the palm
         return FAILED
@@ -828,7 +861,7 @@ def shield_kernel(
         out[nd] = 0.0
         return INSIDE
     decision_columns(MK, JC, free, u_cmd, p0, M)
-    a, status = project(a0, p0, M, A, b, palm, w, int(params[0]), params[1], params[2], params[3], params[4])
+    a, status = project(a0, p0, M, A, b, palm, w, int(params[0]), params[1], params[2], params[3], params[4], work)
     lin = u_cmd[:nd].copy()  # where the map was linearised
     for _ in range(int(params[7])):  # relinearize: the map around the projected action, project a0 again
         if status != PROJECTED and status != RECOVERING:
@@ -851,7 +884,9 @@ def shield_kernel(
         if worst <= params[4]:
             break  # it is already inside at every horizon under its own map: keep it (as the reference)
         decision_columns(MK, JC, free, u_try, p0, M)
-        a2, status2 = project(a0, p0, M, A, b, palm, w, int(params[0]), params[1], params[2], params[3], params[4])
+        a2, status2 = project(
+            a0, p0, M, A, b, palm, w, int(params[0]), params[1], params[2], params[3], params[4], work
+        )
         if status2 == FAILED:
             break
         a, status = a2, status2
@@ -897,6 +932,7 @@ def shield_batch(
     (as the reference)."""
     nd = int(params[6])
     dec = ci[ci.shape[0] - nd :]
+    work = qp_work(A.shape[1] * multiples.shape[0] + 2 * nd + 1, nd + 1)  # shared by every row's QPs
     for r in range(slots.shape[0]):
         e = slots[r]
         row = actions[r]
@@ -925,6 +961,7 @@ def shield_batch(
             LK[e],
             w,
             params,
+            work,
         )
         codes[r] = code
         if code == PROJECTED or code == RECOVERING:
@@ -1046,6 +1083,7 @@ class CompiledPredictiveShield:
         self.outs = np.zeros((S, nd + 1))  # per slot: the decision actions, then the correction
         self.A = np.zeros((S, faces, 3))  # per slot: one horizon's polyhedron, for step_many
         self.b = np.full((S, faces), np.inf)
+        self._works: dict[int, tuple] = {}  # `qp_work` buffers of `step`, per face count
         self._age = [self.refresh_every] * S  # forces a refresh on each slot's first step
         self._data: list[mujoco.MjData | None] = [None] * S
         self._models: list[mujoco.MjModel] = [m] * S
@@ -1129,8 +1167,16 @@ class CompiledPredictiveShield:
             lock,
             self.w,
             self.params,
+            self._work_for(len(A)),
         )
         return out[: self.nd], status
+
+    def _work_for(self, faces: int) -> tuple:
+        """`qp_work` buffers for `step`'s QPs with this many faces per horizon, made once per face count."""
+        work = self._works.get(faces)
+        if work is None:
+            work = self._works[faces] = qp_work(faces * len(self.multiples) + 2 * self.nd + 1, self.nd + 1)
+        return work
 
     def step_many(self, slots: NDArray[np.int64], actions: Array) -> NDArray[np.int64]:
         """Shield row r of `actions` [k, nu] (float64, C order) for slot slots[r] (-1: skip it), in place:

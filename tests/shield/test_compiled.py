@@ -170,7 +170,19 @@ def test_nonfinite_map_gives_failed() -> None:
     A = np.array([[1.0, 0.0, 0.0]])
     p0 = np.array([np.nan, 0.0, 0.0])
     out, code = compiled.project(
-        np.zeros(3), p0, np.eye(3), A, np.ones(1), np.zeros(3), np.ones(3), 0, 30.0, 100.0, 1.0, 1e-9
+        np.zeros(3),
+        p0,
+        np.eye(3),
+        A,
+        np.ones(1),
+        np.zeros(3),
+        np.ones(3),
+        0,
+        30.0,
+        100.0,
+        1.0,
+        1e-9,
+        compiled.qp_work(1 + 2 * 3 + 1, 3 + 1),
     )
     assert code == compiled.FAILED and np.all(np.isfinite(out))
 
