@@ -58,10 +58,10 @@ def decompose(params: dict[str, np.ndarray], radius: float, episodes: int = 3, n
     """Where the slowdown comes from, in one process, as a worker steps (µs per env step, `num_envs`
     environments in lock-step). Three sets of environments, stepped in turn at every step (the order rotates),
     so machine load hits all alike: `off` (no shield, its own trajectory), `shielded` (`step_envs`: one
-    compiled call for all) and `replay` (no shield, executing the shielded set's actions: the shielded
-    trajectory). So replay / off is what the changed trajectory costs (more contacts when the hand stays near
-    the ball: not the shield's compute) and shielded / replay the shield's cost on the same trajectory; of
-    that, `call` is the compiled call itself."""
+    compiled call for all) and `replay` (no shield, executing the shielded set's actions of the same step, so
+    always after `shielded`: the shielded trajectory, checked bit for bit). So replay / off is what the changed
+    trajectory costs (more contacts when the hand stays near the ball: not the shield's compute) and
+    shielded / replay the shield's cost on the same trajectory; of that, `call` is the compiled call itself."""
     import time
 
     from learner.networks import NumpyPolicy
@@ -85,6 +85,8 @@ def decompose(params: dict[str, np.ndarray], radius: float, episodes: int = 3, n
         return codes
 
     compiled.step_many = timed_call  # type: ignore[method-assign]
+    # the order rotates; `replay` needs this step's shielded actions, so it always comes after `shielded`
+    orders = [("off", "shielded", "replay"), ("shielded", "replay", "off"), ("shielded", "off", "replay")]
     steps = 0
     for e in range(episodes):
         seeds = [1000 * e + k for k in range(num_envs)]
@@ -98,7 +100,7 @@ def decompose(params: dict[str, np.ndarray], radius: float, episodes: int = 3, n
             noise = rng.standard_normal((num_envs, 30)).astype(np.float32) * policy.std
             a_off = policy.mean(obs_off) + noise
             a_on = policy.mean(obs_on) + noise
-            for key in ("off", "shielded", "replay")[t % 3 :] + ("off", "shielded", "replay")[: t % 3]:
+            for key in orders[t % 3]:
                 t0 = time.perf_counter()
                 if key == "off":
                     out = [env.step(a) for env, a in zip(off, a_off, strict=True)]
@@ -112,6 +114,10 @@ def decompose(params: dict[str, np.ndarray], radius: float, episodes: int = 3, n
                 elif key == "shielded":
                     obs_on = np.stack([o[0] for o in out])
                     executed = [o[4]["executed_action"] for o in out]
+                else:
+                    obs_replay = np.stack([o[0] for o in out])
+            if not np.array_equal(obs_replay, obs_on):
+                raise RuntimeError(f"decompose: the replay left the shielded trajectory (episode {e}, step {t})")
             steps += num_envs
     return {k: 1e6 * v / steps for k, v in spent.items()}
 

@@ -1,0 +1,124 @@
+"""The compiled shield's kernel against an earlier version of itself, on the same live states.
+
+    python benchmarks/bench_shield_kernel.py [--against HEAD] [--episodes 3] [--envs 8] [--radius 0.05]
+
+`shield/compiled.py` at git revision --against is loaded as a second module next to the working tree's. Eight
+environments run random 30-D actions through `service.shielded.step_envs`; at every step with a shielded env,
+both versions' `shield_batch` run on that state (the same refresh flags, the order alternating), and their
+outputs are compared bit for bit. Printed: µs per shielded env step for each version, called first after the
+physics (cold caches) and second, their ratio, and how many steps differed. For kernel work whose result must
+not change. Both versions must share `shield_batch`'s signature.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+from types import ModuleType
+
+import numpy as np
+
+import shield.compiled as current
+from service.env import ConstrainedRelocateEnv
+from service.shielded import shield_envs, step_envs
+from shield.config import ShieldConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load_revision(rev: str, where: Path) -> ModuleType:
+    """`shield/compiled.py` as it was at `rev`, imported as its own module (numba caches it under `where`)."""
+    source = subprocess.run(
+        ["git", "show", f"{rev}:shield/compiled.py"], cwd=ROOT, check=True, capture_output=True, text=True
+    ).stdout
+    path = where / "compiled_at_revision.py"
+    path.write_text(source)
+    spec = importlib.util.spec_from_file_location("compiled_at_revision", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    parser.add_argument("--against", default="HEAD", help="git revision of the baseline (default HEAD)")
+    parser.add_argument("--episodes", type=int, default=3)
+    parser.add_argument("--envs", type=int, default=8)
+    parser.add_argument("--radius", type=float, default=0.05)
+    args = parser.parse_args()
+
+    with tempfile.TemporaryDirectory() as tmp:
+        versions = {args.against: load_revision(args.against, Path(tmp)), "working tree": current}
+        envs = shield_envs(
+            [ConstrainedRelocateEnv(radius=args.radius) for _ in range(args.envs)], ShieldConfig(enabled=True)
+        )
+        shield = envs[0]._compiled
+        assert shield is not None
+
+        def call(module: ModuleType, slots: np.ndarray, actions: np.ndarray, refresh: np.ndarray) -> np.ndarray:
+            codes = np.empty(len(slots), dtype=np.int64)
+            qpos, qvel, qacc, ctrl, palm = shield._views
+            module.shield_batch(
+                slots, actions, qpos, qvel, qacc, ctrl, palm, shield._minv, shield._jac, refresh, shield.A,
+                shield.b, shield.outs, codes, shield.cf, shield.ci, shield.fkf, shield.fki, shield.multiples,
+                shield.caches, shield.locks, shield.w, shield.params,
+            )  # fmt: skip
+            return codes
+
+        for e in envs:
+            e.reset(seed=0)
+            e._one_horizon()
+        everyone = np.arange(args.envs, dtype=np.int64)
+        for module in versions.values():  # compile (or load) both before timing
+            call(module, everyone, np.zeros((args.envs, 30)), np.ones(args.envs, dtype=np.bool_))
+
+        names = list(versions)
+        seconds = {(name, pos): 0.0 for name in names for pos in (0, 1)}
+        counts = dict.fromkeys(seconds, 0)  # shielded env steps each version ran first / second on
+        shielded = differing = 0
+        rng = np.random.default_rng(0)
+        for episode in range(args.episodes):
+            for i, e in enumerate(envs):
+                e.reset(seed=1000 * episode + i)
+            for t in range(200):
+                actions = rng.uniform(-1.0, 1.0, (args.envs, 30))
+                slots = np.array([e._slot if e._active else -1 for e in envs], dtype=np.int64)
+                live = slots[slots >= 0]
+                if len(live):
+                    for e in envs:
+                        if e._active:
+                            e._one_horizon()
+                    refresh = shield._refresh.copy()
+                    for s in live.tolist():
+                        refresh[s] = shield._due(s)
+                    results = {}
+                    for pos, name in enumerate(names if t % 2 else names[::-1]):
+                        rows = np.array(actions, order="C")
+                        start = time.perf_counter()
+                        codes = call(versions[name], slots, rows, refresh)
+                        seconds[name, pos] += time.perf_counter() - start
+                        counts[name, pos] += len(live)
+                        results[name] = (codes, rows)
+                    (c0, r0), (c1, r1) = results.values()
+                    differing += not (np.array_equal(c0, c1) and np.array_equal(r0, r1))
+                    shielded += len(live)
+                step_envs(envs, actions)
+        for e in envs:
+            e.close()
+
+    print(f"{shielded} shielded env steps, {args.envs} envs, r = {args.radius}; µs per shielded env step:")
+    for name in names:
+        first, second = (1e6 * seconds[name, pos] / max(counts[name, pos], 1) for pos in (0, 1))
+        print(f"  {name:<14} called first {first:7.2f}   called second {second:7.2f}")
+    base, new = names
+    total = {name: seconds[name, 0] + seconds[name, 1] for name in names}
+    print(f"working tree / {base}: {total[new] / total[base]:.3f} of the time; steps whose results differ: {differing}")
+
+
+if __name__ == "__main__":
+    main()
