@@ -381,7 +381,7 @@ def decision_columns(MK: Array, JC: Array, free: NDArray[np.bool_], u_cmd: Array
 @nb.njit(cache=True)
 def qp_work(m: int, n: int) -> tuple:
     """Work buffers for QPs of up to m rows and n variables (`_solve`, `_active_set_core`): made once per call
-    of `shield_batch` (or per face count, for `step`) and reused by every QP of every row. A numba allocation
+    of `shield_batch` (or `shield_one`) and reused by every QP of every row. A numba allocation
     costs about 50 ns, and a step's QPs made about 90 of them. Layout: (Gz flat [m·n], h [m], inv_norm [m],
     sq [n], inv_sq [n], z [n], d [n], gp [n], u [n+1], rs [n+1], NN [n+1, n+1], Ng [n+1, 1], active [n+1])."""
     return (
@@ -899,6 +899,40 @@ def shield_kernel(
 
 
 @nb.njit(cache=True)
+def shield_one(
+    qpos: Array,
+    qvel: Array,
+    qacc: Array,
+    ctrl: Array,
+    action: Array,
+    minv_full: Array,
+    jac_full: Array,
+    do_refresh: bool,
+    A: Array,
+    b: Array,
+    palm: Array,
+    out: Array,
+    cf: Array,
+    ci: NDArray[np.int64],
+    fkf: Array,
+    fki: NDArray[np.int64],
+    multiples: NDArray[np.int64],
+    cache: Array,
+    LK: NDArray[np.bool_],
+    w: Array,
+    params: Array,
+) -> int:
+    """`shield_kernel` with its work buffers made here (passing them from Python costs more than making them:
+    numba types a tuple argument element by element on every call)."""
+    nd = int(params[6])
+    work = qp_work(A.shape[0] * multiples.shape[0] + 2 * nd + 1, nd + 1)
+    return shield_kernel(
+        qpos, qvel, qacc, ctrl, action, minv_full, jac_full, do_refresh, A, b, palm, out, cf, ci, fkf, fki,
+        multiples, cache, LK, w, params, work,
+    )  # fmt: skip
+
+
+@nb.njit(cache=True)
 def shield_batch(
     slots: NDArray[np.int64],
     actions: Array,
@@ -1083,7 +1117,6 @@ class CompiledPredictiveShield:
         self.outs = np.zeros((S, nd + 1))  # per slot: the decision actions, then the correction
         self.A = np.zeros((S, faces, 3))  # per slot: one horizon's polyhedron, for step_many
         self.b = np.full((S, faces), np.inf)
-        self._works: dict[int, tuple] = {}  # `qp_work` buffers of `step`, per face count
         self._age = [self.refresh_every] * S  # forces a refresh on each slot's first step
         self._data: list[mujoco.MjData | None] = [None] * S
         self._models: list[mujoco.MjModel] = [m] * S
@@ -1145,7 +1178,7 @@ class CompiledPredictiveShield:
             self.bind(slot, data)
         minv, jac, out, cache, lock = self._slot_views[slot]
         qpos, qvel, qacc, ctrl = self._state[slot]
-        status = shield_kernel(
+        status = shield_one(
             qpos,
             qvel,
             qacc,
@@ -1167,16 +1200,8 @@ class CompiledPredictiveShield:
             lock,
             self.w,
             self.params,
-            self._work_for(len(A)),
         )
         return out[: self.nd], status
-
-    def _work_for(self, faces: int) -> tuple:
-        """`qp_work` buffers for `step`'s QPs with this many faces per horizon, made once per face count."""
-        work = self._works.get(faces)
-        if work is None:
-            work = self._works[faces] = qp_work(faces * len(self.multiples) + 2 * self.nd + 1, self.nd + 1)
-        return work
 
     def step_many(self, slots: NDArray[np.int64], actions: Array) -> NDArray[np.int64]:
         """Shield row r of `actions` [k, nu] (float64, C order) for slot slots[r] (-1: skip it), in place:
