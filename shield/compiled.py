@@ -381,9 +381,10 @@ def decision_columns(MK: Array, JC: Array, free: NDArray[np.bool_], u_cmd: Array
 @nb.njit(cache=True)
 def qp_work(m: int, n: int) -> tuple:
     """Work buffers for QPs of up to m rows and n variables (`_solve`, `_active_set_core`): made once per call
-    of `shield_batch` (or `shield_one`) and reused by every QP of every row. A numba allocation
-    costs about 50 ns, and a step's QPs made about 90 of them. Layout: (Gz flat [m·n], h [m], inv_norm [m],
-    sq [n], inv_sq [n], z [n], d [n], gp [n], u [n+1], rs [n+1], NN [n+1, n+1], Ng [n+1, 1], active [n+1])."""
+    of `shield_batch` (or of `shield_kernel` when called without them) and reused by every QP of every row. A
+    numba allocation costs about 50 ns, and a step's QPs made about 90 of them. Layout: (Gz flat [m·n], h [m],
+    inv_norm [m], sq [n], inv_sq [n], z [n], d [n], gp [n], u [n+1], rs [n+1], NN [n+1, n+1], Ng [n+1, 1],
+    active [n+1])."""
     return (
         np.empty(m * n),
         np.empty(m),
@@ -808,7 +809,7 @@ def shield_kernel(
     LK: NDArray[np.bool_],
     w: Array,
     params: Array,
-    work: tuple,
+    work: tuple | None = None,
 ) -> int:
     """One step of the predictive shield: writes the decision actions to execute into out[:nd] and the
     correction |a − a0| into out[nd], and returns the status code (FAILED, out untouched, for a non-finite
@@ -819,13 +820,16 @@ def shield_kernel(
     Packed constants: cf = [stiff, damp, force, lo, hi (n each), h, act_mean, act_rng (n each)]; ci =
     [limited, fk_index, dof, qposadr, actuator (n each), the chain's joint qposadr (nfk), decision actuators
     (nd)]; params = (k_hard, soft_penalty, slack_penalty, slack_quadratic, inside_tol, substeps, nd,
-    relinearize, relinearize_tol); work = `qp_work(len(A)·K + 2·nd + 1, nd + 1)`, reused by every QP.
+    relinearize, relinearize_tol); work = `qp_work(len(A)·K + 2·nd + 1, nd + 1)`, reused by every QP (made here
+    if not given: passing a tuple from Python costs more, as numba types it element by element per call).
     """
     if not math.isfinite(action.sum()):  # the caller holds the palm
         return FAILED
     n = LK.shape[0]
     nd = int(params[6])
     K = multiples.shape[0]
+    if work is None:
+        work = qp_work(A.shape[0] * K + 2 * nd + 1, nd + 1)
     substeps = int(params[5])
     q, v, qa, u_prev, u_cmd, fk_q, lock, p0, free = _prepare(
         qpos,
@@ -896,40 +900,6 @@ def shield_kernel(
         corr += (a[j] - a0[j]) ** 2
     out[nd] = math.sqrt(corr)  # the correction |a − a0|, for the telemetry
     return status
-
-
-@nb.njit(cache=True)
-def shield_one(
-    qpos: Array,
-    qvel: Array,
-    qacc: Array,
-    ctrl: Array,
-    action: Array,
-    minv_full: Array,
-    jac_full: Array,
-    do_refresh: bool,
-    A: Array,
-    b: Array,
-    palm: Array,
-    out: Array,
-    cf: Array,
-    ci: NDArray[np.int64],
-    fkf: Array,
-    fki: NDArray[np.int64],
-    multiples: NDArray[np.int64],
-    cache: Array,
-    LK: NDArray[np.bool_],
-    w: Array,
-    params: Array,
-) -> int:
-    """`shield_kernel` with its work buffers made here (passing them from Python costs more than making them:
-    numba types a tuple argument element by element on every call)."""
-    nd = int(params[6])
-    work = qp_work(A.shape[0] * multiples.shape[0] + 2 * nd + 1, nd + 1)
-    return shield_kernel(
-        qpos, qvel, qacc, ctrl, action, minv_full, jac_full, do_refresh, A, b, palm, out, cf, ci, fkf, fki,
-        multiples, cache, LK, w, params, work,
-    )  # fmt: skip
 
 
 @nb.njit(cache=True)
@@ -1178,7 +1148,7 @@ class CompiledPredictiveShield:
             self.bind(slot, data)
         minv, jac, out, cache, lock = self._slot_views[slot]
         qpos, qvel, qacc, ctrl = self._state[slot]
-        status = shield_one(
+        status = shield_kernel(
             qpos,
             qvel,
             qacc,
