@@ -150,11 +150,10 @@ class ShieldedEnv(gymnasium.Wrapper):
         if self._one is not None and self._fixed_geometry:
             return self._one
         poly = self._polytope()
-        if self._one is None or not self._fixed_geometry:
-            rows = self.config.sides + 2
-            self._one = (np.ascontiguousarray(poly.A[:rows, :3]), np.ascontiguousarray(poly.b[:rows]))
-            if self._compiled is not None:
-                self._compiled.set_polytope(self._slot, *self._one)
+        rows = self.config.sides + 2
+        self._one = (np.ascontiguousarray(poly.A[:rows, :3]), np.ascontiguousarray(poly.b[:rows]))
+        if self._compiled is not None:
+            self._compiled.set_polytope(self._slot, *self._one)
         return self._one
 
     def _shield_compiled(self, executed: NDArray[np.float64]) -> tuple[NDArray[np.float64], Projection]:
@@ -272,8 +271,7 @@ def step_envs(envs: Sequence[ShieldedEnv], actions: NDArray) -> list[tuple[Any, 
     slots = []  # per env its slot, -1 where the shield is not active
     for env in envs:
         if env._active and env.config.enabled:
-            if env._one is None or not env._fixed_geometry:
-                env._one_horizon()  # the slot's polyhedron for this episode (or this step)
+            env._one_horizon()  # sets the slot's polyhedron, once per episode (or per step if it moves)
             slots.append(env._slot)
         else:
             slots.append(-1)
