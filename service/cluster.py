@@ -17,8 +17,9 @@ log = logging.getLogger(__name__)
 def connect(address: str | None = None, num_cpus: int | None = None) -> str:
     """Initialise Ray once per process; return the address of the cluster joined.
 
-    `address` (or RAY_ADDRESS) joins an existing cluster; otherwise a local instance is started with
-    `num_cpus` CPUs (default: all), no dashboard.
+    `address` (or RAY_ADDRESS) joins an existing cluster; otherwise a new local instance is started with
+    `num_cpus` CPUs (default: all), no dashboard. It is started even when a `ray start` cluster runs on this
+    machine: a bare `ray.init()` would join the latest such cluster instead.
     """
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     import ray
@@ -31,6 +32,7 @@ def connect(address: str | None = None, num_cpus: int | None = None) -> str:
         ray.init(address=address, logging_level=logging.WARNING, log_to_driver=True)
     else:
         ray.init(
+            address="local",
             num_cpus=num_cpus,
             include_dashboard=False,
             logging_level=logging.WARNING,

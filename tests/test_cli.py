@@ -51,3 +51,21 @@ def test_bad_demo_file_stops_train_before_anything_is_written(tmp_path, capsys):
         assert not run.exists()  # a retry with a good file needs no clean-up
     err = capsys.readouterr().err
     assert "no such file" in err and "unrecognised demo file" in err
+
+
+def test_embedded_ray_never_joins_another_local_cluster(monkeypatch):
+    """Without an address (and no RAY_ADDRESS), `connect` starts its own instance: a bare `ray.init()` would
+    join the latest `ray start` cluster on the machine (seen when CI's smoke cluster was up)."""
+    import ray
+
+    from service import cluster
+
+    calls = []
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray, "init", lambda **kwargs: calls.append(kwargs))
+    monkeypatch.setattr(ray, "get_runtime_context", lambda: type("Context", (), {"gcs_address": "127.0.0.1:1"})())
+    cluster.connect(num_cpus=1)
+    cluster.connect(address="10.0.0.1:6379")
+    assert [c["address"] for c in calls] == ["local", "10.0.0.1:6379"]
+    assert calls[0]["num_cpus"] == 1
