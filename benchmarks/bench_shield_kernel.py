@@ -7,19 +7,21 @@ environments run random 30-D actions through `service.shielded.step_envs`; at ev
 both versions' `shield_batch` run on that state (the same refresh flags, the order alternating), and their
 outputs are compared bit for bit. Printed: µs per shielded env step for each version, called first after the
 physics (cold caches) and second, their ratio, and how many steps differed. For kernel work whose result must
-not change. Both versions must share `shield_batch`'s signature.
+not change. Both versions must share `shield_batch`'s signature (except how it takes the slots' state).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import inspect
 import subprocess
 import tempfile
 import time
 from pathlib import Path
 from types import ModuleType
 
+import numba
 import numpy as np
 
 import shield.compiled as current
@@ -44,6 +46,23 @@ def load_revision(rev: str, where: Path) -> ModuleType:
     return module
 
 
+def slot_state(module: ModuleType, shield: current.CompiledPredictiveShield) -> tuple:
+    """How `module.shield_batch` takes the slots' MjData arrays: their addresses and sizes (since the commit
+    after e9b25fa), or before that five typed lists of the arrays (qpos, qvel, qacc, ctrl, palm)."""
+    if "state" in inspect.signature(module.shield_batch.py_func).parameters:
+        return shield._addr, shield._sizes
+    lists = []
+    for k in range(5):
+        typed = numba.typed.List.empty_list(numba.types.float64[::1])
+        for slot in range(shield.num_slots):
+            data = shield._data[slot]
+            assert data is not None
+            arrays = (data.qpos, data.qvel, data.qacc, data.ctrl, data.site_xpos[shield.amap.site_id])
+            typed.append(arrays[k])
+        lists.append(typed)
+    return tuple(lists)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--against", default="HEAD", help="git revision of the baseline (default HEAD)")
@@ -60,13 +79,14 @@ def main() -> None:
         shield = envs[0]._compiled
         assert shield is not None
 
-        def call(module: ModuleType, slots: np.ndarray, actions: np.ndarray, refresh: np.ndarray) -> np.ndarray:
+        state = {name: slot_state(module, shield) for name, module in versions.items()}
+
+        def call(name: str, slots: np.ndarray, actions: np.ndarray, refresh: np.ndarray) -> np.ndarray:
             codes = np.empty(len(slots), dtype=np.int64)
-            qpos, qvel, qacc, ctrl, palm = shield._views
-            module.shield_batch(
-                slots, actions, qpos, qvel, qacc, ctrl, palm, shield._minv, shield._jac, refresh, shield.A,
-                shield.b, shield.outs, codes, shield.cf, shield.ci, shield.fkf, shield.fki, shield.multiples,
-                shield.caches, shield.locks, shield.w, shield.params,
+            versions[name].shield_batch(
+                slots, actions, *state[name], shield._minv, shield._jac, refresh, shield.A, shield.b, shield.outs,
+                codes, shield.cf, shield.ci, shield.fkf, shield.fki, shield.multiples, shield.caches, shield.locks,
+                shield.w, shield.params,
             )  # fmt: skip
             return codes
 
@@ -74,8 +94,8 @@ def main() -> None:
             e.reset(seed=0)
             e._one_horizon()
         everyone = np.arange(args.envs, dtype=np.int64)
-        for module in versions.values():  # compile (or load) both before timing
-            call(module, everyone, np.zeros((args.envs, 30)), np.ones(args.envs, dtype=np.bool_))
+        for name in versions:  # compile (or load) both before timing
+            call(name, everyone, np.zeros((args.envs, 30)), np.ones(args.envs, dtype=np.bool_))
 
         names = list(versions)
         seconds = {(name, pos): 0.0 for name in names for pos in (0, 1)}
@@ -100,7 +120,7 @@ def main() -> None:
                     for pos, name in enumerate(names if t % 2 else names[::-1]):
                         rows = np.array(actions, order="C")
                         start = time.perf_counter()
-                        codes = call(versions[name], slots, rows, refresh)
+                        codes = call(name, slots, rows, refresh)
                         seconds[name, pos] += time.perf_counter() - start
                         counts[name, pos] += len(live)
                         results[name] = (codes, rows)

@@ -268,13 +268,11 @@ def step_envs(envs: Sequence[ShieldedEnv], actions: NDArray) -> list[tuple[Any, 
     if len(actions) != len(envs):
         raise ValueError(f"step_envs: {len(envs)} environments but {len(actions)} actions")
     executed = np.array(actions, dtype=np.float64, order="C")  # a copy: the caller's array is never written
-    slots = []  # per env its slot, -1 where the shield is not active
+    # per env its slot, -1 where the shield is not active (a compiled shield exists only when it is enabled)
+    slots = [env._slot if env._active else -1 for env in envs]
     for env in envs:
-        if env._active and env.config.enabled:
+        if env._active and (env._one is None or not env._fixed_geometry):
             env._one_horizon()  # sets the slot's polyhedron, once per episode (or per step if it moves)
-            slots.append(env._slot)
-        else:
-            slots.append(-1)
     shielded = len(slots) - slots.count(-1)
     codes = [INSIDE] * len(envs)
     share = 0.0

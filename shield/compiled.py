@@ -21,6 +21,8 @@ from typing import TYPE_CHECKING
 import mujoco
 import numba as nb
 import numpy as np
+from numba.core import types
+from numba.extending import intrinsic
 from numpy.typing import NDArray
 
 from shield.action_map import chain_bodies
@@ -36,6 +38,26 @@ INSIDE, PROJECTED, RECOVERING, FAILED = 0, 1, 2, 3  # status codes returned by `
 OPTIMAL, INFEASIBLE, ERROR = 0, 1, 2  # outcomes of `active_set_qp`
 
 
+@intrinsic
+def _float_pointer(typingctx, address):
+    """The float64 pointer at an integer address, for `nb.carray` over memory numba did not allocate (the slots'
+    MjData arrays, see `shield_batch`): one LLVM inttoptr."""
+    if not isinstance(address, types.Integer):
+        return None
+    sig = types.CPointer(types.float64)(address)
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+    return sig, codegen
+
+
+@nb.njit(cache=True)
+def _floats_at(address: int, size: int) -> Array:
+    """The `size` float64 values at `address` as an array (a view, no copy)."""
+    return nb.carray(_float_pointer(address), (size,))  # type: ignore[call-arg]
+
+
 @nb.njit(cache=True)
 def chain_fk(q: Array, fkf: Array, fki: NDArray[np.int64], out: Array) -> None:
     """World position of a site at the end of a serial chain of bodies (MuJoCo's kinematics, restricted),
@@ -45,54 +67,66 @@ def chain_fk(q: Array, fkf: Array, fki: NDArray[np.int64], out: Array) -> None:
     fkf = [body_pos (B x 3), body_mat (B x 9), jnt_axis (nj x 3), jnt_pos (nj x 3), site_pos (3)]. Bodies from
     the world down, each with its offset in the parent frame; joints in model order; q [nj] their positions.
     A slide moves the frame along its axis; a hinge rotates it about its anchor (as mj_kinematics). Scalar
-    loops: numba's small-matrix products call BLAS, ~0.3 µs each, and allocate.
+    arithmetic: numba's small-matrix products call BLAS, ~0.3 µs each, and allocate.
     """
     B, nj = fki[0], fki[1]
     o_mat, o_ax = 3 * B, 12 * B
     o_jp = o_ax + 3 * nj
     o_site = o_jp + 3 * nj
     p0, p1, p2 = 0.0, 0.0, 0.0
-    R = np.eye(3)
-    T = np.empty((3, 3))
+    R = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)  # the frame's rotation, row-major, in registers
     j = 0
     for b in range(B):
         bx, by, bz = fkf[3 * b], fkf[3 * b + 1], fkf[3 * b + 2]
-        p0 += R[0, 0] * bx + R[0, 1] * by + R[0, 2] * bz
-        p1 += R[1, 0] * bx + R[1, 1] * by + R[1, 2] * bz
-        p2 += R[2, 0] * bx + R[2, 1] * by + R[2, 2] * bz
+        p0 += R[0] * bx + R[1] * by + R[2] * bz
+        p1 += R[3] * bx + R[4] * by + R[5] * bz
+        p2 += R[6] * bx + R[7] * by + R[8] * bz
         o = o_mat + 9 * b
-        for r in range(3):
-            for c in range(3):
-                T[r, c] = R[r, 0] * fkf[o + c] + R[r, 1] * fkf[o + 3 + c] + R[r, 2] * fkf[o + 6 + c]
-        R[:, :] = T
+        R = _mat3_mul(R, (fkf[o], fkf[o + 1], fkf[o + 2], fkf[o + 3], fkf[o + 4], fkf[o + 5], fkf[o + 6],
+                          fkf[o + 7], fkf[o + 8]))  # fmt: skip
         while j < nj and fki[2 + j] == b:
             x, y, z = fkf[o_ax + 3 * j], fkf[o_ax + 3 * j + 1], fkf[o_ax + 3 * j + 2]
             if fki[2 + nj + j] == SLIDE:
-                p0 += (R[0, 0] * x + R[0, 1] * y + R[0, 2] * z) * q[j]
-                p1 += (R[1, 0] * x + R[1, 1] * y + R[1, 2] * z) * q[j]
-                p2 += (R[2, 0] * x + R[2, 1] * y + R[2, 2] * z) * q[j]
+                p0 += (R[0] * x + R[1] * y + R[2] * z) * q[j]
+                p1 += (R[3] * x + R[4] * y + R[5] * z) * q[j]
+                p2 += (R[6] * x + R[7] * y + R[8] * z) * q[j]
             else:
                 c_, s_ = math.cos(q[j]), math.sin(q[j])
                 t_ = 1.0 - c_
-                q00, q01, q02 = t_ * x * x + c_, t_ * x * y - s_ * z, t_ * x * z + s_ * y
-                q10, q11, q12 = t_ * x * y + s_ * z, t_ * y * y + c_, t_ * y * z - s_ * x
-                q20, q21, q22 = t_ * x * z - s_ * y, t_ * y * z + s_ * x, t_ * z * z + c_
-                for r in range(3):
-                    T[r, 0] = R[r, 0] * q00 + R[r, 1] * q10 + R[r, 2] * q20
-                    T[r, 1] = R[r, 0] * q01 + R[r, 1] * q11 + R[r, 2] * q21
-                    T[r, 2] = R[r, 0] * q02 + R[r, 1] * q12 + R[r, 2] * q22
+                T = _mat3_mul(
+                    R,
+                    (t_ * x * x + c_, t_ * x * y - s_ * z, t_ * x * z + s_ * y,
+                     t_ * x * y + s_ * z, t_ * y * y + c_, t_ * y * z - s_ * x,
+                     t_ * x * z - s_ * y, t_ * y * z + s_ * x, t_ * z * z + c_),
+                )  # fmt: skip
                 # the frame rotates about its anchor p + R jp:  p' = p + (R − R') jp
                 jx, jy, jz = fkf[o_jp + 3 * j], fkf[o_jp + 3 * j + 1], fkf[o_jp + 3 * j + 2]
                 if jx != 0.0 or jy != 0.0 or jz != 0.0:
-                    p0 += (R[0, 0] - T[0, 0]) * jx + (R[0, 1] - T[0, 1]) * jy + (R[0, 2] - T[0, 2]) * jz
-                    p1 += (R[1, 0] - T[1, 0]) * jx + (R[1, 1] - T[1, 1]) * jy + (R[1, 2] - T[1, 2]) * jz
-                    p2 += (R[2, 0] - T[2, 0]) * jx + (R[2, 1] - T[2, 1]) * jy + (R[2, 2] - T[2, 2]) * jz
-                R[:, :] = T
+                    p0 += (R[0] - T[0]) * jx + (R[1] - T[1]) * jy + (R[2] - T[2]) * jz
+                    p1 += (R[3] - T[3]) * jx + (R[4] - T[4]) * jy + (R[5] - T[5]) * jz
+                    p2 += (R[6] - T[6]) * jx + (R[7] - T[7]) * jy + (R[8] - T[8]) * jz
+                R = T
             j += 1
     sx, sy, sz = fkf[o_site], fkf[o_site + 1], fkf[o_site + 2]
-    out[0] = p0 + R[0, 0] * sx + R[0, 1] * sy + R[0, 2] * sz
-    out[1] = p1 + R[1, 0] * sx + R[1, 1] * sy + R[1, 2] * sz
-    out[2] = p2 + R[2, 0] * sx + R[2, 1] * sy + R[2, 2] * sz
+    out[0] = p0 + R[0] * sx + R[1] * sy + R[2] * sz
+    out[1] = p1 + R[3] * sx + R[4] * sy + R[5] * sz
+    out[2] = p2 + R[6] * sx + R[7] * sy + R[8] * sz
+
+
+@nb.njit(cache=True)
+def _mat3_mul(R: tuple, Q: tuple) -> tuple:
+    """R Q for 3 x 3 matrices as row-major 9-tuples (kept in registers: no array, no allocation)."""
+    return (
+        R[0] * Q[0] + R[1] * Q[3] + R[2] * Q[6],
+        R[0] * Q[1] + R[1] * Q[4] + R[2] * Q[7],
+        R[0] * Q[2] + R[1] * Q[5] + R[2] * Q[8],
+        R[3] * Q[0] + R[4] * Q[3] + R[5] * Q[6],
+        R[3] * Q[1] + R[4] * Q[4] + R[5] * Q[7],
+        R[3] * Q[2] + R[4] * Q[5] + R[5] * Q[8],
+        R[6] * Q[0] + R[7] * Q[3] + R[8] * Q[6],
+        R[6] * Q[1] + R[7] * Q[4] + R[8] * Q[7],
+        R[6] * Q[2] + R[7] * Q[5] + R[8] * Q[8],
+    )
 
 
 @nb.njit(cache=True)
@@ -154,14 +188,22 @@ def _affine_power(A: Array, B: Array, t: int) -> tuple:
 
 @nb.njit(cache=True)
 def _lock_pattern(
-    minv: Array, q: Array, v: Array, qacc: Array, u_prev: Array, u_cmd: Array, cf: Array, ci: NDArray[np.int64]
+    minv: Array,
+    q: Array,
+    v: Array,
+    qacc: Array,
+    u_prev: Array,
+    u_cmd: Array,
+    cf: Array,
+    ci: NDArray[np.int64],
+    lock: NDArray[np.bool_],
 ) -> NDArray[np.bool_]:
-    """Dofs resting on a limit and pushed into it by this step's command (`PredictiveActionMap.at`): the
-    acceleration with the command is qacc + Minv·force·(u_cmd − u_prev)."""
+    """Dofs resting on a limit and pushed into it by this step's command (`PredictiveActionMap.at`), written
+    into lock [n] and returned: the acceleration with the command is qacc + Minv·force·(u_cmd − u_prev)."""
     n = q.shape[0]
     force, lo, hi = cf[2 * n : 3 * n], cf[3 * n : 4 * n], cf[4 * n : 5 * n]
-    lock = np.zeros(n, dtype=np.bool_)
     for i in range(n):
+        lock[i] = False
         if not ci[i]:  # not limited
             continue
         push = qacc[i]
@@ -306,19 +348,23 @@ def predict_cached(
     fki: NDArray[np.int64],
     p0: Array,
     free: NDArray[np.bool_],
+    scratch: Array,
 ) -> None:
     """The predicted palm positions of `PredictiveActionMap.at` from the caches of `refresh`: fills p0 [3K]
     with the palm at every horizon for the policy's own command, and free [K, n] with the dofs still within
-    their limits there (see `decision_columns`). Scalar loops (no temporaries): this runs every constrained
-    step."""
+    their limits there (see `decision_columns`). scratch: 3n + len(fk_q) + 3 floats of work space. Scalar loops,
+    no allocation: this runs every constrained step."""
     n = q.shape[0]
+    m2 = 2 * n
+    nfk = fk_q.shape[0]
+    cd, bw = scratch[:n], scratch[n : n + m2]
+    qk, pos = scratch[n + m2 : n + m2 + nfk], scratch[n + m2 + nfk : n + m2 + nfk + 3]
     damp, force = cf[n : 2 * n], cf[2 * n : 3 * n]
     lo, hi = cf[3 * n : 4 * n], cf[4 * n : 5 * n]
     h = cf[5 * n]
     fk_index = ci[n : 2 * n]
     # The drift of the acceleration: measured qacc plus the response to the non-decision commands' change and
     # the damping's change from the current velocity; a locked dof does not move.
-    cd = np.empty(n)
     for i in range(n):
         if lock[i]:
             cd[i] = 0.0
@@ -329,8 +375,6 @@ def predict_cached(
             acc += MC[i, j] * (force[j] * (u_fix - u_prev[j]) + damp[j] * v[j])
         cd[i] = acc
     # Per-substep increment of (dq, v) from the constant inputs: v += DI cd + SD a;  dq += h·(that).
-    m2 = 2 * n
-    bw = np.empty(m2)
     for i in range(n):
         vi = 0.0
         for j in range(n):
@@ -339,8 +383,7 @@ def predict_cached(
             vi += SD[i, j] * u_cmd[j]
         bw[n + i] = vi
         bw[i] = h * vi
-    qk = fk_q.copy()
-    pos = np.empty(3)
+    qk[:] = fk_q
     for k in range(RA.shape[0]):
         for i in range(n):
             dqi = 0.0
@@ -719,11 +762,12 @@ def _relock(
     ci: NDArray[np.int64],
     cache: Array,
     LK: NDArray[np.bool_],
+    lock: NDArray[np.bool_],
 ) -> NDArray[np.bool_]:
-    """The lock pattern for the command u_cmd; `refresh` the caches if it changed since the last one (LK) or
-    force_refresh. Returns the pattern."""
+    """The lock pattern for the command u_cmd, written into lock [n] and returned; `refresh` the caches if it
+    changed since the last one (LK) or force_refresh."""
     n = LK.shape[0]
-    lock = _lock_pattern(MI, q, v, qa, u_prev, u_cmd, cf, ci)
+    _lock_pattern(MI, q, v, qa, u_prev, u_cmd, cf, ci, lock)
     changed = force_refresh
     for i in range(n):
         if lock[i] != LK[i]:
@@ -754,18 +798,21 @@ def _prepare(
     LK: NDArray[np.bool_],
     nd: int,
     substeps: int,
+    floats: Array,
+    flags: NDArray[np.bool_],
 ) -> tuple:
     """Gather the chain's state and commands from the MjData arrays, refresh the caches if asked (or if the
     lock pattern changed), and predict the palm at every horizon for the policy's command (`predict_cached`).
-    Returns (q, v, qacc, u_prev, u_cmd, fk_q, lock, p0 [3K], free [K, n]); the packing is `shield_kernel`'s."""
+    Returns (q, v, qacc, u_prev, u_cmd, fk_q, lock, p0 [3K], free [K, n]), views of the scratch buffers
+    floats and flags (`scratch_size`); the packing is `shield_kernel`'s."""
     n = LK.shape[0]
     K = multiples.shape[0]
     RA, RS, MK, SD, DI, MC, MI, JC = _cache_views(cache, K, n, nd)
     dof, qadr, acts = ci[2 * n : 3 * n], ci[3 * n : 4 * n], ci[4 * n : 5 * n]
     nfk = ci.shape[0] - 5 * n - nd
     mean, rng = cf[5 * n + 1 : 6 * n + 1], cf[6 * n + 1 : 7 * n + 1]
-    q, v, qa = np.empty(n), np.empty(n), np.empty(n)
-    u_prev, u_cmd = np.empty(n), np.empty(n)
+    q, v, qa, u_prev, u_cmd, fk_q, p0, scratch, _, _, _, _ = _float_views(floats, n, nd, K, nfk)
+    free, lock = flags[: K * n].reshape((K, n)), flags[K * n : (K + 1) * n]
     for i in range(n):
         q[i], v[i], qa[i] = qpos[qadr[i]], qvel[dof[i]], qacc[dof[i]]
         u_prev[i] = (ctrl[acts[i]] - mean[i]) / rng[i]
@@ -776,14 +823,51 @@ def _prepare(
                 MI[i, j] = minv_full[i, dof[j]]
             for r in range(3):
                 JC[r, i] = jac_full[r, dof[i]]
-    lock = _relock(MI, q, v, qa, u_prev, u_cmd, do_refresh, nd, substeps, multiples, cf, ci, cache, LK)
-    fk_q = np.empty(nfk)
+    _relock(MI, q, v, qa, u_prev, u_cmd, do_refresh, nd, substeps, multiples, cf, ci, cache, LK, lock)
     for i in range(nfk):
         fk_q[i] = qpos[ci[5 * n + i]]
-    p0 = np.empty(3 * K)
-    free = np.empty((K, n), dtype=np.bool_)
-    predict_cached(q, v, qa, u_prev, u_cmd, lock, nd, cf, ci, RA, RS, MK, SD, DI, MC, fk_q, fkf, fki, p0, free)
+    predict_cached(q, v, qa, u_prev, u_cmd, lock, nd, cf, ci, RA, RS, MK, SD, DI, MC, fk_q, fkf, fki, p0, free, scratch)
     return q, v, qa, u_prev, u_cmd, fk_q, lock, p0, free
+
+
+@nb.njit(cache=True)
+def scratch_size(n: int, nd: int, K: int, nfk: int) -> tuple:
+    """(floats, flags): the lengths of `shield_kernel`'s scratch buffers for n chain dofs, nd decisions, K
+    horizons and nfk forward-kinematics joints (layout: `_float_views`; flags: free [K, n], then lock [n])."""
+    return 9 * n + 2 * nfk + 3 + 3 * K + 3 * K * nd + 2 * nd, (K + 1) * n
+
+
+@nb.njit(cache=True)
+def _float_views(floats: Array, n: int, nd: int, K: int, nfk: int) -> tuple:
+    """Views into the float scratch: (q, v, qacc, u_prev, u_cmd [n each], fk_q [nfk], p0 [3K], the scratch of
+    `predict_cached` [3n + nfk + 3], M [3K, nd], a0 [nd], lin [nd], u_try [n])."""
+    o = 5 * n
+    q, v, qa, u_prev, u_cmd = (
+        floats[:n],
+        floats[n : 2 * n],
+        floats[2 * n : 3 * n],
+        floats[3 * n : 4 * n],
+        floats[4 * n : o],
+    )
+    fk_q = floats[o : o + nfk]
+    o += nfk
+    p0 = floats[o : o + 3 * K]
+    o += 3 * K
+    scratch = floats[o : o + 3 * n + nfk + 3]
+    o += 3 * n + nfk + 3
+    M = floats[o : o + 3 * K * nd].reshape((3 * K, nd))
+    o += 3 * K * nd
+    a0, lin = floats[o : o + nd], floats[o + nd : o + 2 * nd]
+    o += 2 * nd
+    return q, v, qa, u_prev, u_cmd, fk_q, p0, scratch, M, a0, lin, floats[o : o + n]
+
+
+@nb.njit(cache=True)
+def kernel_work(m: int, n_qp: int, n: int, nd: int, K: int, nfk: int) -> tuple:
+    """`qp_work(m, n_qp)` followed by `shield_kernel`'s scratch buffers (floats, flags) of `scratch_size`:
+    everything one call needs, made once per `shield_batch` call and reused by all its rows."""
+    floats, flags = scratch_size(n, nd, K, nfk)
+    return qp_work(m, n_qp) + (np.empty(floats), np.empty(flags, dtype=np.bool_))  # noqa: RUF005 (numba: no (*t, x))
 
 
 @nb.njit(cache=True)
@@ -820,16 +904,18 @@ def shield_kernel(
     Packed constants: cf = [stiff, damp, force, lo, hi (n each), h, act_mean, act_rng (n each)]; ci =
     [limited, fk_index, dof, qposadr, actuator (n each), the chain's joint qposadr (nfk), decision actuators
     (nd)]; params = (k_hard, soft_penalty, slack_penalty, slack_quadratic, inside_tol, substeps, nd,
-    relinearize, relinearize_tol); work = `qp_work(len(A)·K + 2·nd + 1, nd + 1)`, reused by every QP (made here
-    if not given: passing a tuple from Python costs more, as numba types it element by element per call).
+    relinearize, relinearize_tol); work = `kernel_work(len(A)·K + 2·nd + 1, nd + 1, n, nd, K, nfk)`, reused by
+    every QP and prediction (made here if not given: passing a tuple from Python costs more, as numba types it
+    element by element per call).
     """
     if not math.isfinite(action.sum()):  # the caller holds the palm
         return FAILED
     n = LK.shape[0]
     nd = int(params[6])
     K = multiples.shape[0]
+    nfk = ci.shape[0] - 5 * n - nd
     if work is None:
-        work = qp_work(A.shape[0] * K + 2 * nd + 1, nd + 1)
+        work = kernel_work(A.shape[0] * K + 2 * nd + 1, nd + 1, n, nd, K, nfk)
     substeps = int(params[5])
     q, v, qa, u_prev, u_cmd, fk_q, lock, p0, free = _prepare(
         qpos,
@@ -849,11 +935,11 @@ def shield_kernel(
         LK,
         nd,
         substeps,
+        work[13],
+        work[14],
     )
     RA, RS, MK, SD, DI, MC, MI, JC = _cache_views(cache, K, n, nd)
-    M = np.empty((3 * K, nd))
-    nfk = fk_q.shape[0]
-    a0 = np.empty(nd)
+    _, _, _, _, _, _, _, scratch, M, a0, lin, u_try = _float_views(work[13], n, nd, K, nfk)
     for j in range(nd):
         a0[j] = action[ci[5 * n + nfk + j]]
     worst = -math.inf  # the inside test needs only the predicted positions (p0 + M a0 is the position itself)
@@ -866,7 +952,7 @@ def shield_kernel(
         return INSIDE
     decision_columns(MK, JC, free, u_cmd, p0, M)
     a, status = project(a0, p0, M, A, b, palm, w, int(params[0]), params[1], params[2], params[3], params[4], work)
-    lin = u_cmd[:nd].copy()  # where the map was linearised
+    lin[:] = u_cmd[:nd]  # where the map was linearised
     for _ in range(int(params[7])):  # relinearize: the map around the projected action, project a0 again
         if status != PROJECTED and status != RECOVERING:
             break
@@ -875,12 +961,14 @@ def shield_kernel(
             move = max(move, abs(a[j] - lin[j]))
         if not move > params[8]:
             break
-        u_try = u_cmd.copy()
+        u_try[:] = u_cmd
         for j in range(nd):
             u_try[j] = min(max(a[j], -1.0), 1.0)
-        lin = u_try[:nd].copy()
-        lock = _relock(MI, q, v, qa, u_prev, u_try, False, nd, substeps, multiples, cf, ci, cache, LK)
-        predict_cached(q, v, qa, u_prev, u_try, lock, nd, cf, ci, RA, RS, MK, SD, DI, MC, fk_q, fkf, fki, p0, free)
+        lin[:] = u_try[:nd]
+        _relock(MI, q, v, qa, u_prev, u_try, False, nd, substeps, multiples, cf, ci, cache, LK, lock)
+        predict_cached(
+            q, v, qa, u_prev, u_try, lock, nd, cf, ci, RA, RS, MK, SD, DI, MC, fk_q, fkf, fki, p0, free, scratch
+        )
         worst = -math.inf  # p0 is now the prediction for the projected action itself
         for k in range(K):
             for f in range(A.shape[0]):
@@ -906,11 +994,8 @@ def shield_kernel(
 def shield_batch(
     slots: NDArray[np.int64],
     actions: Array,
-    qpos: nb.typed.List,
-    qvel: nb.typed.List,
-    qacc: nb.typed.List,
-    ctrl: nb.typed.List,
-    palm: nb.typed.List,
+    state: NDArray[np.int64],
+    sizes: NDArray[np.int64],
     minv_full: Array,
     jac_full: Array,
     do_refresh: NDArray[np.bool_],
@@ -929,14 +1014,17 @@ def shield_batch(
     params: Array,
 ) -> None:
     """`shield_kernel` for several environments in one call: row r of `actions` [k, nu] belongs to slot
-    slots[r] (-1: skip the row, code INSIDE), whose state is read from the slot's MjData arrays (the typed
-    lists) and whose caches are row slots[r] of the stacked arrays (out, cache, LK, minv_full, jac_full,
-    A [S, F, 3], b [S, F], do_refresh). A projected (or recovering) row gets its decision actions written back
-    in place; codes[r] is the status. A non-finite row is left alone with FAILED: the caller holds the palm
-    (as the reference)."""
+    slots[r] (-1: skip the row, code INSIDE), whose state is read from the slot's MjData arrays and whose caches
+    are row slots[r] of the stacked arrays (out, cache, LK, minv_full, jac_full, A [S, F, 3], b [S, F],
+    do_refresh). state [S, 5]: the addresses of each slot's qpos, qvel, qacc, ctrl and palm site position
+    (float64, C order, of sizes [5]), which the caller keeps alive: numba unboxes an int64 array in ~0.1 µs, a
+    typed list of arrays in ~2 µs, per argument and call. A projected (or recovering) row gets its decision
+    actions written back in place; codes[r] is the status. A non-finite row is left alone with FAILED: the
+    caller holds the palm (as the reference)."""
     nd = int(params[6])
     dec = ci[ci.shape[0] - nd :]
-    work = qp_work(A.shape[1] * multiples.shape[0] + 2 * nd + 1, nd + 1)  # shared by every row's QPs
+    n, K = LK.shape[1], multiples.shape[0]
+    work = kernel_work(A.shape[1] * K + 2 * nd + 1, nd + 1, n, nd, K, ci.shape[0] - 5 * n - nd)  # for every row
     for r in range(slots.shape[0]):
         e = slots[r]
         row = actions[r]
@@ -944,17 +1032,17 @@ def shield_batch(
             codes[r] = INSIDE
             continue
         code = shield_kernel(
-            qpos[e],
-            qvel[e],
-            qacc[e],
-            ctrl[e],
+            _floats_at(state[e, 0], sizes[0]),
+            _floats_at(state[e, 1], sizes[1]),
+            _floats_at(state[e, 2], sizes[2]),
+            _floats_at(state[e, 3], sizes[3]),
             row,
             minv_full[e],
             jac_full[e],
             do_refresh[e],
             A[e],
             b[e],
-            palm[e],
+            _floats_at(state[e, 4], sizes[4]),
             out[e],
             cf,
             ci,
@@ -971,13 +1059,6 @@ def shield_batch(
         if code == PROJECTED or code == RECOVERING:
             for j in range(nd):
                 row[dec[j]] = out[e, j]
-
-
-def _float_list(arrays: list[Array]) -> nb.typed.List:
-    typed = nb.typed.List.empty_list(nb.types.float64[::1])
-    for a in arrays:
-        typed.append(a)
-    return typed
 
 
 class CompiledPredictiveShield:
@@ -1087,12 +1168,15 @@ class CompiledPredictiveShield:
         self.outs = np.zeros((S, nd + 1))  # per slot: the decision actions, then the correction
         self.A = np.zeros((S, faces, 3))  # per slot: one horizon's polyhedron, for step_many
         self.b = np.full((S, faces), np.inf)
-        self._age = [self.refresh_every] * S  # forces a refresh on each slot's first step
+        self._age = np.full(S, self.refresh_every, dtype=np.int64)  # forces a refresh on each slot's first step
         self._data: list[mujoco.MjData | None] = [None] * S
         self._models: list[mujoco.MjModel] = [m] * S
         self._state: list[tuple[Array, ...]] = [()] * S  # (qpos, qvel, qacc, ctrl) of the bound MjData
-        # the slots' MjData arrays (a view is valid as long as its MjData: MuJoCo never moves them)
-        self._views = [_float_list([np.zeros(size) for _ in range(S)]) for size in (m.nq, m.nv, m.nv, m.nu, 3)]
+        # The addresses of the slots' MjData arrays (qpos, qvel, qacc, ctrl, palm site) for shield_batch: valid as
+        # long as the MjData, which self._data keeps (MuJoCo never moves its arrays); unbound slots point at zeros.
+        self._sizes = np.array([m.nq, m.nv, m.nv, m.nu, 3], dtype=np.int64)
+        self._unbound = np.zeros(int(self._sizes.max()))
+        self._addr = np.full((S, 5), self._unbound.ctypes.data, dtype=np.int64)
         self._slot_views = [
             (self._minv[s], self._jac[s], self.outs[s], self.caches[s], self.locks[s]) for s in range(S)
         ]
@@ -1105,6 +1189,7 @@ class CompiledPredictiveShield:
         for s in range(S):
             self.reset(s)
             self._data[s] = None
+        self._addr[:] = self._unbound.ctypes.data  # the scratch MjData dies with this call
 
     def bind(self, slot: int, data: mujoco.MjData, model: mujoco.MjModel | None = None) -> None:
         """Make `slot` read the state of `data` (of `model`: an identical copy of the shield's by default)."""
@@ -1113,8 +1198,8 @@ class CompiledPredictiveShield:
             raise ValueError("bind: the model's sizes differ from the shield's model")
         site = self.amap.site_id
         arrays = (data.qpos, data.qvel, data.qacc, data.ctrl, data.site_xpos[site])
-        for views, array in zip(self._views, arrays, strict=True):
-            views[slot] = array
+        assert all(a.dtype == np.float64 and a.flags.c_contiguous for a in arrays)
+        self._addr[slot] = [a.ctypes.data for a in arrays]
         self._data[slot], self._models[slot], self._state[slot] = data, model, arrays[:4]
 
     def set_polytope(self, slot: int, A: Array, b: Array) -> None:
@@ -1128,14 +1213,18 @@ class CompiledPredictiveShield:
         self._age[slot] = self.refresh_every
 
     def _due(self, slot: int) -> bool:
-        """Whether this step refreshes the slot's caches; if so, compute its inverse inertia and Jacobian."""
-        due = self._age[slot] >= self.refresh_every
-        if due:
+        """Whether this step refreshes the slot's caches (`_due_many` for one slot)."""
+        return bool(self._due_many(np.array([slot], dtype=np.int64))[0])
+
+    def _due_many(self, slots: NDArray[np.int64]) -> NDArray[np.bool_]:
+        """Which of `slots` (distinct, >= 0) refresh their caches this step: those whose last refresh is
+        `refresh_every` steps old, for which the inverse inertia and Jacobian are computed now."""
+        due = self._age[slots] >= self.refresh_every
+        for slot in slots[due].tolist():
             data, model = self._data[slot], self._models[slot]
             mujoco.mj_solveM(model, data, self._minv[slot], self._unit)
             mujoco.mj_jacSite(model, data, self._jac[slot], None, self.amap.site_id)
-            self._age[slot] = 0
-        self._age[slot] += 1
+        self._age[slots] = np.where(due, 1, self._age[slots] + 1)
         return due
 
     def step(
@@ -1179,23 +1268,19 @@ class CompiledPredictiveShield:
         FAILED and left unchanged (the caller holds the palm)."""
         if actions.dtype != np.float64 or not actions.flags.c_contiguous or len(actions) != len(slots):
             raise ValueError("step_many: actions must be C-ordered float64 [len(slots), nu]")
-        refresh = self._refresh
-        for s in slots.tolist():
-            if s >= 0:
-                refresh[s] = self._due(s)
+        live = slots[slots >= 0]
+        if any(self._data[s] is None for s in live.tolist()):
+            raise ValueError("step_many: bind() every slot it shields first")
+        self._refresh[live] = self._due_many(live)
         codes = np.empty(len(slots), dtype=np.int64)
-        qpos, qvel, qacc, ctrl, palm = self._views
         shield_batch(
             slots,
             actions,
-            qpos,
-            qvel,
-            qacc,
-            ctrl,
-            palm,
+            self._addr,
+            self._sizes,
             self._minv,
             self._jac,
-            refresh,
+            self._refresh,
             self.A,
             self.b,
             self.outs,
@@ -1223,6 +1308,7 @@ class CompiledPredictiveShield:
         mujoco.mj_solveM(self.model, data, minv, self._unit)
         mujoco.mj_jacSite(self.model, data, jac, None, self.amap.site_id)
         n, K = lock.shape[0], len(self.multiples)
+        floats, flags = scratch_size(n, self.nd, K, len(self.ci) - 5 * n - self.nd)
         _, _, _, _, u_cmd, _, _, p0, free = _prepare(
             data.qpos,
             data.qvel,
@@ -1241,8 +1327,10 @@ class CompiledPredictiveShield:
             lock,
             self.nd,
             self.substeps,
+            np.empty(floats),
+            np.empty(flags, dtype=np.bool_),
         )
         _, _, MK, _, _, _, _, JC = _cache_views(cache, K, n, self.nd)
         M = np.empty((3 * K, self.nd))
         decision_columns(MK, JC, free, u_cmd, p0, M)
-        return p0, M
+        return p0.copy(), M

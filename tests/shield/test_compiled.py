@@ -165,6 +165,44 @@ def test_batched_step_equals_one_env_at_a_time() -> None:
         e.close()
 
 
+def test_step_many_reads_the_bound_mjdata() -> None:
+    """A slot reads the MjData it was last bound to (step_many holds their arrays' addresses): rebound to
+    another environment's data, it gives what `step` gives on that data; an unbound slot is refused."""
+    from service.env import ConstrainedRelocateEnv
+    from service.shielded import ShieldedEnv, shield_envs
+
+    envs = [ConstrainedRelocateEnv(radius=0.05) for _ in range(3)]
+    shielded = shield_envs(envs[:2], ShieldConfig(enabled=True))
+    compiled_shield = shielded[0]._compiled
+    assert compiled_shield is not None
+    for k, e in enumerate(shielded):
+        e.reset(seed=k)
+        e._one_horizon()
+    envs[2].reset(seed=7)
+    rng = np.random.default_rng(1)
+    for _ in range(5):  # move the third environment's arm away from any reset state
+        envs[2].step(rng.uniform(-1, 1, 30))
+    action = rng.uniform(-1, 1, 30)
+    reference = ShieldedEnv(envs[2], ShieldConfig(enabled=True))  # its own compiled shield on the same data
+    reference._active = True
+    compiled_shield.bind(1, envs[2].data)
+    compiled_shield.set_polytope(1, *reference._one_horizon())
+    compiled_shield.reset(1)
+    rows = np.array([action], order="C")
+    codes = compiled_shield.step_many(np.array([1], dtype=np.int64), rows)
+    executed, result = reference.shield_action(action)
+    assert codes[0] == compiled.PROJECTED and result.status.value == "projected"
+    assert not np.array_equal(executed, action)
+    np.testing.assert_array_equal(rows[0], executed)
+    fresh = compiled.CompiledPredictiveShield(
+        shielded[0].action_map, shielded[0].shield.weights, 3, 30.0, 10, 1, 0.05, num_slots=2, faces=18
+    )
+    with pytest.raises(ValueError, match="bind"):
+        fresh.step_many(np.array([1], dtype=np.int64), np.zeros((1, 30)))
+    for e in [*shielded, reference]:
+        e.close()
+
+
 def test_nonfinite_map_gives_failed() -> None:
     """A non-finite prediction reaches `project` as FAILED (the wrapper then holds the palm), never NaN."""
     A = np.array([[1.0, 0.0, 0.0]])
