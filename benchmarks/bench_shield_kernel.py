@@ -1,9 +1,11 @@
 """The compiled shield's kernel against an earlier version of itself, on the same live states.
 
     python benchmarks/bench_shield_kernel.py [--against HEAD] [--episodes 3] [--envs 8] [--radius 0.05]
+        [--policy random|init|bc|trained] [--policy-file RUN/policy.safetensors] [--bc-params /tmp/bc.npz]
 
 `shield/compiled.py` at git revision --against is loaded as a second module next to the working tree's. Eight
-environments run random 30-D actions through `service.shielded.step_envs`; at every step with a shielded env,
+environments run a policy's actions through `service.shielded.step_envs` (random 30-D actions, or a learner's
+policy as `bench_shield_overhead.py` samples it: mean + std noise); at every step with a shielded env,
 both versions' `shield_batch` run on that state (the same refresh flags, the order alternating), and their
 outputs are compared bit for bit. Printed: µs per shielded env step for each version, called first after the
 physics (cold caches) and second, their ratio, and how many steps differed. For kernel work whose result must
@@ -69,7 +71,17 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--envs", type=int, default=8)
     parser.add_argument("--radius", type=float, default=0.05)
+    parser.add_argument("--policy", default="random", choices=["random", "init", "bc", "trained"])
+    parser.add_argument("--policy-file", type=Path, default=None, help="policy.safetensors for --policy trained")
+    parser.add_argument("--bc-params", type=Path, default=None, help="cache (.npz) of the BC policy")
     args = parser.parse_args()
+    policy = None
+    if args.policy != "random":
+        from bench_shield_overhead import policy_params
+
+        from learner.networks import NumpyPolicy
+
+        policy = NumpyPolicy(policy_params(args.policy, args.policy_file, args.bc_params))
 
     with tempfile.TemporaryDirectory() as tmp:
         versions = {args.against: load_revision(args.against, Path(tmp)), "working tree": current}
@@ -103,10 +115,13 @@ def main() -> None:
         shielded = differing = 0
         rng = np.random.default_rng(0)
         for episode in range(args.episodes):
-            for i, e in enumerate(envs):
-                e.reset(seed=1000 * episode + i)
+            obs = np.stack([e.reset(seed=1000 * episode + i)[0] for i, e in enumerate(envs)])
             for t in range(200):
-                actions = rng.uniform(-1.0, 1.0, (args.envs, 30))
+                if policy is None:
+                    actions = rng.uniform(-1.0, 1.0, (args.envs, 30))
+                else:
+                    noise = rng.standard_normal((args.envs, 30)).astype(np.float32) * policy.std
+                    actions = (policy.mean(obs) + noise).astype(np.float64)
                 slots = np.array([e._slot if e._active else -1 for e in envs], dtype=np.int64)
                 live = slots[slots >= 0]
                 if len(live):
@@ -127,11 +142,13 @@ def main() -> None:
                     (c0, r0), (c1, r1) = results.values()
                     differing += not (np.array_equal(c0, c1) and np.array_equal(r0, r1))
                     shielded += len(live)
-                step_envs(envs, actions)
+                obs = np.stack([out[0] for out in step_envs(envs, actions)])
         for e in envs:
             e.close()
 
-    print(f"{shielded} shielded env steps, {args.envs} envs, r = {args.radius}; µs per shielded env step:")
+    print(
+        f"{args.policy}: {shielded} shielded env steps, {args.envs} envs, r = {args.radius}; µs per shielded env step:"
+    )
     for name in names:
         first, second = (1e6 * seconds[name, pos] / max(counts[name, pos], 1) for pos in (0, 1))
         print(f"  {name:<14} called first {first:7.2f}   called second {second:7.2f}")
