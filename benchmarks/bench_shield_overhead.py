@@ -61,7 +61,9 @@ def decompose(params: dict[str, np.ndarray], radius: float, episodes: int = 3, n
     compiled call for all) and `replay` (no shield, executing the shielded set's actions of the same step, so
     always after `shielded`: the shielded trajectory, checked bit for bit). So replay / off is what the changed
     trajectory costs (more contacts when the hand stays near the ball: not the shield's compute) and
-    shielded / replay the shield's cost on the same trajectory; of that, `call` is the compiled call itself."""
+    shielded / replay the shield's cost on the same trajectory; of that, `call` is the compiled call itself.
+    `niter_off` / `niter_on`: MuJoCo's constraint-solver iterations (the last substep's `solver_niter`) per env
+    step on the unshielded and on the shielded trajectory, which is where a changed trajectory costs time."""
     import time
 
     from learner.networks import NumpyPolicy
@@ -77,6 +79,7 @@ def decompose(params: dict[str, np.ndarray], radius: float, episodes: int = 3, n
     assert compiled is not None
     inner = compiled.step_many
     spent = {"off": 0.0, "shielded": 0.0, "replay": 0.0, "call": 0.0}
+    niter = {"off": 0, "replay": 0}
 
     def timed_call(*args):  # type: ignore[no-untyped-def]
         t0 = time.perf_counter()
@@ -109,6 +112,8 @@ def decompose(params: dict[str, np.ndarray], radius: float, episodes: int = 3, n
                 else:
                     out = [env.step(a) for env, a in zip(replay, executed, strict=True)]
                 spent[key] += time.perf_counter() - t0
+                if key in niter:
+                    niter[key] += sum(int(env.data.solver_niter[0]) for env in (off if key == "off" else replay))
                 if key == "off":
                     obs_off = np.stack([o[0] for o in out])
                 elif key == "shielded":
@@ -119,7 +124,8 @@ def decompose(params: dict[str, np.ndarray], radius: float, episodes: int = 3, n
             if not np.array_equal(obs_replay, obs_on):
                 raise RuntimeError(f"decompose: the replay left the shielded trajectory (episode {e}, step {t})")
             steps += num_envs
-    return {k: 1e6 * v / steps for k, v in spent.items()}
+    out = {k: 1e6 * v / steps for k, v in spent.items()}
+    return out | {"niter_off": niter["off"] / steps, "niter_on": niter["replay"] / steps}
 
 
 def violation_pct(result) -> float:  # type: ignore[no-untyped-def]
@@ -189,14 +195,15 @@ def main() -> None:
     print("\nin one process, 8 environments in lock-step (µs per env step): what the slowdown is made of")
     print(
         f"{'policy':<8} {'off':>7} {'replay':>7} {'shielded':>8} {'call':>6} | trajectory (replay/off)  "
-        "shield on the same trajectory (shielded/replay): total, of which the compiled call"
+        "shield on the same trajectory (shielded/replay): total, of which the compiled call | "
+        "solver iterations off -> on"
     )
     for name in args.policies:
         d = decompose(policy_params(name, args.policy_file, args.bc_params), args.radius)
         print(
             f"{name:<8} {d['off']:>7.1f} {d['replay']:>7.1f} {d['shielded']:>8.1f} {d['call']:>6.1f} | "
             f"{100 * (d['replay'] / d['off'] - 1):>+22.1f}%  {100 * (d['shielded'] / d['replay'] - 1):>+10.1f}%, "
-            f"{100 * d['call'] / d['replay']:.1f}%"
+            f"{100 * d['call'] / d['replay']:.1f}% | {d['niter_off']:.2f} -> {d['niter_on']:.2f}"
         )
 
 

@@ -78,6 +78,7 @@ class ShieldedEnv(gymnasium.Wrapper):
             and config.backend == "compiled"
             and config.predict == "dynamics"
             and config.solver == "closed_form"
+            and config.lead_time == 0.0  # the compiled kernel has no lead term
         ):
             assert isinstance(self.action_map, PredictiveActionMap)
             if shared is not None:
@@ -91,6 +92,7 @@ class ShieldedEnv(gymnasium.Wrapper):
                     config.refresh_every,
                     config.relinearize,
                     config.relinearize_tol,
+                    config.refresh_angle,
                     num_slots=num_slots,
                     faces=config.sides + 2,
                 )

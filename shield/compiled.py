@@ -742,8 +742,9 @@ def _cache_views(cache: Array, K: int, n: int, nd: int) -> tuple:
 
 
 def cache_size(K: int, n: int, nd: int) -> int:
-    """Length of the flat cache `shield_kernel` keeps its per-refresh matrices in."""
-    return 4 * K * n * n + K * n * nd + n * nd + 3 * n * n + 3 * n
+    """Length of the flat cache `shield_kernel` keeps its per-refresh matrices in (`_cache_views`), followed by
+    the chain's configuration at the last refresh [n] and the flag asking for one on the next step [1]."""
+    return 4 * K * n * n + K * n * nd + n * nd + 3 * n * n + 3 * n + n + 1
 
 
 @nb.njit(cache=True)
@@ -798,11 +799,14 @@ def _prepare(
     LK: NDArray[np.bool_],
     nd: int,
     substeps: int,
+    refresh_angle: float,
     floats: Array,
     flags: NDArray[np.bool_],
 ) -> tuple:
     """Gather the chain's state and commands from the MjData arrays, refresh the caches if asked (or if the
     lock pattern changed), and predict the palm at every horizon for the policy's command (`predict_cached`).
+    Sets the cache's last entry to 1 when a hinge of the chain has turned by more than refresh_angle since the
+    inertia and Jacobian were read (the caller then refreshes on the next step), else 0.
     Returns (q, v, qacc, u_prev, u_cmd, fk_q, lock, p0 [3K], free [K, n]), views of the scratch buffers
     floats and flags (`scratch_size`); the packing is `shield_kernel`'s."""
     n = LK.shape[0]
@@ -817,12 +821,21 @@ def _prepare(
         q[i], v[i], qa[i] = qpos[qadr[i]], qvel[dof[i]], qacc[dof[i]]
         u_prev[i] = (ctrl[acts[i]] - mean[i]) / rng[i]
         u_cmd[i] = min(max(action[acts[i]], -1.0), 1.0)
+    last = cache.shape[0] - 1
+    q_read = cache[last - n : last]  # the configuration the inertia and Jacobian were read at
     if do_refresh:
         for i in range(n):
             for j in range(n):
                 MI[i, j] = minv_full[i, dof[j]]
             for r in range(3):
                 JC[r, i] = jac_full[r, dof[i]]
+            q_read[i] = q[i]
+    turned = 0.0
+    nj = fki[1]
+    for i in range(n):
+        if fki[2 + nj + ci[n + i]] == HINGE:
+            turned = max(turned, abs(q[i] - q_read[i]))
+    cache[last] = 1.0 if turned > refresh_angle else 0.0
     _relock(MI, q, v, qa, u_prev, u_cmd, do_refresh, nd, substeps, multiples, cf, ci, cache, LK, lock)
     for i in range(nfk):
         fk_q[i] = qpos[ci[5 * n + i]]
@@ -904,9 +917,9 @@ def shield_kernel(
     Packed constants: cf = [stiff, damp, force, lo, hi (n each), h, act_mean, act_rng (n each)]; ci =
     [limited, fk_index, dof, qposadr, actuator (n each), the chain's joint qposadr (nfk), decision actuators
     (nd)]; params = (k_hard, soft_penalty, slack_penalty, slack_quadratic, inside_tol, substeps, nd,
-    relinearize, relinearize_tol); work = `kernel_work(len(A)·K + 2·nd + 1, nd + 1, n, nd, K, nfk)`, reused by
-    every QP and prediction (made here if not given: passing a tuple from Python costs more, as numba types it
-    element by element per call).
+    relinearize, relinearize_tol, refresh_angle); work = `kernel_work(len(A)·K + 2·nd + 1, nd + 1, n, nd, K,
+    nfk)`, reused by every QP and prediction (made here if not given: passing a tuple from Python costs more, as
+    numba types it element by element per call).
     """
     if not math.isfinite(action.sum()):  # the caller holds the palm
         return FAILED
@@ -935,6 +948,7 @@ def shield_kernel(
         LK,
         nd,
         substeps,
+        params[9],
         work[13],
         work[14],
     )
@@ -1079,7 +1093,9 @@ class CompiledPredictiveShield:
     reference's numbers to round-off (tested). refresh_every = R > 1 reuses them for R steps (they follow the
     arm's configuration, which moves little in R·10 ms) and recomputes only the state-dependent part (drift,
     velocity, forward kinematics of the predicted configurations): ~4x cheaper, and a changed lock pattern
-    (a joint reaching or leaving a limit) always refreshes.
+    (a joint reaching or leaving a limit) always refreshes. So does a hinge of the chain that has turned by
+    more than refresh_angle (rad) since the last refresh, on the step after: a fast arm or wrist outdates the
+    Jacobian long before R steps are up.
     """
 
     def __init__(
@@ -1091,6 +1107,7 @@ class CompiledPredictiveShield:
         refresh_every: int = 1,
         relinearize: int = 0,
         relinearize_tol: float = 0.0,
+        refresh_angle: float = math.inf,
         num_slots: int = 1,
         faces: int = 1,
     ) -> None:
@@ -1162,6 +1179,7 @@ class CompiledPredictiveShield:
                 nd,
                 relinearize,
                 relinearize_tol,
+                refresh_angle,
             ],
             dtype=np.float64,
         )
@@ -1218,8 +1236,9 @@ class CompiledPredictiveShield:
 
     def _due_many(self, slots: NDArray[np.int64]) -> NDArray[np.bool_]:
         """Which of `slots` (distinct, >= 0) refresh their caches this step: those whose last refresh is
-        `refresh_every` steps old, for which the inverse inertia and Jacobian are computed now."""
-        due = self._age[slots] >= self.refresh_every
+        `refresh_every` steps old or whose chain has turned by more than `refresh_angle` since (flagged by the
+        kernel on the step before), for which the inverse inertia and Jacobian are computed now."""
+        due = (self._age[slots] >= self.refresh_every) | (self.caches[slots, -1] > 0.0)
         for slot in slots[due].tolist():
             data, model = self._data[slot], self._models[slot]
             mujoco.mj_solveM(model, data, self._minv[slot], self._unit)
@@ -1327,6 +1346,7 @@ class CompiledPredictiveShield:
             lock,
             self.nd,
             self.substeps,
+            self.params[9],
             np.empty(floats),
             np.empty(flags, dtype=np.bool_),
         )

@@ -112,7 +112,7 @@ class ShieldConfig(Frozen):
         "compiled",
         description=(
             "compiled: the predictive shield's per-step work in one numba call (shield/compiled.py; needs "
-            "predict='dynamics' and solver='closed_form', else the Python reference runs); python: "
+            "predict='dynamics', solver='closed_form' and lead_time=0, else the Python reference runs); python: "
             "the reference implementation (the specification the compiled path is tested against)"
         ),
     )
@@ -123,6 +123,15 @@ class ShieldConfig(Frozen):
             "compiled backend: env steps between recomputations of the arm's inverse inertia, Jacobian and "
             "matrix powers (1 = every step, the reference's numbers to round-off); a joint reaching or leaving a "
             "limit always recomputes"
+        ),
+    )
+    refresh_angle: float = Field(
+        0.02,
+        gt=0,
+        description=(
+            "compiled backend: also recompute them on the step after a hinge of the palm's chain has turned by "
+            "more than this (rad) since the last recomputation (a large value leaves refresh_every alone; 0.02 "
+            "took a CPO policy's violations at r = 0.03 from 0.72 to 0 %, benchmarks/bench_shield.py)"
         ),
     )
     relinearize: int = Field(

@@ -203,6 +203,50 @@ def test_step_many_reads_the_bound_mjdata() -> None:
         e.close()
 
 
+def test_a_turned_hinge_asks_for_a_refresh() -> None:
+    """With refresh_every too long to matter, a slot refreshes (re-reads the inertia and Jacobian, and the
+    configuration they belong to) exactly on the steps after one where a hinge of the palm's chain had turned by
+    more than refresh_angle since the last refresh."""
+    from service.env import ConstrainedRelocateEnv
+    from service.shielded import shield_envs
+
+    env = ConstrainedRelocateEnv(radius=0.05)
+    (shielded,) = shield_envs([env], ShieldConfig(enabled=True, refresh_every=10_000, refresh_angle=0.02))
+    shield = shielded._compiled
+    assert shield is not None
+    shielded.reset(seed=0)
+    shielded._one_horizon()
+    n = shield.locks.shape[1]
+    dofs, qadr = shield.ci[2 * n : 3 * n], shield.ci[3 * n : 4 * n]
+    hinge = np.array([env.model.jnt_type[env.model.dof_jntid[d]] == 3 for d in dofs])
+    assert hinge.sum() == 5  # ARRx/y/z, WRJ1, WRJ0; the slides do not change the Jacobian
+    action = env.hold_action()
+    action[3:8] = 1.0  # swing the arm hinges and the wrist to one end
+    flagged, refreshed = True, []  # the first step after a reset refreshes
+    for _ in range(40):
+        q = env.data.qpos[qadr].copy()
+        shield.step_many(np.zeros(1, dtype=np.int64), action[None].copy())
+        q_read = shield.caches[0, -1 - n : -1]
+        refreshed.append(bool(np.array_equal(q_read, q)))
+        assert refreshed[-1] == flagged
+        flagged = bool(shield.caches[0, -1] > 0)
+        assert flagged == (np.abs(q - q_read)[hinge].max() > 0.02)
+        env.step(action)
+    assert 2 <= sum(refreshed) < 40
+    shielded.close()
+
+
+def test_lead_time_runs_the_reference() -> None:
+    """The compiled kernel has no lead term: a shield with lead_time > 0 runs the Python reference."""
+    from service.env import ConstrainedRelocateEnv
+    from service.shielded import ShieldedEnv
+
+    env = ShieldedEnv(ConstrainedRelocateEnv(radius=0.05), ShieldConfig(enabled=True, lead_time=0.02))
+    assert env._compiled is None
+    assert ShieldedEnv(env.env, ShieldConfig(enabled=True))._compiled is not None
+    env.close()
+
+
 def test_nonfinite_map_gives_failed() -> None:
     """A non-finite prediction reaches `project` as FAILED (the wrapper then holds the palm), never NaN."""
     A = np.array([[1.0, 0.0, 0.0]])
