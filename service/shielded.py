@@ -273,7 +273,7 @@ def step_envs(envs: Sequence[ShieldedEnv], actions: NDArray) -> list[tuple[Any, 
     # per env its slot, -1 where the shield is not active (a compiled shield exists only when it is enabled)
     slots = [env._slot if env._active else -1 for env in envs]
     for env in envs:
-        if env._active and (env._one is None or not env._fixed_geometry):
+        if env._active:
             env._one_horizon()  # sets the slot's polyhedron, once per episode (or per step if it moves)
     shielded = len(slots) - slots.count(-1)
     codes = [INSIDE] * len(envs)

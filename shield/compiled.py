@@ -197,9 +197,9 @@ def _lock_pattern(
     cf: Array,
     ci: NDArray[np.int64],
     lock: NDArray[np.bool_],
-) -> NDArray[np.bool_]:
+) -> None:
     """Dofs resting on a limit and pushed into it by this step's command (`PredictiveActionMap.at`), written
-    into lock [n] and returned: the acceleration with the command is qacc + Minv·force·(u_cmd − u_prev)."""
+    into lock [n]: the acceleration with the command is qacc + Minv·force·(u_cmd − u_prev)."""
     n = q.shape[0]
     force, lo, hi = cf[2 * n : 3 * n], cf[3 * n : 4 * n], cf[4 * n : 5 * n]
     for i in range(n):
@@ -212,7 +212,6 @@ def _lock_pattern(
         lock[i] = (q[i] <= lo[i] + 2e-3 and v[i] <= 1e-2 and push <= 0) or (
             q[i] >= hi[i] - 2e-3 and v[i] >= -1e-2 and push >= 0
         )
-    return lock
 
 
 @nb.njit(cache=True)
@@ -764,8 +763,8 @@ def _relock(
     cache: Array,
     LK: NDArray[np.bool_],
     lock: NDArray[np.bool_],
-) -> NDArray[np.bool_]:
-    """The lock pattern for the command u_cmd, written into lock [n] and returned; `refresh` the caches if it
+) -> None:
+    """The lock pattern for the command u_cmd, written into lock [n]; `refresh` the caches if it
     changed since the last one (LK) or force_refresh."""
     n = LK.shape[0]
     _lock_pattern(MI, q, v, qa, u_prev, u_cmd, cf, ci, lock)
@@ -777,7 +776,6 @@ def _relock(
         RA, RS, MK, SD, DI, MC, _, _ = _cache_views(cache, multiples.shape[0], n, nd)
         refresh(MI, lock, nd, cf[5 * n], substeps, multiples, cf, RA, RS, MK, SD, DI, MC)
         LK[:] = lock
-    return lock
 
 
 @nb.njit(cache=True)
