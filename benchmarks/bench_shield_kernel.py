@@ -9,21 +9,20 @@ policy as `bench_shield_overhead.py` samples it: mean + std noise); at every ste
 both versions' `shield_batch` run on that state (the same refresh flags, the order alternating), and their
 outputs are compared bit for bit. Printed: µs per shielded env step for each version, called first after the
 physics (cold caches) and second, their ratio, and how many steps differed. For kernel work whose result must
-not change. Both versions must share `shield_batch`'s signature (except how it takes the slots' state).
+not change. Both versions must share `shield_batch`'s signature and the caches' layout (since the commit that
+computes the palm's Jacobian in the kernel).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
-import inspect
 import subprocess
 import tempfile
 import time
 from pathlib import Path
 from types import ModuleType
 
-import numba
 import numpy as np
 
 import shield.compiled as current
@@ -46,23 +45,6 @@ def load_revision(rev: str, where: Path) -> ModuleType:
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
-
-
-def slot_state(module: ModuleType, shield: current.CompiledPredictiveShield) -> tuple:
-    """How `module.shield_batch` takes the slots' MjData arrays: their addresses and sizes (since the commit
-    after e9b25fa), or before that five typed lists of the arrays (qpos, qvel, qacc, ctrl, palm)."""
-    if "state" in inspect.signature(module.shield_batch.py_func).parameters:
-        return shield._addr, shield._sizes
-    lists = []
-    for k in range(5):
-        typed = numba.typed.List.empty_list(numba.types.float64[::1])
-        for slot in range(shield.num_slots):
-            data = shield._data[slot]
-            assert data is not None
-            arrays = (data.qpos, data.qvel, data.qacc, data.ctrl, data.site_xpos[shield.amap.site_id])
-            typed.append(arrays[k])
-        lists.append(typed)
-    return tuple(lists)
 
 
 def main() -> None:
@@ -91,12 +73,10 @@ def main() -> None:
         shield = envs[0]._compiled
         assert shield is not None
 
-        state = {name: slot_state(module, shield) for name, module in versions.items()}
-
         def call(name: str, slots: np.ndarray, actions: np.ndarray, refresh: np.ndarray) -> np.ndarray:
             codes = np.empty(len(slots), dtype=np.int64)
             versions[name].shield_batch(
-                slots, actions, *state[name], shield._minv, shield._jac, refresh, shield.A, shield.b, shield.outs,
+                slots, actions, shield._addr, shield._sizes, shield._minv, refresh, shield.A, shield.b, shield.outs,
                 codes, shield.cf, shield.ci, shield.fkf, shield.fki, shield.multiples, shield.caches, shield.locks,
                 shield.w, shield.params,
             )  # fmt: skip

@@ -92,7 +92,7 @@ class ShieldedEnv(gymnasium.Wrapper):
                     config.refresh_every,
                     config.relinearize,
                     config.relinearize_tol,
-                    config.refresh_angle,
+                    math.inf if config.refresh_angle is None else config.refresh_angle,
                     num_slots=num_slots,
                     faces=config.sides + 2,
                 )

@@ -278,8 +278,10 @@ class PredictiveActionMap:
         dv/dt = qacc + Minv (gain·rng·(a − a_prev) − stiff·dq − damping·(v − v_now)),  dq/dt = v,
     stepped like MuJoCo's Euler integrator (damping implicit: dv = h (I + h Minv D)⁻¹ acc) for frame_skip·H
     substeps as one matrix power. The policy's own motion (a_t = 0) goes through exact forward kinematics, joints
-    clipped to their ranges; the translation columns are J_c times the dofs' response (exact for the slides,
-    which translate the chain rigidly). Linear in a_t; its errors are the frozen M, contacts and gravity.
+    clipped to their ranges; the decision columns at horizon H are the palm's Jacobian at that predicted
+    configuration times the dofs' response (exact for the slides, which translate the chain rigidly): the
+    first-order expansion of the forward kinematics around the predicted palm. Linear in a_t; its errors are the
+    frozen M, contacts, gravity and the curvature of the hinges' motion (which the re-linearisation takes up).
     A dof resting on a joint limit and pushed into it (ARTy at reset) is locked: no motion, no input.
     """
 
@@ -391,8 +393,6 @@ class PredictiveActionMap:
         # F^(S·k − 1) = F^(S−1) E^(k−1) with E = F^S, S the substeps of the first horizon.
         F_lag = np.linalg.matrix_power(F, self._substeps - 1)
         E = F_lag @ F
-        mujoco.mj_jacSite(m, data, self._jac, None, self.site_id)
-        J = self._jac[:, dof]
         s = self._scratch
         s.qpos[:] = data.qpos  # once: only the chain's joints change between horizons below
         F_lag_q = F_lag[:n]
@@ -411,6 +411,12 @@ class PredictiveActionMap:
             q_pred = q + lagged @ x0
             s.qpos[self._qpos] = np.minimum(np.maximum(q_pred, self._lo_eff), self._hi_eff)
             mujoco.mj_kinematics(m, s)
+            mujoco.mj_comPos(m, s)  # mj_jacSite needs cdof and subtree_com at the predicted configuration
+            # The palm's Jacobian there, not at the current configuration: the map is the first-order expansion of
+            # the forward kinematics around the predicted palm, and a fast hinge turns the Jacobian within a
+            # few steps (with the current one, a CPO policy violated 0.7 % of constrained steps at r = 0.03).
+            mujoco.mj_jacSite(m, s, self._jac, None, self.site_id)
+            J = self._jac[:, dof]
             # The derivative of the clipped motion: a dof the command drives past its limit by this horizon sits
             # there, and small action changes do not move it (without this, a fast servo's linear response,
             # e.g. ARRx's ~1.9 rad per unit action within 30 ms, would swamp the map).

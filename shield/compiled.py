@@ -4,9 +4,9 @@
 
 Why: issue 6 asks for <= 5 % slower roll-outs, i.e. about 10 µs per ~230 µs env step. In Python the predictive
 map and the active-set QP cost 300-1,200 µs per constrained step (dozens of small numpy calls). Here one call does
-everything after the two MuJoCo queries the map needs (`mj_solveM` for the chain's inverse inertia and
-`mj_jacSite`), including the exact forward kinematics of the palm's chain (`chain_fk`, the product of the
-chain's joint transforms read from the model: no scratch `MjData`).
+everything after the one MuJoCo query the map needs (`mj_solveM` for the chain's inverse inertia, on refresh
+steps only), including the exact forward kinematics of the palm's chain and its Jacobian (`chain_fk`, the
+product of the chain's joint transforms read from the model: no scratch `MjData`).
 
 The Python reference stays the specification and the test oracle (tests/shield/test_compiled.py compares the
 two on states met in roll-outs). numba caches the machine code next to this file (`cache=True`), so only the
@@ -59,9 +59,11 @@ def _floats_at(address: int, size: int) -> Array:
 
 
 @nb.njit(cache=True)
-def chain_fk(q: Array, fkf: Array, fki: NDArray[np.int64], out: Array) -> None:
+def chain_fk(q: Array, fkf: Array, fki: NDArray[np.int64], out: Array, jac: Array, anchors: Array) -> None:
     """World position of a site at the end of a serial chain of bodies (MuJoCo's kinematics, restricted),
-    written into out [3].
+    written into out [3], and its Jacobian with respect to q into jac [3, nj] (`mj_jacSite`'s columns of the
+    chain's joints: a slide's world axis, a hinge's axis × (site − anchor)), unless jac has no columns.
+    anchors [3, nj]: work space.
 
     Packed constants (built by `CompiledPredictiveShield`): fki = [B, nj, jnt_body (nj), jnt_type (nj)],
     fkf = [body_pos (B x 3), body_mat (B x 9), jnt_axis (nj x 3), jnt_pos (nj x 3), site_pos (3)]. Bodies from
@@ -70,6 +72,7 @@ def chain_fk(q: Array, fkf: Array, fki: NDArray[np.int64], out: Array) -> None:
     arithmetic: numba's small-matrix products call BLAS, ~0.3 µs each, and allocate.
     """
     B, nj = fki[0], fki[1]
+    want_jac = jac.shape[1] > 0
     o_mat, o_ax = 3 * B, 12 * B
     o_jp = o_ax + 3 * nj
     o_site = o_jp + 3 * nj
@@ -86,6 +89,10 @@ def chain_fk(q: Array, fkf: Array, fki: NDArray[np.int64], out: Array) -> None:
                           fkf[o + 7], fkf[o + 8]))  # fmt: skip
         while j < nj and fki[2 + j] == b:
             x, y, z = fkf[o_ax + 3 * j], fkf[o_ax + 3 * j + 1], fkf[o_ax + 3 * j + 2]
+            if want_jac:  # the world axis (a hinge's is the same after its own rotation)
+                jac[0, j] = R[0] * x + R[1] * y + R[2] * z
+                jac[1, j] = R[3] * x + R[4] * y + R[5] * z
+                jac[2, j] = R[6] * x + R[7] * y + R[8] * z
             if fki[2 + nj + j] == SLIDE:
                 p0 += (R[0] * x + R[1] * y + R[2] * z) * q[j]
                 p1 += (R[3] * x + R[4] * y + R[5] * z) * q[j]
@@ -101,6 +108,10 @@ def chain_fk(q: Array, fkf: Array, fki: NDArray[np.int64], out: Array) -> None:
                 )  # fmt: skip
                 # the frame rotates about its anchor p + R jp:  p' = p + (R − R') jp
                 jx, jy, jz = fkf[o_jp + 3 * j], fkf[o_jp + 3 * j + 1], fkf[o_jp + 3 * j + 2]
+                if want_jac:  # the anchor p + R jp, which the rotation leaves in place
+                    anchors[0, j] = p0 + R[0] * jx + R[1] * jy + R[2] * jz
+                    anchors[1, j] = p1 + R[3] * jx + R[4] * jy + R[5] * jz
+                    anchors[2, j] = p2 + R[6] * jx + R[7] * jy + R[8] * jz
                 if jx != 0.0 or jy != 0.0 or jz != 0.0:
                     p0 += (R[0] - T[0]) * jx + (R[1] - T[1]) * jy + (R[2] - T[2]) * jz
                     p1 += (R[3] - T[3]) * jx + (R[4] - T[4]) * jy + (R[5] - T[5]) * jz
@@ -111,6 +122,15 @@ def chain_fk(q: Array, fkf: Array, fki: NDArray[np.int64], out: Array) -> None:
     out[0] = p0 + R[0] * sx + R[1] * sy + R[2] * sz
     out[1] = p1 + R[3] * sx + R[4] * sy + R[5] * sz
     out[2] = p2 + R[6] * sx + R[7] * sy + R[8] * sz
+    if not want_jac:
+        return
+    for j in range(nj):
+        if fki[2 + nj + j] == HINGE:  # axis × (site − anchor)
+            ax, ay, az = jac[0, j], jac[1, j], jac[2, j]
+            dx, dy, dz = out[0] - anchors[0, j], out[1] - anchors[1, j], out[2] - anchors[2, j]
+            jac[0, j] = ay * dz - az * dy
+            jac[1, j] = az * dx - ax * dz
+            jac[2, j] = ax * dy - ay * dx
 
 
 @nb.njit(cache=True)
@@ -347,17 +367,21 @@ def predict_cached(
     fki: NDArray[np.int64],
     p0: Array,
     free: NDArray[np.bool_],
+    JK: Array,
     scratch: Array,
 ) -> None:
     """The predicted palm positions of `PredictiveActionMap.at` from the caches of `refresh`: fills p0 [3K]
-    with the palm at every horizon for the policy's own command, and free [K, n] with the dofs still within
-    their limits there (see `decision_columns`). scratch: 3n + len(fk_q) + 3 floats of work space. Scalar loops,
-    no allocation: this runs every constrained step."""
+    with the palm at every horizon for the policy's own command, free [K, n] with the dofs still within
+    their limits there and JK [K, 3, n] with the palm's Jacobian at those configurations (see
+    `decision_columns`). scratch: 3n + 7·len(fk_q) + 3 floats of work space. Scalar loops, no allocation: this
+    runs every constrained step."""
     n = q.shape[0]
     m2 = 2 * n
     nfk = fk_q.shape[0]
     cd, bw = scratch[:n], scratch[n : n + m2]
     qk, pos = scratch[n + m2 : n + m2 + nfk], scratch[n + m2 + nfk : n + m2 + nfk + 3]
+    o = n + m2 + nfk + 3
+    jfk, anchors = scratch[o : o + 3 * nfk].reshape((3, nfk)), scratch[o + 3 * nfk : o + 6 * nfk].reshape((3, nfk))
     damp, force = cf[n : 2 * n], cf[2 * n : 3 * n]
     lo, hi = cf[3 * n : 4 * n], cf[4 * n : 5 * n]
     h = cf[5 * n]
@@ -397,14 +421,18 @@ def predict_cached(
                 free[k, i] = lo[i] <= qi <= hi[i]
                 qi = min(max(qi, lo[i]), hi[i])
             qk[fk_index[i]] = qi
-        chain_fk(qk, fkf, fki, pos)
+        chain_fk(qk, fkf, fki, pos, jfk, anchors)
         p0[3 * k : 3 * k + 3] = pos
+        for r in range(3):
+            for i in range(n):
+                JK[k, r, i] = jfk[r, fk_index[i]]
 
 
 @nb.njit(cache=True)
-def decision_columns(MK: Array, JC: Array, free: NDArray[np.bool_], u_cmd: Array, p0: Array, M: Array) -> None:
+def decision_columns(MK: Array, JK: Array, free: NDArray[np.bool_], u_cmd: Array, p0: Array, M: Array) -> None:
     """Turns the predicted palm positions in p0 (from `predict_cached`) into the affine map: fills M [3K, nd]
-    with J[:, free_k] MK_k[free_k] (a dof past its limit by horizon k does not move) and sets p0 = pos − M a_dec,
+    with J_k[:, free_k] MK_k[free_k], J_k the Jacobian at horizon k's predicted configuration (a dof past its
+    limit by horizon k does not move), and sets p0 = pos − M a_dec,
     so that p0 + M a_dec is the predicted position itself. Only needed when the prediction is outside."""
     K, n, nd = MK.shape[0], MK.shape[1], MK.shape[2]
     for k in range(K):
@@ -414,7 +442,7 @@ def decision_columns(MK: Array, JC: Array, free: NDArray[np.bool_], u_cmd: Array
                 mj = 0.0
                 for i in range(n):
                     if free[k, i]:
-                        mj += JC[r, i] * MK[k, i, j]
+                        mj += JK[k, r, i] * MK[k, i, j]
                 M[3 * k + r, j] = mj
                 acc -= mj * u_cmd[j]
             p0[3 * k + r] = acc
@@ -720,7 +748,7 @@ def project(
 
 @nb.njit(cache=True)
 def _cache_views(cache: Array, K: int, n: int, nd: int) -> tuple:
-    """(RA, RS, MK, SD, DI, MC, MI, JC) as views into the flat cache (layout of `cache_size`)."""
+    """(RA, RS, MK, SD, DI, MC, MI) as views into the flat cache (layout of `cache_size`)."""
     o = 0
     RA = cache[o : o + K * n * 2 * n].reshape((K, n, 2 * n))
     o += K * n * 2 * n
@@ -735,15 +763,13 @@ def _cache_views(cache: Array, K: int, n: int, nd: int) -> tuple:
     MC = cache[o : o + n * n].reshape((n, n))
     o += n * n
     MI = cache[o : o + n * n].reshape((n, n))
-    o += n * n
-    JC = cache[o : o + 3 * n].reshape((3, n))
-    return RA, RS, MK, SD, DI, MC, MI, JC
+    return RA, RS, MK, SD, DI, MC, MI
 
 
 def cache_size(K: int, n: int, nd: int) -> int:
     """Length of the flat cache `shield_kernel` keeps its per-refresh matrices in (`_cache_views`), followed by
     the chain's configuration at the last refresh [n] and the flag asking for one on the next step [1]."""
-    return 4 * K * n * n + K * n * nd + n * nd + 3 * n * n + 3 * n + n + 1
+    return 4 * K * n * n + K * n * nd + n * nd + 3 * n * n + n + 1
 
 
 @nb.njit(cache=True)
@@ -773,7 +799,7 @@ def _relock(
         if lock[i] != LK[i]:
             changed = True
     if changed:
-        RA, RS, MK, SD, DI, MC, _, _ = _cache_views(cache, multiples.shape[0], n, nd)
+        RA, RS, MK, SD, DI, MC, _ = _cache_views(cache, multiples.shape[0], n, nd)
         refresh(MI, lock, nd, cf[5 * n], substeps, multiples, cf, RA, RS, MK, SD, DI, MC)
         LK[:] = lock
 
@@ -786,7 +812,6 @@ def _prepare(
     ctrl: Array,
     action: Array,
     minv_full: Array,
-    jac_full: Array,
     do_refresh: bool,
     cf: Array,
     ci: NDArray[np.int64],
@@ -804,29 +829,27 @@ def _prepare(
     """Gather the chain's state and commands from the MjData arrays, refresh the caches if asked (or if the
     lock pattern changed), and predict the palm at every horizon for the policy's command (`predict_cached`).
     Sets the cache's last entry to 1 when a hinge of the chain has turned by more than refresh_angle since the
-    inertia and Jacobian were read (the caller then refreshes on the next step), else 0.
-    Returns (q, v, qacc, u_prev, u_cmd, fk_q, lock, p0 [3K], free [K, n]), views of the scratch buffers
-    floats and flags (`scratch_size`); the packing is `shield_kernel`'s."""
+    inertia was read (the caller then refreshes on the next step), else 0.
+    Returns (q, v, qacc, u_prev, u_cmd, fk_q, lock, p0 [3K], free [K, n], JK [K, 3, n]), views of the scratch
+    buffers floats and flags (`scratch_size`); the packing is `shield_kernel`'s."""
     n = LK.shape[0]
     K = multiples.shape[0]
-    RA, RS, MK, SD, DI, MC, MI, JC = _cache_views(cache, K, n, nd)
+    RA, RS, MK, SD, DI, MC, MI = _cache_views(cache, K, n, nd)
     dof, qadr, acts = ci[2 * n : 3 * n], ci[3 * n : 4 * n], ci[4 * n : 5 * n]
     nfk = ci.shape[0] - 5 * n - nd
     mean, rng = cf[5 * n + 1 : 6 * n + 1], cf[6 * n + 1 : 7 * n + 1]
-    q, v, qa, u_prev, u_cmd, fk_q, p0, scratch, _, _, _, _ = _float_views(floats, n, nd, K, nfk)
+    q, v, qa, u_prev, u_cmd, fk_q, p0, scratch, _, _, _, _, JK = _float_views(floats, n, nd, K, nfk)
     free, lock = flags[: K * n].reshape((K, n)), flags[K * n : (K + 1) * n]
     for i in range(n):
         q[i], v[i], qa[i] = qpos[qadr[i]], qvel[dof[i]], qacc[dof[i]]
         u_prev[i] = (ctrl[acts[i]] - mean[i]) / rng[i]
         u_cmd[i] = min(max(action[acts[i]], -1.0), 1.0)
     last = cache.shape[0] - 1
-    q_read = cache[last - n : last]  # the configuration the inertia and Jacobian were read at
+    q_read = cache[last - n : last]  # the configuration the inertia was read at
     if do_refresh:
         for i in range(n):
             for j in range(n):
                 MI[i, j] = minv_full[i, dof[j]]
-            for r in range(3):
-                JC[r, i] = jac_full[r, dof[i]]
             q_read[i] = q[i]
     turned = 0.0
     nj = fki[1]
@@ -837,21 +860,23 @@ def _prepare(
     _relock(MI, q, v, qa, u_prev, u_cmd, do_refresh, nd, substeps, multiples, cf, ci, cache, LK, lock)
     for i in range(nfk):
         fk_q[i] = qpos[ci[5 * n + i]]
-    predict_cached(q, v, qa, u_prev, u_cmd, lock, nd, cf, ci, RA, RS, MK, SD, DI, MC, fk_q, fkf, fki, p0, free, scratch)
-    return q, v, qa, u_prev, u_cmd, fk_q, lock, p0, free
+    predict_cached(
+        q, v, qa, u_prev, u_cmd, lock, nd, cf, ci, RA, RS, MK, SD, DI, MC, fk_q, fkf, fki, p0, free, JK, scratch
+    )
+    return q, v, qa, u_prev, u_cmd, fk_q, lock, p0, free, JK
 
 
 @nb.njit(cache=True)
 def scratch_size(n: int, nd: int, K: int, nfk: int) -> tuple:
     """(floats, flags): the lengths of `shield_kernel`'s scratch buffers for n chain dofs, nd decisions, K
     horizons and nfk forward-kinematics joints (layout: `_float_views`; flags: free [K, n], then lock [n])."""
-    return 9 * n + 2 * nfk + 3 + 3 * K + 3 * K * nd + 2 * nd, (K + 1) * n
+    return 9 * n + 8 * nfk + 3 + 3 * K + 3 * K * nd + 2 * nd + 3 * K * n, (K + 1) * n
 
 
 @nb.njit(cache=True)
 def _float_views(floats: Array, n: int, nd: int, K: int, nfk: int) -> tuple:
     """Views into the float scratch: (q, v, qacc, u_prev, u_cmd [n each], fk_q [nfk], p0 [3K], the scratch of
-    `predict_cached` [3n + nfk + 3], M [3K, nd], a0 [nd], lin [nd], u_try [n])."""
+    `predict_cached` [3n + 7·nfk + 3], M [3K, nd], a0 [nd], lin [nd], u_try [n], JK [K, 3, n])."""
     o = 5 * n
     q, v, qa, u_prev, u_cmd = (
         floats[:n],
@@ -864,13 +889,15 @@ def _float_views(floats: Array, n: int, nd: int, K: int, nfk: int) -> tuple:
     o += nfk
     p0 = floats[o : o + 3 * K]
     o += 3 * K
-    scratch = floats[o : o + 3 * n + nfk + 3]
-    o += 3 * n + nfk + 3
+    scratch = floats[o : o + 3 * n + 7 * nfk + 3]
+    o += 3 * n + 7 * nfk + 3
     M = floats[o : o + 3 * K * nd].reshape((3 * K, nd))
     o += 3 * K * nd
     a0, lin = floats[o : o + nd], floats[o + nd : o + 2 * nd]
     o += 2 * nd
-    return q, v, qa, u_prev, u_cmd, fk_q, p0, scratch, M, a0, lin, floats[o : o + n]
+    u_try = floats[o : o + n]
+    o += n
+    return q, v, qa, u_prev, u_cmd, fk_q, p0, scratch, M, a0, lin, u_try, floats[o : o + 3 * K * n].reshape((K, 3, n))
 
 
 @nb.njit(cache=True)
@@ -889,7 +916,6 @@ def shield_kernel(
     ctrl: Array,
     action: Array,
     minv_full: Array,
-    jac_full: Array,
     do_refresh: bool,
     A: Array,
     b: Array,
@@ -910,8 +936,9 @@ def shield_kernel(
     correction |a − a0| into out[nd], and returns the status code (FAILED, out untouched, for a non-finite
     action: the caller holds the palm).
 
-    do_refresh: minv_full / jac_full were just computed (mj_solveM, mj_jacSite); the chain's inverse inertia
-    and Jacobian and the matrices of `refresh` are rebuilt from them (also whenever the lock pattern changes).
+    do_refresh: minv_full was just computed (mj_solveM); the chain's inverse inertia and the matrices of
+    `refresh` are rebuilt from it (also whenever the lock pattern changes). The palm's Jacobian is not cached:
+    `chain_fk` computes it at every horizon's predicted configuration, every step.
     Packed constants: cf = [stiff, damp, force, lo, hi (n each), h, act_mean, act_rng (n each)]; ci =
     [limited, fk_index, dof, qposadr, actuator (n each), the chain's joint qposadr (nfk), decision actuators
     (nd)]; params = (k_hard, soft_penalty, slack_penalty, slack_quadratic, inside_tol, substeps, nd,
@@ -928,14 +955,13 @@ def shield_kernel(
     if work is None:
         work = kernel_work(A.shape[0] * K + 2 * nd + 1, nd + 1, n, nd, K, nfk)
     substeps = int(params[5])
-    q, v, qa, u_prev, u_cmd, fk_q, lock, p0, free = _prepare(
+    q, v, qa, u_prev, u_cmd, fk_q, lock, p0, free, JK = _prepare(
         qpos,
         qvel,
         qacc,
         ctrl,
         action,
         minv_full,
-        jac_full,
         do_refresh,
         cf,
         ci,
@@ -950,8 +976,8 @@ def shield_kernel(
         work[13],
         work[14],
     )
-    RA, RS, MK, SD, DI, MC, MI, JC = _cache_views(cache, K, n, nd)
-    _, _, _, _, _, _, _, scratch, M, a0, lin, u_try = _float_views(work[13], n, nd, K, nfk)
+    RA, RS, MK, SD, DI, MC, MI = _cache_views(cache, K, n, nd)
+    _, _, _, _, _, _, _, scratch, M, a0, lin, u_try, _ = _float_views(work[13], n, nd, K, nfk)
     for j in range(nd):
         a0[j] = action[ci[5 * n + nfk + j]]
     worst = -math.inf  # the inside test needs only the predicted positions (p0 + M a0 is the position itself)
@@ -962,7 +988,7 @@ def shield_kernel(
         out[:nd] = a0
         out[nd] = 0.0
         return INSIDE
-    decision_columns(MK, JC, free, u_cmd, p0, M)
+    decision_columns(MK, JK, free, u_cmd, p0, M)
     a, status = project(a0, p0, M, A, b, palm, w, int(params[0]), params[1], params[2], params[3], params[4], work)
     lin[:] = u_cmd[:nd]  # where the map was linearised
     for _ in range(int(params[7])):  # relinearize: the map around the projected action, project a0 again
@@ -979,7 +1005,7 @@ def shield_kernel(
         lin[:] = u_try[:nd]
         _relock(MI, q, v, qa, u_prev, u_try, False, nd, substeps, multiples, cf, ci, cache, LK, lock)
         predict_cached(
-            q, v, qa, u_prev, u_try, lock, nd, cf, ci, RA, RS, MK, SD, DI, MC, fk_q, fkf, fki, p0, free, scratch
+            q, v, qa, u_prev, u_try, lock, nd, cf, ci, RA, RS, MK, SD, DI, MC, fk_q, fkf, fki, p0, free, JK, scratch
         )
         worst = -math.inf  # p0 is now the prediction for the projected action itself
         for k in range(K):
@@ -987,7 +1013,7 @@ def shield_kernel(
                 worst = max(worst, A[f, 0] * p0[3 * k] + A[f, 1] * p0[3 * k + 1] + A[f, 2] * p0[3 * k + 2] - b[f])
         if worst <= params[4]:
             break  # it is already inside at every horizon under its own map: keep it (as the reference)
-        decision_columns(MK, JC, free, u_try, p0, M)
+        decision_columns(MK, JK, free, u_try, p0, M)
         a2, status2 = project(
             a0, p0, M, A, b, palm, w, int(params[0]), params[1], params[2], params[3], params[4], work
         )
@@ -1009,7 +1035,6 @@ def shield_batch(
     state: NDArray[np.int64],
     sizes: NDArray[np.int64],
     minv_full: Array,
-    jac_full: Array,
     do_refresh: NDArray[np.bool_],
     A: Array,
     b: Array,
@@ -1027,7 +1052,7 @@ def shield_batch(
 ) -> None:
     """`shield_kernel` for several environments in one call: row r of `actions` [k, nu] belongs to slot
     slots[r] (-1: skip the row, code INSIDE), whose state is read from the slot's MjData arrays and whose caches
-    are row slots[r] of the stacked arrays (out, cache, LK, minv_full, jac_full, A [S, F, 3], b [S, F],
+    are row slots[r] of the stacked arrays (out, cache, LK, minv_full, A [S, F, 3], b [S, F],
     do_refresh). state [S, 5]: the addresses of each slot's qpos, qvel, qacc, ctrl and palm site position
     (float64, C order, of sizes [5]), which the caller keeps alive: numba unboxes an int64 array in ~0.1 µs, a
     typed list of arrays in ~2 µs, per argument and call. A projected (or recovering) row gets its decision
@@ -1050,7 +1075,6 @@ def shield_batch(
             _floats_at(state[e, 3], sizes[3]),
             row,
             minv_full[e],
-            jac_full[e],
             do_refresh[e],
             A[e],
             b[e],
@@ -1073,6 +1097,39 @@ def shield_batch(
                 row[dec[j]] = out[e, j]
 
 
+@nb.njit(cache=True)
+def _schedule(
+    slots: NDArray[np.int64],
+    age: NDArray[np.int64],
+    cache: Array,
+    refresh_every: int,
+    bound: NDArray[np.bool_],
+    do_refresh: NDArray[np.bool_],
+) -> NDArray[np.int64]:
+    """Which of `slots` (-1: skipped) refresh their caches this step: those whose last refresh is refresh_every
+    steps old or whose kernel flagged a turned hinge (the cache's last entry) on the step before. Sets
+    do_refresh and the slots' ages, and returns the due slots (the caller computes their inverse inertia). One
+    compiled call: the same few numpy operations cost ~25 µs per step just after the physics (cold caches)."""
+    due = np.empty(slots.shape[0], dtype=np.int64)
+    k = 0
+    last = cache.shape[1] - 1
+    for r in range(slots.shape[0]):
+        e = slots[r]
+        if e < 0:
+            continue
+        if not bound[e]:
+            raise ValueError("step_many: bind() every slot it shields first")
+        flag = age[e] >= refresh_every or cache[e, last] > 0.0
+        do_refresh[e] = flag
+        if flag:
+            age[e] = 1
+            due[k] = e
+            k += 1
+        else:
+            age[e] += 1
+    return due[:k]
+
+
 class CompiledPredictiveShield:
     """`PredictiveActionMap.at` + `Shield.project` (predict="dynamics", solver="closed_form") compiled, for
     `num_slots` environments of the same model, each with its own caches (a slot).
@@ -1087,13 +1144,12 @@ class CompiledPredictiveShield:
     The constants come from the reference map `amap` (a `PredictiveActionMap`), so both read the model the
     same way; the chain's forward-kinematics constants are read from the model here.
 
-    refresh_every = 1 recomputes the inverse inertia, the Jacobian and every matrix power each step: the
-    reference's numbers to round-off (tested). refresh_every = R > 1 reuses them for R steps (they follow the
-    arm's configuration, which moves little in R·10 ms) and recomputes only the state-dependent part (drift,
-    velocity, forward kinematics of the predicted configurations): ~4x cheaper, and a changed lock pattern
-    (a joint reaching or leaving a limit) always refreshes. So does a hinge of the chain that has turned by
-    more than refresh_angle (rad) since the last refresh, on the step after: a fast arm or wrist outdates the
-    Jacobian long before R steps are up.
+    refresh_every = 1 recomputes the inverse inertia and every matrix power each step: the reference's numbers
+    to round-off (tested). refresh_every = R > 1 reuses them for R steps (they follow the arm's inertia, which
+    changes little in R·10 ms) and recomputes only the state-dependent part (drift, velocity, forward
+    kinematics and Jacobian of the predicted configurations) every step: ~4x cheaper, and a changed lock
+    pattern (a joint reaching or leaving a limit) always refreshes. So does a hinge of the chain that has
+    turned by more than refresh_angle (rad) since the last refresh, on the step after (off by default).
     """
 
     def __init__(
@@ -1162,8 +1218,8 @@ class CompiledPredictiveShield:
         self.caches = np.zeros((S, cache_size(len(self.multiples), n, nd)))
         self.locks = np.zeros((S, n), dtype=np.bool_)
         self._minv = np.zeros((S, n, m.nv))
-        self._jac = np.zeros((S, 3, m.nv))
         self._refresh = np.zeros(S, dtype=np.bool_)
+        self._bound = np.zeros(S, dtype=np.bool_)
         self._unit = amap._unit
         self.w = np.asarray(weights, dtype=np.float64)
         self.params = np.array(
@@ -1193,9 +1249,7 @@ class CompiledPredictiveShield:
         self._sizes = np.array([m.nq, m.nv, m.nv, m.nu, 3], dtype=np.int64)
         self._unbound = np.zeros(int(self._sizes.max()))
         self._addr = np.full((S, 5), self._unbound.ctypes.data, dtype=np.int64)
-        self._slot_views = [
-            (self._minv[s], self._jac[s], self.outs[s], self.caches[s], self.locks[s]) for s in range(S)
-        ]
+        self._slot_views = [(self._minv[s], self.outs[s], self.caches[s], self.locks[s]) for s in range(S)]
         # Load (or compile) the machine code now, not inside the first timed roll-out step.
         scratch = mujoco.MjData(m)
         mujoco.mj_forward(m, scratch)
@@ -1205,6 +1259,7 @@ class CompiledPredictiveShield:
         for s in range(S):
             self.reset(s)
             self._data[s] = None
+        self._bound[:] = False
         self._addr[:] = self._unbound.ctypes.data  # the scratch MjData dies with this call
 
     def bind(self, slot: int, data: mujoco.MjData, model: mujoco.MjModel | None = None) -> None:
@@ -1217,6 +1272,7 @@ class CompiledPredictiveShield:
         assert all(a.dtype == np.float64 and a.flags.c_contiguous for a in arrays)
         self._addr[slot] = [a.ctypes.data for a in arrays]
         self._data[slot], self._models[slot], self._state[slot] = data, model, arrays[:4]
+        self._bound[slot] = True
 
     def set_polytope(self, slot: int, A: Array, b: Array) -> None:
         """One horizon's polyhedron A p <= b for `slot` (used by `step_many`)."""
@@ -1230,19 +1286,15 @@ class CompiledPredictiveShield:
 
     def _due(self, slot: int) -> bool:
         """Whether this step refreshes the slot's caches (`_due_many` for one slot)."""
-        return bool(self._due_many(np.array([slot], dtype=np.int64))[0])
+        self._due_many(np.array([slot], dtype=np.int64))
+        return bool(self._refresh[slot])
 
-    def _due_many(self, slots: NDArray[np.int64]) -> NDArray[np.bool_]:
-        """Which of `slots` (distinct, >= 0) refresh their caches this step: those whose last refresh is
-        `refresh_every` steps old or whose chain has turned by more than `refresh_angle` since (flagged by the
-        kernel on the step before), for which the inverse inertia and Jacobian are computed now."""
-        due = (self._age[slots] >= self.refresh_every) | (self.caches[slots, -1] > 0.0)
-        for slot in slots[due].tolist():
+    def _due_many(self, slots: NDArray[np.int64]) -> None:
+        """Decide which of `slots` (-1: skipped) refresh their caches this step (`_schedule`: into
+        self._refresh) and compute the inverse inertia of those (mj_solveM)."""
+        for slot in _schedule(slots, self._age, self.caches, self.refresh_every, self._bound, self._refresh).tolist():
             data, model = self._data[slot], self._models[slot]
             mujoco.mj_solveM(model, data, self._minv[slot], self._unit)
-            mujoco.mj_jacSite(model, data, self._jac[slot], None, self.amap.site_id)
-        self._age[slots] = np.where(due, 1, self._age[slots] + 1)
-        return due
 
     def step(
         self, data: mujoco.MjData, action: Array, A: Array, b: Array, palm: Array, slot: int = 0
@@ -1252,7 +1304,7 @@ class CompiledPredictiveShield:
         the next call: copy it to keep it."""
         if self._data[slot] is not data:
             self.bind(slot, data)
-        minv, jac, out, cache, lock = self._slot_views[slot]
+        minv, out, cache, lock = self._slot_views[slot]
         qpos, qvel, qacc, ctrl = self._state[slot]
         status = shield_kernel(
             qpos,
@@ -1261,7 +1313,6 @@ class CompiledPredictiveShield:
             ctrl,
             action,
             minv,
-            jac,
             self._due(slot),
             A,
             b,
@@ -1285,10 +1336,7 @@ class CompiledPredictiveShield:
         FAILED and left unchanged (the caller holds the palm)."""
         if actions.dtype != np.float64 or not actions.flags.c_contiguous or len(actions) != len(slots):
             raise ValueError("step_many: actions must be C-ordered float64 [len(slots), nu]")
-        live = slots[slots >= 0]
-        if any(self._data[s] is None for s in live.tolist()):
-            raise ValueError("step_many: bind() every slot it shields first")
-        self._refresh[live] = self._due_many(live)
+        self._due_many(slots)
         codes = np.empty(len(slots), dtype=np.int64)
         shield_batch(
             slots,
@@ -1296,7 +1344,6 @@ class CompiledPredictiveShield:
             self._addr,
             self._sizes,
             self._minv,
-            self._jac,
             self._refresh,
             self.A,
             self.b,
@@ -1321,19 +1368,17 @@ class CompiledPredictiveShield:
     def map(self, data: mujoco.MjData, action: Array, slot: int = 0) -> tuple[Array, Array]:
         """The stacked map (p0 [3K], M [3K, nd]) for this step, refreshed now: `PredictiveActionMap.at`'s
         numbers (for tests)."""
-        minv, jac, _, cache, lock = self._slot_views[slot]
+        minv, _, cache, lock = self._slot_views[slot]
         mujoco.mj_solveM(self.model, data, minv, self._unit)
-        mujoco.mj_jacSite(self.model, data, jac, None, self.amap.site_id)
         n, K = lock.shape[0], len(self.multiples)
         floats, flags = scratch_size(n, self.nd, K, len(self.ci) - 5 * n - self.nd)
-        _, _, _, _, u_cmd, _, _, p0, free = _prepare(
+        _, _, _, _, u_cmd, _, _, p0, free, JK = _prepare(
             data.qpos,
             data.qvel,
             data.qacc,
             data.ctrl,
             np.asarray(action, dtype=np.float64),
             minv,
-            jac,
             True,
             self.cf,
             self.ci,
@@ -1348,7 +1393,7 @@ class CompiledPredictiveShield:
             np.empty(floats),
             np.empty(flags, dtype=np.bool_),
         )
-        _, _, MK, _, _, _, _, JC = _cache_views(cache, K, n, self.nd)
+        _, _, MK, _, _, _, _ = _cache_views(cache, K, n, self.nd)
         M = np.empty((3 * K, self.nd))
-        decision_columns(MK, JC, free, u_cmd, p0, M)
+        decision_columns(MK, JK, free, u_cmd, p0, M)
         return p0.copy(), M

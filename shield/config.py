@@ -120,18 +120,18 @@ class ShieldConfig(Frozen):
         10,
         ge=1,
         description=(
-            "compiled backend: env steps between recomputations of the arm's inverse inertia, Jacobian and "
-            "matrix powers (1 = every step, the reference's numbers to round-off); a joint reaching or leaving a "
-            "limit always recomputes"
+            "compiled backend: env steps between recomputations of the arm's inverse inertia and matrix powers "
+            "(1 = every step, the reference's numbers to round-off; the palm's Jacobian is computed at every "
+            "predicted configuration every step); a joint reaching or leaving a limit always recomputes"
         ),
     )
-    refresh_angle: float = Field(
-        0.02,
+    refresh_angle: float | None = Field(
+        None,
         gt=0,
         description=(
             "compiled backend: also recompute them on the step after a hinge of the palm's chain has turned by "
-            "more than this (rad) since the last recomputation (a large value leaves refresh_every alone; 0.02 "
-            "took a CPO policy's violations at r = 0.03 from 0.72 to 0 %, benchmarks/bench_shield.py)"
+            "more than this (rad) since the last recomputation; None: off (since the Jacobian is taken at the "
+            "predicted configurations, 0.02 no longer lowered violations, and it refreshed on half the steps)"
         ),
     )
     relinearize: int = Field(

@@ -27,7 +27,8 @@ def env():  # type: ignore[no-untyped-def]
 
 
 def test_chain_fk_matches_mujoco(env) -> None:  # type: ignore[no-untyped-def]
-    """The compiled forward kinematics of the palm's chain equals mj_kinematics at random configurations."""
+    """The compiled forward kinematics of the palm's chain equals mj_kinematics at random configurations, and
+    its Jacobian equals mj_jacSite's columns of the chain's joints there."""
     import mujoco
 
     from service.shielded import ShieldedEnv
@@ -39,15 +40,23 @@ def test_chain_fk_matches_mujoco(env) -> None:  # type: ignore[no-untyped-def]
     nfk = cs.fki[1]
     qadr = cs.ci[5 * 8 : 5 * 8 + nfk]
     rng = np.random.default_rng(0)
-    out = np.empty(3)
+    out, jac, anchors, none = np.empty(3), np.empty((3, nfk)), np.empty((3, nfk)), np.empty((3, 0))
+    jac_full = np.zeros((3, m.nv))
+    dofs = [int(m.jnt_dofadr[np.flatnonzero(m.jnt_qposadr == a)[0]]) for a in qadr]
     for _ in range(50):
         d.qpos[:] = m.qpos0
         lo, hi = m.jnt_range[:, 0], m.jnt_range[:, 1]
         jnts = [int(np.flatnonzero(m.jnt_qposadr == a)[0]) for a in qadr]
         d.qpos[qadr] = rng.uniform(lo[jnts] - 0.3, hi[jnts] + 0.3)  # beyond the ranges too: FK does not clip
         mujoco.mj_kinematics(m, d)
-        compiled.chain_fk(d.qpos[qadr].copy(), cs.fkf, cs.fki, out)
+        compiled.chain_fk(d.qpos[qadr].copy(), cs.fkf, cs.fki, out, none, anchors)
         assert np.allclose(out, d.site_xpos[shielded._palm_site], atol=1e-12)
+        compiled.chain_fk(d.qpos[qadr].copy(), cs.fkf, cs.fki, out, jac, anchors)
+        assert np.allclose(out, d.site_xpos[shielded._palm_site], atol=1e-12)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_jacSite(m, d, jac_full, None, shielded._palm_site)
+        assert np.allclose(jac, jac_full[:, dofs], atol=1e-12)
+        assert np.abs(jac[:, 3:]).max() > 0.05  # the hinges' columns are not trivially zero
 
 
 @pytest.mark.parametrize("joints", ["translation", "arm", "chain"])
