@@ -6,7 +6,8 @@ worker and environment counts, iterations interleaved (off, on, off, on, ...) so
 
 Two RolloutPools (2 workers x 8 envs each, as `dexsafe train`) live side by side; only one samples at a time.
 Actions are sampled as in training (policy mean + its std). Reported per policy: median steps/s off and on,
-the slowdown (goal <= 5 %), the measured violations (% of constrained steps with cost > 0, from the
+the slowdown (goal <= 5 %: the median over rounds of each round's back-to-back off/on ratio, and its range),
+the measured violations (% of constrained steps with cost > 0, from the
 environment), and the shield's telemetry (intervention rate, statuses, per-call time p50/p99). Policies:
 `init` (a fresh learner's policy), `bc` (behaviour cloning on 25 scripted-expert demos, built on first use and
 cached with --bc-params), `trained` (--policy-file).
@@ -140,7 +141,7 @@ def main() -> None:
     parser.add_argument("--policy-file", type=Path, default=None)
     parser.add_argument("--bc-params", type=Path, default=None)
     parser.add_argument("--episodes", type=int, default=64, help="episodes per measured iteration")
-    parser.add_argument("--rounds", type=int, default=3, help="interleaved (off, on) iteration pairs")
+    parser.add_argument("--rounds", type=int, default=6, help="interleaved (off, on) iteration pairs")
     parser.add_argument("--radius", type=float, default=0.05)
     parser.add_argument("--cores", type=int, default=2)
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override of the 'on' run")
@@ -160,7 +161,8 @@ def main() -> None:
     pools = {k: RolloutPool(c) for k, c in configs.items()}
     print(f"shield (on): {configs['on'].shield.model_dump()}")
     print(
-        f"{'policy':<8} {'off st/s':>9} {'on st/s':>9} {'slower':>7} | {'viol% off':>9} {'viol% on':>8} | "
+        f"{'policy':<8} {'off st/s':>9} {'on st/s':>9} {'slower: median of rounds (range)':>7} | "
+        f"{'viol% off':>9} {'viol% on':>8} | "
         "interv  proj  recov fallb  call µs p50/p99"
     )
     iteration = 0
@@ -181,9 +183,13 @@ def main() -> None:
                 if key == "on" and result.shield is not None:
                     tele = result.shield if tele is None else tele.merge(result.shield)
         off, on = statistics.median(rates["off"]), statistics.median(rates["on"])
+        # per round, off and on ran back to back: their ratio cancels the machine's slow drifts, which the
+        # ratio of the two medians does not (this machine's physics speed wanders by 2x within minutes)
+        paired = sorted(100 * (1 - b / a) for a, b in zip(rates["off"], rates["on"], strict=True))
         m = tele.metrics() if tele is not None else {}
         print(
-            f"{name:<8} {off:>9.0f} {on:>9.0f} {100 * (1 - on / off):>6.1f}% | {statistics.mean(viol['off']):>8.2f}% "
+            f"{name:<8} {off:>9.0f} {on:>9.0f} {statistics.median(paired):>6.1f}% "
+            f"({paired[0]:.1f} to {paired[-1]:.1f}) | {statistics.mean(viol['off']):>8.2f}% "
             f"{statistics.mean(viol['on']):>7.2f}% | {m.get('shield/intervention_rate', 0):>6.3f} "
             f"{m.get('shield/status_projected', 0):>5.0f} {m.get('shield/status_recovering', 0):>6.0f} "
             f"{m.get('shield/status_fallback', 0):>5.0f}  {m.get('shield/solve_us_p50', 0):.0f}/"

@@ -157,6 +157,38 @@ def test_predictive_map_matches_mujoco_rollouts(env) -> None:  # type: ignore[no
     assert np.max(errors_mm[:, 0]) < 8.0
 
 
+def test_predictive_map_is_the_derivative_of_its_prediction(env) -> None:  # type: ignore[no-untyped-def]
+    """joints='chain': M is the derivative of the map's own (non-linear) prediction with respect to the decision
+    actions, at every horizon: central differences of p(a) = at(data, a)(a) agree with at(data, a).M. This holds
+    only with the Jacobian at each horizon's predicted configuration; with the current configuration's (the map
+    before 2026-12-14), the hinge columns at horizon 9 are off by far more than the tolerance."""
+    from shield.action_map import PredictiveActionMap
+
+    pm = PredictiveActionMap(env.model, env.act_mean, env.act_rng, horizons=(1, 3, 9), joints="chain")
+    env.reset(seed=3)
+    rng = np.random.default_rng(3)
+    for _ in range(15):  # get the arm and wrist moving, away from the reset's resting limit
+        env.step(rng.uniform(-0.6, 0.6, 30))
+    action = rng.uniform(-0.4, 0.4, 30)
+    dec = pm.decision
+
+    def predicted(a: np.ndarray) -> np.ndarray:
+        full = action.copy()
+        full[dec] = a
+        amap = pm.at(env.data, full)
+        return amap(a)
+
+    M = pm.at(env.data, action).M
+    eps = 1e-6
+    numeric = np.empty_like(M)
+    for j in range(len(dec)):
+        step = np.zeros(len(dec))
+        step[j] = eps
+        numeric[:, j] = (predicted(action[dec] + step) - predicted(action[dec] - step)) / (2 * eps)
+    assert np.abs(M[-3:, 3:]).max() > 1e-3  # the far horizon's hinge columns are not trivially small
+    np.testing.assert_allclose(M, numeric, atol=1e-7)
+
+
 def test_predictive_shield_keeps_the_expert_inside(env) -> None:  # type: ignore[no-untyped-def]
     """ShieldedEnv with predict='dynamics' (translation-only decisions) on the scripted expert at r = 0.05:
     only ARTx/y/z change, no measured violation (the expert alone: ~0-5 % of constrained steps)."""
