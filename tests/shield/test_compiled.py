@@ -214,7 +214,7 @@ def test_step_many_reads_the_bound_mjdata() -> None:
 
 def test_a_turned_hinge_asks_for_a_refresh() -> None:
     """With refresh_every too long to matter, a slot refreshes (re-reads the inertia, and the
-    configuration they belong to) exactly on the steps after one where a hinge of the palm's chain had turned by
+    configuration it belongs to) exactly on the steps after one where a hinge of the palm's chain had turned by
     more than refresh_angle since the last refresh."""
     from service.env import ConstrainedRelocateEnv
     from service.shielded import shield_envs
