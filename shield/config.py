@@ -130,8 +130,9 @@ class ShieldConfig(Frozen):
         gt=0,
         description=(
             "compiled backend: also recompute them on the step after a hinge of the palm's chain has turned by "
-            "more than this (rad) since the last recomputation; None: off (since the Jacobian is taken at the "
-            "predicted configurations, 0.02 no longer lowered violations, and it refreshed on half the steps)"
+            "more than this (rad) since the last recomputation; None: off. Not needed since the palm's Jacobian is "
+            "taken at the predicted configurations (a CPO policy at r = 0.03: 0 % violations without it), and at "
+            "0.02 it refreshed on 30-50 % of the steps"
         ),
     )
     relinearize: int = Field(
