@@ -108,9 +108,8 @@ def main() -> None:
                     for e in envs:
                         if e._active:
                             e._one_horizon()
+                    shield._due_many(slots)  # the refresh flags (and inverse inertias) step_many would use
                     refresh = shield._refresh.copy()
-                    for s in live.tolist():
-                        refresh[s] = shield._due(s)
                     results = {}
                     for pos, name in enumerate(names if t % 2 else names[::-1]):
                         rows = np.array(actions, order="C")
