@@ -230,14 +230,29 @@ class ShieldedEnv(gymnasium.Wrapper):
     ) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         """The rest of `step` once the shield has decided (status: a `ShieldStatus` value): telemetry, the env
         step, the info fields."""
+        self._count(status, correction, solve_us)
+        return self._report(self.env.step(executed), executed, status, correction)
+
+    def _count(self, status: str, correction: float, solve_us: float) -> None:
+        """The telemetry of one step (counted while the constraint, and so the shield, is active)."""
         if self._active and self.config.enabled:
             self.telemetry.count(status, correction, solve_us)
-        obs, reward, terminated, truncated, info = self.env.step(executed)
+
+    def _report(
+        self,
+        stepped: tuple[Any, float, bool, bool, dict[str, Any]],
+        executed: NDArray[np.float64],
+        status: str,
+        correction: float,
+    ) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        """The wrapped environment's step result with the shield's info fields added; notes whether the
+        constraint (and so the shield) is active on the next step."""
+        info = stepped[4]
         self._active = bool(info["constraint_active"])
         info["executed_action"] = executed
         info["shield_status"] = status
         info["shield_correction"] = correction
-        return obs, reward, terminated, truncated, info
+        return stepped
 
 
 def shield_envs(envs: Sequence[gymnasium.Env], config: ShieldConfig) -> list[ShieldedEnv]:
@@ -283,14 +298,23 @@ def step_envs(envs: Sequence[ShieldedEnv], actions: NDArray) -> list[tuple[Any, 
         codes = compiled.step_many(np.array(slots, dtype=np.int64), executed).tolist()
         share = (time.perf_counter() - start) * 1e6 / shielded
         corrections = compiled.outs[:, -1].tolist()
-    results = []
+    # Every decision first (a fallback reads its environment's state before the step), then the physics back
+    # to back, then the bookkeeping: Python run between two MuJoCo steps runs on cold caches, several times
+    # slower than the same code run again straight after (measured: ~6 µs per env step of glue, 2 µs warm).
+    reports: list[tuple[str, float, float]] = []
     for r, env in enumerate(envs):
-        code, row = codes[r], executed[r]
+        code = codes[r]
         if code == INSIDE:
-            results.append(env._step_executed(row, _INACTIVE, 0.0, 0.0))
+            reports.append((_INACTIVE, 0.0, 0.0))
         elif code == FAILED:
-            row, result = env._fallback(row, share)
-            results.append(env._step_executed(row, result.status.value, result.correction, result.solve_us))
+            row, result = env._fallback(executed[r], share)
+            executed[r] = row
+            reports.append((result.status.value, result.correction, result.solve_us))
         else:
-            results.append(env._step_executed(row, _STATUS[code], corrections[slots[r]], share))
+            reports.append((_STATUS[code], corrections[slots[r]], share))
+    stepped = [env.env.step(row) for env, row in zip(envs, executed, strict=True)]
+    results = []
+    for env, out, row, (status, correction, solve_us) in zip(envs, stepped, executed, reports, strict=True):
+        env._count(status, correction, solve_us)
+        results.append(env._report(out, row, status, correction))
     return results
