@@ -8,9 +8,9 @@ environments run a policy's actions through `service.shielded.step_envs` (random
 policy as `bench_shield_overhead.py` samples it: mean + std noise); at every step with a shielded env,
 both versions' `shield_batch` run on that state (the same refresh flags, the order alternating), and their
 outputs are compared bit for bit. Printed: µs per shielded env step for each version, called first after the
-physics (cold caches) and second, their ratio, and how many steps differed. For kernel work whose result must
-not change. Both versions must share `shield_batch`'s signature and the caches' layout (since the commit that
-computes the palm's Jacobian in the kernel).
+physics (cold caches) and second, their ratio, how many steps differed and by how much. For kernel work whose
+result must not change (or only by round-off). Both versions must share `shield_batch`'s signature and the
+caches' layout (since the commit that computes the palm's Jacobian in the kernel).
 """
 
 from __future__ import annotations
@@ -93,6 +93,7 @@ def main() -> None:
         seconds = {(name, pos): 0.0 for name in names for pos in (0, 1)}
         counts = dict.fromkeys(seconds, 0)  # shielded env steps each version ran first / second on
         shielded = differing = 0
+        largest = 0.0  # the largest difference of an executed action between the versions (clipped)
         rng = np.random.default_rng(0)
         for episode in range(args.episodes):
             obs = np.stack([e.reset(seed=1000 * episode + i)[0] for i, e in enumerate(envs)])
@@ -120,6 +121,9 @@ def main() -> None:
                         results[name] = (codes, rows)
                     (c0, r0), (c1, r1) = results.values()
                     differing += not (np.array_equal(c0, c1) and np.array_equal(r0, r1))
+                    # as executed (the environment clips; a raw action beyond the box is kept where the shield's
+                    # answer is on the box's face, which round-off can decide either way)
+                    largest = max(largest, float(np.max(np.abs(np.clip(r0, -1, 1) - np.clip(r1, -1, 1)))))
                     shielded += len(live)
                 obs = np.stack([out[0] for out in step_envs(envs, actions)])
         for e in envs:
@@ -133,7 +137,10 @@ def main() -> None:
         print(f"  {name:<14} called first {first:7.2f}   called second {second:7.2f}")
     base, new = names
     total = {name: seconds[name, 0] + seconds[name, 1] for name in names}
-    print(f"working tree / {base}: {total[new] / total[base]:.3f} of the time; steps whose results differ: {differing}")
+    print(
+        f"working tree / {base}: {total[new] / total[base]:.3f} of the time; steps whose results differ: {differing}"
+        f" (largest difference of an action: {largest:.1e})"
+    )
 
 
 if __name__ == "__main__":
