@@ -436,15 +436,18 @@ def decision_columns(MK: Array, JK: Array, free: NDArray[np.bool_], u_cmd: Array
     so that p0 + M a_dec is the predicted position itself. Only needed when the prediction is outside."""
     K, n, nd = MK.shape[0], MK.shape[1], MK.shape[2]
     for k in range(K):
+        M[3 * k : 3 * k + 3] = 0.0
+        for i in range(n):  # rows of MK in turn, the innermost loop along them (contiguous): the same sums
+            if not free[k, i]:
+                continue
+            for r in range(3):
+                jr = JK[k, r, i]
+                for j in range(nd):
+                    M[3 * k + r, j] += jr * MK[k, i, j]
         for r in range(3):
             acc = p0[3 * k + r]
             for j in range(nd):
-                mj = 0.0
-                for i in range(n):
-                    if free[k, i]:
-                        mj += JK[k, r, i] * MK[k, i, j]
-                M[3 * k + r, j] = mj
-                acc -= mj * u_cmd[j]
+                acc -= M[3 * k + r, j] * u_cmd[j]
             p0[3 * k + r] = acc
 
 
