@@ -2,7 +2,7 @@
 worker and environment counts, iterations interleaved (off, on, off, on, ...) so machine load hits both alike.
 
     python benchmarks/bench_shield_overhead.py [--policies bc trained] [--policy-file RUN/policy.safetensors]
-        [--episodes 64] [--rounds 3] [--radius 0.05] [--bc-params /tmp/bc.npz] [--set shield.KEY=VALUE]
+        [--episodes 64] [--rounds 6] [--radius 0.05] [--bc-params /tmp/bc.npz] [--set shield.KEY=VALUE]
 
 Two RolloutPools (2 workers x 8 envs each, as `dexsafe train`) live side by side; only one samples at a time.
 Actions are sampled as in training (policy mean + its std). Reported per policy: median steps/s off and on,
