@@ -16,7 +16,8 @@ first process after an install pays the compile (~20-40 s).
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, cast
 
 import mujoco
 import numba as nb
@@ -50,6 +51,27 @@ def _float_pointer(typingctx, address):
         return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
 
     return sig, codegen
+
+
+@intrinsic
+def _strip_meminfo(typingctx, arr):
+    """The same array (data, shape, strides) without its meminfo: numba's reference counting then skips it and
+    every view made from it (an incref or decref of a null meminfo is a null test, not an atomic operation; in
+    `perf` they were about a quarter of the kernel's samples). It does not keep the memory alive: the caller
+    must hold the owner for as long as the result is used."""
+    if not isinstance(arr, types.Array):
+        return None
+
+    def codegen(context, builder, signature, args):
+        view = context.make_array(signature.args[0])(context, builder, value=args[0])
+        view.meminfo = context.get_constant_null(types.MemInfoPointer(types.voidptr))
+        view.parent = context.get_constant_null(types.pyobject)
+        return view._getvalue()
+
+    return arr(arr), codegen
+
+
+_unowned = cast("Callable[[Any], Any]", _strip_meminfo)  # the intrinsic, typed for mypy
 
 
 @nb.njit(cache=True)
@@ -1064,7 +1086,26 @@ def shield_batch(
     nd = int(params[6])
     dec = ci[ci.shape[0] - nd :]
     n, K = LK.shape[1], multiples.shape[0]
-    work = kernel_work(A.shape[1] * K + 2 * nd + 1, nd + 1, n, nd, K, ci.shape[0] - 5 * n - nd)  # for every row
+    owned = kernel_work(A.shape[1] * K + 2 * nd + 1, nd + 1, n, nd, K, ci.shape[0] - 5 * n - nd)  # for every row
+    # Everything the rows touch, without reference counts (`_unowned`): the caller holds the arguments, and
+    # `owned` is used again after the loop, so numba keeps it alive until then.
+    work = (
+        _unowned(owned[0]), _unowned(owned[1]), _unowned(owned[2]), _unowned(owned[3]), _unowned(owned[4]),
+        _unowned(owned[5]), _unowned(owned[6]), _unowned(owned[7]), _unowned(owned[8]), _unowned(owned[9]),
+        _unowned(owned[10]), _unowned(owned[11]), _unowned(owned[12]), _unowned(owned[13]), _unowned(owned[14]),
+    )  # fmt: skip
+    actions, minv_full, do_refresh, A, b, out = (
+        _unowned(actions),
+        _unowned(minv_full),
+        _unowned(do_refresh),
+        _unowned(A),
+        _unowned(b),
+        _unowned(out),
+    )
+    cf, ci, fkf, fki, multiples, cache, LK, w, params = (
+        _unowned(cf), _unowned(ci), _unowned(fkf), _unowned(fki), _unowned(multiples), _unowned(cache),
+        _unowned(LK), _unowned(w), _unowned(params),
+    )  # fmt: skip
     for r in range(slots.shape[0]):
         e = slots[r]
         row = actions[r]
@@ -1098,6 +1139,7 @@ def shield_batch(
         if code == PROJECTED or code == RECOVERING:
             for j in range(nd):
                 row[dec[j]] = out[e, j]
+    owned[13][0] = 0.0  # the owner's last use: its buffers outlive the loop (the value is scratch)
 
 
 @nb.njit(cache=True)

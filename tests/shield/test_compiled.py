@@ -301,3 +301,23 @@ def test_active_set_qp_matches_reference(seed: int, n: int, m: int) -> None:
         oracle = enumerate_qp(P, q, G, h)
         assert oracle is not None and np.allclose(x, oracle, atol=1e-7)
     assert np.all(G @ x <= h + 1e-9 * max(1.0, math.sqrt(float(q @ q))))
+
+
+def test_unowned_views_share_the_owners_memory() -> None:
+    """`_unowned` (the kernel's arrays without reference counts) is the same memory, shape and strides: a write
+    through it, or through a view of it, lands in the owner (here a column of a 2-D array: strided)."""
+    import numba as nb
+
+    @nb.njit
+    def touch(owner):  # type: ignore[no-untyped-def]
+        bare = compiled._unowned(owner[:, 1])
+        bare[2] = 7.0
+        bare[1:][0] += 1.0
+        return bare.shape[0], bare.strides[0], bare.sum()
+
+    owner = np.arange(12.0).reshape(4, 3)
+    size, stride, total = touch(owner)
+    assert (size, stride) == (4, 24)
+    np.testing.assert_array_equal(owner[:, 1], [1.0, 5.0, 7.0, 10.0])  # 4 + 1 and 7 written through the view
+    assert total == 23.0
+    np.testing.assert_array_equal(owner[:, [0, 2]], np.arange(12.0).reshape(4, 3)[:, [0, 2]])  # the rest intact
