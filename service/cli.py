@@ -2,7 +2,8 @@
 
     dexsafe train   [CONFIG] [--set key=value ...]    behaviour cloning, then CPO / TRPO / TRPO-RP
     dexsafe train --resume RUN_DIR                    continue an interrupted run from its last checkpoint
-    dexsafe eval    RUN_DIR [--episodes 500]          success and violations of the final policy, 95 % CIs
+    dexsafe eval    RUN_DIR [--episodes 500]          success and violations of the final policy, 95 % CIs, and
+                                                      one episode with the shield off and on (eval_trace.png)
     dexsafe plot    RUN_DIR... [--paper-log CSV]      success and violations against samples (PNG)
     dexsafe demos   --episodes 25 --out FILE          scripted-expert demonstrations, seeded
     dexsafe rollout [CONFIG] [--set key=value ...]    constrained roll-outs of a simple policy
@@ -19,6 +20,7 @@ import argparse
 import os
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -51,6 +53,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run_dir", help="a run directory")
     p.add_argument("--episodes", type=int, default=None, help="episodes (default: the run's eval_episodes)")
     _add_set_arg(p, "evaluate under other settings, e.g. --set shield.enabled=true (repeatable)")
+    p.add_argument(
+        "--no-trace",
+        action="store_true",
+        help="skip eval_trace.png (the first evaluation episode with the shield off and on, run locally)",
+    )
     _add_cluster_args(p)
 
     p = sub.add_parser("plot", help="training curves of one or more runs, optionally against the authors' logs")
@@ -93,7 +100,6 @@ def _add_cluster_args(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from pathlib import Path
 
     from service import runs
     from service.config import override_config
@@ -137,7 +143,6 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from pathlib import Path
 
     from service.plots import plot_training_curves
     from service.runs import METRICS_FILE
@@ -171,7 +176,6 @@ def cmd_demos(args: argparse.Namespace) -> int:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     import json
-    from pathlib import Path
 
     from service import runs
     from service.config import override_config
@@ -194,7 +198,24 @@ def cmd_eval(args: argparse.Namespace) -> int:
         [report.violations_ci],
         run_dir / f"eval{suffix}.png",
     )
+    if not args.no_trace:
+        print(f"shield off and on, first evaluation episode: {_eval_trace(config, params, run_dir / 'eval_trace.png')}")
     return 0
+
+
+def _eval_trace(config: RunConfig, params: dict[str, np.ndarray], out: Path) -> Path:
+    """`service.trace` for the first evaluation episode (the policy's mean), shield off and on, drawn."""
+    from learner.networks import NumpyPolicy
+    from service.plots import plot_shield_trace
+    from service.rollout import EVAL_STREAM, episode_seeds
+    from service.trace import trace_episode
+
+    policy = NumpyPolicy(params)
+    seed = episode_seeds(config.seed, EVAL_STREAM, 0)[0]
+    off, on = (trace_episode(config, policy.mean, seed, shield) for shield in (False, True))
+    c, sh = config.constraint, config.shield
+    title = f"{config.name}: evaluation episode 0 (reset seed {seed}), r = {c.radius:g} m"
+    return plot_shield_trace(off, on, c.radius, (c.t_min, c.t_max), out, sides=sh.sides, margin=sh.margin, title=title)
 
 
 def _policy(name: str) -> Policy:

@@ -186,6 +186,7 @@ def test_cli_train_then_eval(ray_cluster, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "6 episodes (mean action)" in out and "95 % CI" in out
     assert (run_dir / "eval.json").is_file() and (run_dir / "eval.png").is_file()
+    assert (run_dir / "eval_trace.png").is_file() and "shield off and on, first evaluation episode" in out
     assert main(["plot", str(run_dir), "--out", str(tmp_path / "curves.png")]) == 0
     assert (tmp_path / "curves.png").stat().st_size > 0
     assert main(["plot", str(tmp_path)]) == 2  # not a run directory: a message, not a traceback

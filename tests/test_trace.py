@@ -1,0 +1,59 @@
+"""`service.trace` (one episode with the shield off and on) and its figure."""
+
+import numpy as np
+import pytest
+
+from service.config import load_config
+from service.plots import plot_shield_trace
+from service.trace import Trace, trace_episode
+
+
+def _push(obs):  # type: ignore[no-untyped-def]
+    """A constant sideways command of the ARTz slide (world +y): the palm leaves the cylinder within steps."""
+    a = np.zeros(30)
+    a[2] = 0.6
+    return a
+
+
+@pytest.mark.mujoco
+def test_the_shield_keeps_a_sideways_push_inside() -> None:
+    config = load_config(None, ["env.horizon=60", "constraint.radius=0.05"])
+    off = trace_episode(config, _push, seed=3, shield=False)
+    on = trace_episode(config, _push, seed=3, shield=True)
+    r, t_min, t_max = 0.05, config.constraint.t_min, config.constraint.t_max
+    for trace in (off, on):
+        assert len(trace.radial) == len(trace.status) == 60
+        # the env's count, from the trace's own columns: radial and axial inequalities while checked
+        expected = ((trace.radial > r).astype(int) + ((trace.axial < t_min) | (trace.axial > t_max))) * trace.active
+        np.testing.assert_array_equal(trace.violations, expected)
+    assert off.violations.sum() > 30  # the push leaves the cylinder, and stays out
+    assert set(off.status) == {"inactive"} and not off.correction.any()
+    assert on.violations.sum() == 0 and on.radial[on.active].max() <= r
+    intervened = np.array([s in ("projected", "recovering") for s in on.status])
+    assert intervened.sum() > 30
+    np.testing.assert_array_equal(on.correction > 0, intervened)  # a correction exactly where it intervened
+
+
+def test_plot_shield_trace_draws_the_figure(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import matplotlib.image
+
+    n = 40
+    steps = np.arange(n)
+    off = Trace(
+        radial=0.002 * steps,
+        axial=np.linspace(0.0, 1.2, n),
+        active=steps < 30,
+        violations=((0.002 * steps > 0.05) & (steps < 30)).astype(np.int64),
+        status=["inactive"] * n,
+        correction=np.zeros(n),
+    )
+    on = off._replace(
+        radial=np.minimum(0.002 * steps, 0.044),
+        violations=np.zeros(n, dtype=np.int64),
+        status=["inactive"] * 20 + ["projected"] * 19 + ["recovering"],
+        correction=np.r_[np.zeros(20), np.full(20, 0.1)],
+    )
+    out = plot_shield_trace(off, on, 0.05, (-0.1, 1.1), tmp_path / "trace.png", sides=16, margin=0.005, title="t")
+    image = matplotlib.image.imread(out)
+    assert image.shape[:2] == (770, 880)  # figsize (8, 7) at 110 dpi
+    assert image[..., :3].std() > 0.05  # not a blank canvas
