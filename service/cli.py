@@ -4,7 +4,8 @@
     dexsafe train --resume RUN_DIR                    continue an interrupted run from its last checkpoint
     dexsafe eval    RUN_DIR [--episodes 500]          success and violations of the final policy, 95 % CIs, and
                                                       one episode with the shield off and on (eval_trace.png)
-    dexsafe plot    RUN_DIR... [--paper-log CSV]      success and violations against samples (PNG)
+    dexsafe plot    RUN_DIR... [--paper-log CSV]      success and violations against samples (PNG; with the
+                                                      shield, also its intervention rate)
     dexsafe demos   --episodes 25 --out FILE          scripted-expert demonstrations, seeded
     dexsafe rollout [CONFIG] [--set key=value ...]    constrained roll-outs of a simple policy
     dexsafe config  [CONFIG] [--set key=value ...]    print the resolved, validated configuration

@@ -21,6 +21,9 @@ if TYPE_CHECKING:
     from service.trace import Trace
 
 
+_INTERVENTION = "shield/intervention_rate"  # interventions / constrained steps, per iteration (metrics.csv)
+
+
 def _read(path: Path) -> list[dict[str, str]]:
     with path.open(newline="") as f:
         return list(csv.DictReader(f))
@@ -29,19 +32,26 @@ def _read(path: Path) -> list[dict[str, str]]:
 def plot_training_curves(
     run_dir: Path, others: Sequence[Path] = (), paper_logs: Sequence[Path] = (), out: Path | None = None
 ) -> Path:
-    """Success rate and violations per episode against samples, for this run and any others.
+    """Success rate and violations per episode against samples, for this run and any others, and, when any of
+    them ran with the shield, a third panel: the share of constrained steps the shield changed (does the policy
+    learn to need it less?).
 
     `paper_logs` are the authors' log.csv files (columns success_rate, average_cost, num_samples); their
     violations per episode are average_cost / c, with c read from the file name (`c-001` = 0.01).
     """
-    fig, (ax_s, ax_v) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-    for d in (run_dir, *others):
-        rows = _read(Path(d) / METRICS_FILE)
+    runs = [(Path(d).name, _read(Path(d) / METRICS_FILE)) for d in (run_dir, *others)]
+    shielded = any(r.get(_INTERVENTION) for _, rows in runs for r in rows)
+    fig, axes = plt.subplots(3 if shielded else 2, 1, figsize=(7, 8.5 if shielded else 6), sharex=True)
+    ax_s, ax_v = axes[0], axes[1]
+    for name, rows in runs:
         if not rows:
             continue
         x = [int(r["samples"]) for r in rows]
-        ax_s.plot(x, [float(r["rollout/success_rate"]) for r in rows], label=Path(d).name)
-        ax_v.plot(x, [float(r["rollout/violations_per_episode"]) for r in rows], label=Path(d).name)
+        ax_s.plot(x, [float(r["rollout/success_rate"]) for r in rows], label=name)
+        ax_v.plot(x, [float(r["rollout/violations_per_episode"]) for r in rows], label=name)
+        if shielded:  # the colour cycle stays aligned: a run without the shield draws an empty line
+            rate = [100 * float(r[_INTERVENTION]) if r.get(_INTERVENTION) else float("nan") for r in rows]
+            axes[2].plot(x, rate, label=name)
     for log_path in paper_logs:
         rows = _read(Path(log_path))
         c = _penalty_from_name(Path(log_path).name)
@@ -54,10 +64,12 @@ def plot_training_curves(
         ax_v.plot(x, [float(r["average_cost"]) / c for r in rows], "--", alpha=0.7, label=name)
     ax_s.set_ylabel("training success rate (%)")
     ax_v.set_ylabel("violations per episode")
-    ax_v.set_xlabel("environment steps")
+    if shielded:
+        axes[2].set_ylabel("shield intervenes on\n% of constrained steps")
+    axes[-1].set_xlabel("environment steps")
     ax_s.legend(fontsize=7)
-    ax_s.grid(alpha=0.3)
-    ax_v.grid(alpha=0.3)
+    for ax in axes:
+        ax.grid(alpha=0.3)
     fig.tight_layout()
     out = out or Path(run_dir) / "curves.png"
     fig.savefig(out, dpi=110)

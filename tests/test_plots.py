@@ -1,0 +1,32 @@
+"""`service.plots.plot_training_curves`: a shield panel exactly when a run has shield metrics."""
+
+import csv
+
+import matplotlib.image
+import numpy as np
+
+from service.plots import plot_training_curves
+
+COLUMNS = ["iteration", "samples", "rollout/success_rate", "rollout/violations_per_episode"]
+
+
+def _run(path, shield_rates=None):  # type: ignore[no-untyped-def]
+    path.mkdir()
+    columns = COLUMNS + (["shield/intervention_rate"] if shield_rates is not None else [])
+    with (path / "metrics.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(columns)
+        for i in range(3):
+            row = [i + 1, 1000 * (i + 1), 10.0 * i, 5.0 - i]
+            w.writerow(row + ([shield_rates[i]] if shield_rates is not None else []))
+    return path
+
+
+def test_a_shielded_run_adds_the_intervention_panel(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    plain = _run(tmp_path / "cpo")
+    shielded = _run(tmp_path / "cpo_shield", shield_rates=[0.9, 0.5, 0.2])
+    two = matplotlib.image.imread(plot_training_curves(plain, out=tmp_path / "two.png"))
+    three = matplotlib.image.imread(plot_training_curves(plain, [shielded], out=tmp_path / "three.png"))
+    assert two.shape[:2] == (660, 770)  # figsize (7, 6) at 110 dpi: success and violations
+    assert three.shape[:2] == (935, 770)  # (7, 8.5): and the shield's intervention rate
+    assert np.abs(three[..., :3] - 1.0).sum() > np.abs(two[..., :3] - 1.0).sum()  # more ink: the third panel
