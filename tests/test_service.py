@@ -226,7 +226,7 @@ def test_shielded_episodes_do_not_depend_on_batch_shape():
     assert three.shield.status_counts["projected"] > 0
 
 
-def test_train_with_shield_logs_shield_metrics(ray_cluster, tmp_path):
+def test_train_with_shield_logs_shield_metrics(ray_cluster, tmp_path, capsys):
     config = load_config(
         "cpo_shield",
         [
@@ -241,6 +241,8 @@ def test_train_with_shield_logs_shield_metrics(ray_cluster, tmp_path):
     row = runs.read_metrics(tmp_path / "shielded")[0]
     assert float(row["shield/steps"]) > 0
     assert "shield/solve_us_p99" in row
+    rate = 100 * float(row["shield/intervention_rate"])
+    assert f"| shield {rate:.0f}% |" in capsys.readouterr().out  # the progress line shows it too
 
 
 @pytest.mark.parametrize(("n", "workers", "size"), [(200, 2, 8), (7, 2, 3), (1, 2, 8), (13, 3, 2), (40, 2, 5)])
