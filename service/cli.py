@@ -101,7 +101,6 @@ def _add_cluster_args(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-
     from service import runs
     from service.config import override_config
     from service.train import check_resume_overrides, default_run_dir, train
@@ -144,7 +143,6 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-
     from service.plots import plot_training_curves
     from service.runs import METRICS_FILE
 

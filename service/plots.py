@@ -16,6 +16,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from service.runs import METRICS_FILE
+from shield.projection import ShieldStatus
 
 if TYPE_CHECKING:
     from service.trace import Trace
@@ -104,7 +105,11 @@ def plot_eval_bars(
     return out
 
 
-_STATUS_COLOURS = {"projected": "tab:blue", "recovering": "tab:orange", "fallback": "tab:red"}
+_STATUS_COLOURS = {
+    ShieldStatus.PROJECTED.value: "tab:blue",
+    ShieldStatus.RECOVERING.value: "tab:orange",
+    ShieldStatus.FALLBACK.value: "tab:red",
+}
 
 
 def plot_shield_trace(
