@@ -135,12 +135,11 @@ def plot_shield_trace(
         steps = np.arange(1, len(trace.radial) + 1)
         checked = np.where(trace.active, 1.0, np.nan)
         label = f"{name}: {int(trace.violations.sum())} violations"
+        bad = trace.violations > 0
         for ax, values in ((ax_d, 1e3 * trace.radial), (ax_t, trace.axial)):
             ax.plot(steps, values, color=colour, alpha=0.3, lw=1)  # the whole episode, faint
             ax.plot(steps, values * checked, color=colour, lw=1.8, label=label if ax is ax_d else None)
-        bad = trace.violations > 0
-        ax_d.plot(steps[bad], 1e3 * trace.radial[bad], "o", color="tab:red", ms=2.5)
-        ax_t.plot(steps[bad], trace.axial[bad], "o", color="tab:red", ms=2.5)
+            ax.plot(steps[bad], values[bad], "o", color="tab:red", ms=2.5)
     ax_d.axhline(1e3 * radius, color="tab:red", ls="--", lw=1, label=f"radius r = {1e3 * radius:g} mm")
     if sides is not None:
         inner = 1e3 * (radius - margin) * math.cos(math.pi / sides)

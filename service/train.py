@@ -191,16 +191,12 @@ def train(
                 "time/iteration": t_sample + t_learn,
             }
             metrics.write(row)
+            rate = row.get("shield/intervention_rate")
             summary = (
                 f"samples {samples:,} | success {row['rollout/success_rate']:.0f}% | "
                 f"viol/ep {row['rollout/violations_per_episode']:.1f} | cost {row['rollout/cost_per_episode']:.3f}"
-                f"/{config.learner.cost_limit:g} | "
-                + (
-                    f"shield {100 * row['shield/intervention_rate']:.0f}% | "
-                    if "shield/intervention_rate" in row
-                    else ""
-                )
-                + f"{t_sample + t_learn:.1f} s/it"
+                f"/{config.learner.cost_limit:g} | {'' if rate is None else f'shield {100 * rate:.0f}% | '}"
+                f"{t_sample + t_learn:.1f} s/it"
             )
             bar.update(1)
             bar.set_postfix_str(summary)

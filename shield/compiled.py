@@ -1095,13 +1095,8 @@ def shield_batch(
         _unowned(owned[10]), _unowned(owned[11]), _unowned(owned[12]), _unowned(owned[13]), _unowned(owned[14]),
     )  # fmt: skip
     actions, minv_full, do_refresh, A, b, out = (
-        _unowned(actions),
-        _unowned(minv_full),
-        _unowned(do_refresh),
-        _unowned(A),
-        _unowned(b),
-        _unowned(out),
-    )
+        _unowned(actions), _unowned(minv_full), _unowned(do_refresh), _unowned(A), _unowned(b), _unowned(out),
+    )  # fmt: skip
     cf, ci, fkf, fki, multiples, cache, LK, w, params = (
         _unowned(cf), _unowned(ci), _unowned(fkf), _unowned(fki), _unowned(multiples), _unowned(cache),
         _unowned(LK), _unowned(w), _unowned(params),
