@@ -45,6 +45,15 @@ class DemoConfig(Frozen):
     )
     episodes: int = Field(25, ge=1, description="successful expert episodes to generate (paper: 25 demos)")
     seed: int = Field(0, ge=0, description="seed of the expert's episodes")
+    action_noise: float = Field(
+        0.0,
+        ge=0,
+        le=1,
+        description=(
+            "std of Gaussian noise added to the actions the expert's episodes execute, while the clean expert "
+            "action is recorded (DART): demonstrations of recovering from perturbed states"
+        ),
+    )
 
 
 class RolloutConfig(Frozen):

@@ -411,8 +411,19 @@ def episode_seed(seed: int, k: int) -> int:
     return int(np.random.SeedSequence([seed, k]).generate_state(1, dtype=np.uint32)[0])
 
 
-def rollout_expert(env: Any, expert: ScriptedExpert, seed: int) -> tuple[DemoEpisode, dict[str, Any]]:
-    """One seeded episode of the expert in `env`; returns the episode and stats (violations, lift step)."""
+def rollout_expert(
+    env: Any, expert: ScriptedExpert, seed: int, action_noise: float = 0.0
+) -> tuple[DemoEpisode, dict[str, Any]]:
+    """One seeded episode of the expert in `env`; returns the episode and stats (violations, lift step).
+
+    With `action_noise` = sigma > 0 the environment executes clip(a + sigma * N(0, I), -1, 1) while the episode
+    records the expert's own action a (DART, Laskey et al. 2017): the expert then demonstrates how to recover
+    from the perturbed states a noisy learner will visit, instead of only its own narrow path. The noise is
+    seeded from (seed, 1), so the same arguments give the same episode.
+    """
+    if not action_noise >= 0:
+        raise ValueError(f"action_noise must be >= 0, got {action_noise}")
+    noise_rng = np.random.default_rng([seed, 1])
     obs, _ = env.reset(seed=seed)
     full = env.get_env_state()
     state = {k: np.asarray(full[k], dtype=np.float64).copy() for k in STATE_KEYS}
@@ -423,6 +434,8 @@ def rollout_expert(env: Any, expert: ScriptedExpert, seed: int) -> tuple[DemoEpi
         action = expert.act(env)
         observations.append(obs)
         actions.append(action)
+        if action_noise > 0:
+            action = np.clip(action + action_noise * noise_rng.standard_normal(action.shape), -1.0, 1.0)
         obs, reward, terminated, truncated, info = env.step(action)
         rewards.append(reward)
         violations += info["violations"]
@@ -450,8 +463,11 @@ def generate_demos(
     gains: ExpertGains | None = None,
     env_factory: Callable[[], Any] | None = None,
     progress: bool = False,
+    action_noise: float = 0.0,
 ) -> DemoSet:
     """Roll out the scripted expert until `episodes` demos are collected (only successful ones by default).
+
+    `action_noise` perturbs the executed actions, not the recorded ones (see `rollout_expert`).
 
     Attempt k resets with `episode_seed(seed, k)`, so the same arguments give identical demos. With
     `only_successful`, failed attempts are skipped, up to `max_attempts` attempts in all (default
@@ -474,7 +490,7 @@ def generate_demos(
                     f"collected {len(kept)} of {episodes} successful demos in {attempts} attempts "
                     f"(max_attempts={limit}); raise max_attempts or pass only_successful=False"
                 )
-            episode, _ = rollout_expert(env, expert, episode_seed(seed, attempts))
+            episode, _ = rollout_expert(env, expert, episode_seed(seed, attempts), action_noise)
             attempts += 1
             bar.set_postfix(attempts=attempts, refresh=False)
             if episode.success or not only_successful:
@@ -490,6 +506,7 @@ def generate_demos(
         "env_id": _env_id(env),
         "attempts": attempts,
         "only_successful": only_successful,
+        "action_noise": action_noise,
         "seed_rule": "attempt k resets with SeedSequence([seed, k]).generate_state(1, uint32)[0]",
     }
     return DemoSet(kept, metadata)

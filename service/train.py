@@ -253,7 +253,9 @@ def resolve_demos(config: RunConfig) -> DemoSet:
         demos = load_demos(path)
         print(f"dexsafe: {len(demos)} demonstrations from {path}", flush=True)
     else:
-        cached = cache_dir() / f"expert-v{EXPERT_DEMOS_VERSION}-n{config.demos.episodes}-s{config.demos.seed}.npz"
+        d = config.demos
+        noise = f"-noise{d.action_noise:g}" if d.action_noise > 0 else ""
+        cached = cache_dir() / f"expert-v{EXPERT_DEMOS_VERSION}-n{d.episodes}-s{d.seed}{noise}.npz"
         try:
             demos = load_demos(cached)
             print(f"dexsafe: {len(demos)} scripted-expert demonstrations from the cache {cached}", flush=True)
@@ -263,7 +265,7 @@ def resolve_demos(config: RunConfig) -> DemoSet:
                 f"{cached.parent})",
                 flush=True,
             )
-            demos = generate_demos(config.demos.episodes, config.demos.seed, progress=True)
+            demos = generate_demos(d.episodes, d.seed, progress=True, action_noise=d.action_noise)
             cached.parent.mkdir(parents=True, exist_ok=True)
             save_demos(cached, demos)
     return demos

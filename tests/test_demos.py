@@ -19,6 +19,7 @@ from service.demos import (
     load_dapg_pickle,
     load_demos,
     load_minari,
+    rollout_expert,
     safe_unpickle,
     save_demos,
 )
@@ -286,13 +287,42 @@ def test_generate_demos_is_deterministic_and_replays(tmp_path) -> None:
 
 
 @pytest.mark.mujoco
+def test_action_noise_perturbs_what_runs_and_records_the_expert() -> None:
+    """DART: the episode records the expert's clean actions; the environment ran clip(a + sigma * z, -1, 1)
+    with z from the generator seeded (seed, 1). Replaying the perturbed actions reproduces the recorded
+    observations bit for bit; replaying the recorded (clean) ones does not."""
+    from service.env import ConstrainedRelocateEnv
+    from service.expert import ScriptedExpert
+
+    sigma, seed = 0.02, episode_seed(3, 0)
+    env = ConstrainedRelocateEnv()
+    episode, _ = rollout_expert(env, ScriptedExpert(), seed, action_noise=sigma)
+    z = np.random.default_rng([seed, 1]).standard_normal(episode.actions.shape)
+    executed = np.clip(episode.actions + sigma * z, -1.0, 1.0)
+
+    def replay(actions: np.ndarray) -> np.ndarray:
+        o, _ = env.reset(options={"initial_state_dict": episode.initial_state_dict})
+        out = [o]
+        for a in actions[:-1]:
+            out.append(env.step(a)[0])
+        return np.array(out)
+
+    np.testing.assert_array_equal(replay(executed), episode.observations)
+    assert not np.array_equal(replay(episode.actions), episode.observations)
+    # the recorded actions are the expert's: within [-1, 1] and not the executed ones
+    assert np.abs(episode.actions).max() <= 1.0 and not np.array_equal(episode.actions, executed)
+    with pytest.raises(ValueError, match="action_noise must be >= 0"):
+        rollout_expert(env, ScriptedExpert(), seed, action_noise=-0.1)
+
+
+@pytest.mark.mujoco
 def test_generate_demos_runs_out_of_attempts(monkeypatch) -> None:
     import service.demos as demos_module
 
     real = demos_module.rollout_expert
 
-    def failing(env, expert, seed):
-        episode, stats = real(env, expert, seed)
+    def failing(env, expert, seed, action_noise=0.0):
+        episode, stats = real(env, expert, seed, action_noise)
         return DemoEpisode(
             episode.observations, episode.actions, episode.rewards, episode.init_state, False, seed
         ), stats
