@@ -36,9 +36,13 @@ def behaviour_clone(
     """Fit the policy mean to demonstrations obs[N, D] -> actions[N, A] with minibatch Adam.
 
     Order: the observation normaliser first absorbs the demo observations (so the network sees normalised
-    inputs from the start), the log-std is set from the demos' per-dimension action std clipped to
-    [min_std, max_std] (an exploration level that matches the demonstrator's own variability), then
-    `epochs` passes of MSE regression of the mean.
+    inputs from the start), then `epochs` passes of MSE regression of the mean, then the log-std per action
+    dimension, clipped to [min_std, max_std]:
+    - `std_source="actions"`: the std of the demo actions (the authors' code). It measures how much the
+      demonstrator's actions vary over an episode, not how precisely they must be executed;
+    - `std_source="residuals"`: the std of demo action - mu(obs) after the fit, the part of the demonstrator's
+      behaviour the clone cannot explain: the noise level at which the clone's own samples stay as good as its
+      mean (see docs/learning.md for the measurement).
     """
     obs = np.asarray(obs, dtype=np.float32)
     actions = np.asarray(actions, dtype=np.float32)
@@ -55,10 +59,6 @@ def behaviour_clone(
         raise ValueError("demonstrations contain NaN or inf")
     start = time.perf_counter()
     policy.norm.update(obs)
-    std = np.clip(actions.std(axis=0), config.min_std, config.max_std)
-    with torch.no_grad():
-        policy.log_std.copy_(torch.from_numpy(np.log(std).astype(np.float32)))
-
     obs_t, act_t = torch.from_numpy(obs), torch.from_numpy(actions)
     opt = torch.optim.Adam([p for layer in policy.layers for p in layer.parameters()], lr=config.lr)
     losses = []
@@ -74,4 +74,12 @@ def behaviour_clone(
             opt.step()
             total, batches = total + float(loss.detach()), batches + 1
         losses.append(total / batches)
+    if config.std_source == "actions":
+        spread = actions.std(axis=0)
+    else:
+        with torch.no_grad():
+            spread = (act_t - policy(obs_t)).numpy().std(axis=0)
+    std = np.clip(spread, config.min_std, config.max_std)
+    with torch.no_grad():
+        policy.log_std.copy_(torch.from_numpy(np.log(std).astype(np.float32)))
     return BCResult(losses, policy.log_std.detach().numpy().copy(), time.perf_counter() - start)

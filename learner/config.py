@@ -124,8 +124,15 @@ class BCConfig(Frozen):
     epochs: int = Field(5, ge=1, description="passes over the demonstrations (authors: 5)")
     batch_size: int = Field(32, ge=1, description="minibatch size (authors: 32)")
     lr: float = Field(1e-3, gt=0, description="Adam learning rate (paper: 0.001)")
-    min_std: float = Field(0.05, gt=0, description="lower clip of the log-std initialised from the demo actions' std")
-    max_std: float = Field(1.0, gt=0, description="upper clip of the log-std initialised from the demo actions' std")
+    std_source: Literal["actions", "residuals"] = Field(
+        "actions",
+        description=(
+            "what sets the policy's initial std per action: 'actions', the demo actions' spread (the authors' "
+            "code), or 'residuals', the spread of what the fitted mean does not explain (demo action - mu(obs))"
+        ),
+    )
+    min_std: float = Field(0.05, gt=0, description="lower clip of the initial per-action std (authors: log-std >= -3)")
+    max_std: float = Field(1.0, gt=0, description="upper clip of the initial per-action std")
 
     @model_validator(mode="after")
     def _std_range(self) -> BCConfig:

@@ -168,3 +168,23 @@ def test_behaviour_cloning_fits_demonstrations():
     np.testing.assert_allclose(np.exp(result.log_std[:2]), actions[:, :2].std(0), rtol=1e-5)
     with pytest.raises(ValueError, match="dims"):
         learner.behaviour_clone(obs[:, :5], actions, BCConfig())
+
+
+def test_behaviour_cloning_std_from_residuals():
+    """std_source='residuals': the initial std is the spread of demo action - mu(obs) after the fit, so it is
+    the std of the fit's own errors, whatever the spread of the actions themselves."""
+    rng = np.random.default_rng(1)
+    obs = rng.normal(0.0, 1.0, size=(2000, 4)).astype(np.float32)
+    # dim 0: a smooth function of obs with a wide spread (std ~0.5) plus noise of std 0.2 the obs cannot explain;
+    # dim 1: noiseless, so its residual spread is far below min_std and is clipped up to it.
+    actions = np.stack(
+        [0.5 * np.tanh(obs[:, 0]) * 2 + 0.2 * rng.standard_normal(2000), 0.3 * np.tanh(obs[:, 1])], axis=1
+    ).astype(np.float32)
+    learner = Learner(4, 2, LearnerConfig(**SMALL), seed=0)
+    config = BCConfig(epochs=30, batch_size=64, lr=3e-3, std_source="residuals", min_std=0.05)
+    result = learner.behaviour_clone(obs, actions, config)
+    with torch.no_grad():
+        residual = actions - learner.policy(torch.from_numpy(obs)).numpy()
+    np.testing.assert_allclose(np.exp(result.log_std[0]), residual[:, 0].std(), rtol=1e-5)
+    assert 0.18 < np.exp(result.log_std[0]) < 0.26 < actions[:, 0].std()  # the noise, not the spread
+    np.testing.assert_allclose(np.exp(result.log_std[1]), 0.05, rtol=1e-5)
