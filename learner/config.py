@@ -125,13 +125,23 @@ class BCConfig(Frozen):
     batch_size: int = Field(32, ge=1, description="minibatch size (authors: 32)")
     lr: float = Field(1e-3, gt=0, description="Adam learning rate (paper: 0.001)")
     std_source: Literal["actions", "residuals"] = Field(
-        "actions",
+        "residuals",
         description=(
             "what sets the policy's initial std per action: 'actions', the demo actions' spread (the authors' "
-            "code), or 'residuals', the spread of what the fitted mean does not explain (demo action - mu(obs))"
+            "code), or 'residuals', the spread of what the fitted mean does not explain (demo action - mu(obs)). "
+            "Residuals by default: with the actions' spread (0.36 on average, 0.8 on the lift slide) the clone's "
+            "sampled actions succeed in 11 % of episodes against 56 % for its mean; with the residuals' (0.03) "
+            "in 51 % (docs/learning.md)"
         ),
     )
-    min_std: float = Field(0.05, gt=0, description="lower clip of the initial per-action std (authors: log-std >= -3)")
+    min_std: float = Field(
+        0.02,
+        gt=0,
+        description=(
+            "lower clip of the initial per-action std (authors: 0.05, log-std >= -3). 0.02: the scripted "
+            "expert's grasp survives action noise of 0.02 (87 % success) but not 0.05 (33 %), docs/learning.md"
+        ),
+    )
     max_std: float = Field(1.0, gt=0, description="upper clip of the initial per-action std")
 
     @model_validator(mode="after")

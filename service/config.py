@@ -43,7 +43,15 @@ class DemoConfig(Frozen):
             "file (.npz / .safetensors from `dexsafe demos`, or a DAPG .pickle)"
         ),
     )
-    episodes: int = Field(25, ge=1, description="successful expert episodes to generate (paper: 25 demos)")
+    episodes: int = Field(
+        200,
+        ge=1,
+        description=(
+            "successful expert episodes to generate (paper: 25 human demos). 200, because the clone of 25 "
+            "scripted episodes succeeds in 1 % of episodes and of 200 in 56 % (docs/learning.md); the expert "
+            "costs about 0.2 s per episode and the demos are cached"
+        ),
+    )
     seed: int = Field(0, ge=0, description="seed of the expert's episodes")
     action_noise: float = Field(
         0.0,

@@ -161,7 +161,8 @@ def test_behaviour_cloning_fits_demonstrations():
     actions = np.tanh((obs - 5.0) @ w).astype(np.float32)
     actions[:, 2] = 0.0  # a constant action dimension: its std must be clipped up to min_std
     learner = Learner(6, 3, LearnerConfig(**SMALL), seed=0)
-    result = learner.behaviour_clone(obs, actions, BCConfig(epochs=5, batch_size=32, lr=1e-2))
+    config = BCConfig(epochs=5, batch_size=32, lr=1e-2, std_source="actions", min_std=0.05)
+    result = learner.behaviour_clone(obs, actions, config)
     assert len(result.epoch_losses) == 5 and result.epoch_losses[-1] < 0.5 * result.epoch_losses[0]
     np.testing.assert_allclose(learner.policy.norm.mean.numpy(), obs.mean(0), rtol=1e-5)
     np.testing.assert_allclose(np.exp(result.log_std[2]), 0.05, rtol=1e-5)
