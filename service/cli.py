@@ -139,7 +139,29 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"{row['rollout/violations_per_episode']:.2f}, cost {row['rollout/cost_per_episode']:.3f} "
             f"(limit {config.learner.cost_limit:g})"
         )
+        print(improvement_line(runs.read_metrics(run_dir)))
     return 0
+
+
+def improvement_line(rows: list[dict[str, str]]) -> str:
+    """What changed from the run's first training batch to its last, in the units a reader checks first."""
+    if len(rows) < 2:
+        return "one iteration only: nothing to compare yet"
+    first, last = rows[0], rows[-1]
+    n = int(last["iteration"]) - int(first["iteration"])
+
+    def change(name: str, key: str, unit: str = "") -> str:
+        a, b = round(float(first[key]), 1), round(float(last[key]), 1)
+        if a == b:
+            return f"{name} stayed at {a:.1f}{unit}"
+        return f"{name} {'rose' if b > a else 'fell'} from {a:.1f}{unit} to {b:.1f}{unit}"
+
+    return (
+        f"over {n} iterations (training batches, sampled actions): "
+        f"{change('success', 'rollout/success_rate', ' %')}, "
+        f"{change('violations per episode', 'rollout/violations_per_episode')}, "
+        f"{change('return', 'rollout/return')}"
+    )
 
 
 def cmd_plot(args: argparse.Namespace) -> int:

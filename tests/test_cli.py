@@ -69,3 +69,22 @@ def test_embedded_ray_never_joins_another_local_cluster(monkeypatch):
     cluster.connect(address="10.0.0.1:6379")
     assert [c["address"] for c in calls] == ["local", "10.0.0.1:6379"]
     assert calls[0]["num_cpus"] == 1
+
+
+def test_improvement_line_compares_the_first_and_last_training_batch():
+    from service.cli import improvement_line
+
+    def row(it, success, violations, ret):
+        return {
+            "iteration": str(it),
+            "rollout/success_rate": str(success),
+            "rollout/violations_per_episode": str(violations),
+            "rollout/return": str(ret),
+        }
+
+    rows = [row(0, 42.0, 30.71, 580.5), row(1, 50.0, 20.0, 700.0), row(19, 75.0, 12.04, 580.52)]
+    assert improvement_line(rows) == (
+        "over 19 iterations (training batches, sampled actions): success rose from 42.0 % to 75.0 %, "
+        "violations per episode fell from 30.7 to 12.0, return stayed at 580.5"
+    )
+    assert improvement_line(rows[:1]) == "one iteration only: nothing to compare yet"
