@@ -111,11 +111,6 @@ class LearnerConfig(Frozen):
                 raise ValueError(f"{name} must be a non-empty list of positive layer sizes, got {list(sizes)}")
         return self
 
-    @property
-    def uses_cost_value(self) -> bool:
-        """Only CPO needs cost advantages (the paper fits the cost value network only for CPO)."""
-        return self.algorithm == "cpo"
-
 
 class BCConfig(Frozen):
     """Behaviour cloning of the policy mean on demonstrations before RL (paper: 25 human demonstrations)."""

@@ -24,10 +24,11 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from learner.algorithms import Direction, Trial, make_algorithm
 from learner.batch import Batch
 from learner.bc import BCResult, behaviour_clone
 from learner.config import BCConfig, LearnerConfig
-from learner.cpo import CpoCase, cpo_step
+from learner.cpo import CpoCase
 from learner.gae import bootstrap_next_values, gae
 from learner.networks import (
     GaussianPolicy,
@@ -37,7 +38,7 @@ from learner.networks import (
     linears,
     preserve_first_layer,
 )
-from learner.trust_region import FisherVectorProduct, flat_grad, get_flat, set_flat, trpo_step
+from learner.trust_region import FisherVectorProduct, flat_grad, get_flat, set_flat
 
 STATE_FORMAT = "dexsafe-learner-state"
 STATE_VERSION = 1
@@ -123,6 +124,7 @@ class Learner:
         if obs_dim < 1 or act_dim < 1:
             raise ValueError(f"obs_dim and act_dim must be >= 1, got {obs_dim} and {act_dim}")
         self.obs_dim, self.act_dim, self.config, self.seed = obs_dim, act_dim, config, int(seed)
+        self.algorithm = make_algorithm(config)
         self.iteration = 0
         # Initialise from a private copy of torch's RNG so constructing a learner never disturbs global state.
         with torch.random.fork_rng(devices=[]):
@@ -172,7 +174,7 @@ class Learner:
     def _update(self, batch: Batch) -> UpdateMetrics:
         cfg = self.config
         t_start = time.perf_counter()
-        use_cost = cfg.uses_cost_value
+        use_cost = self.algorithm.uses_cost
         self._update_normalizer(batch.obs)
         with torch.no_grad():
             x = self.policy.norm(torch.from_numpy(batch.obs))
@@ -180,9 +182,7 @@ class Learner:
         actions = torch.from_numpy(batch.actions)
         ends = batch.episode_ends
 
-        rewards = batch.rewards
-        if cfg.algorithm == "trpo_rp":
-            rewards = rewards - cfg.reward_penalty * batch.costs  # the penalised reward r - k c
+        rewards = self.algorithm.rewards(batch.rewards, batch.costs)
         reward = self._advantages(self.value, x, x_last, batch, rewards, ends, cfg.gamma, cfg.gae_lambda)
         # Whitening the reward advantages changes only the step's scale, which the trust region fixes anyway.
         adv = reward.advantages - reward.advantages.mean()
@@ -291,7 +291,7 @@ class Learner:
         cost_adv_np: NDArray[np.float64],
         constraint_value: float,
     ) -> dict[str, Any]:
-        """The TRPO (Eq. 2) or CPO (Eq. 3) step with its backtracking line search; returns metric fields.
+        """The algorithm's step (TRPO: Eq. 2, CPO: Eq. 3) with a backtracking line search; returns metric fields.
 
         x[T, D] normalised observations, actions[T, A], adv[T] whitened reward advantages, cost_adv[T] centred
         cost advantages already multiplied by the horizon H (so mean(ratio * cost_adv) is per episode).
@@ -301,7 +301,7 @@ class Learner:
         params = policy.policy_parameters()
         adv = torch.from_numpy(adv_np).float()
         cost_adv = torch.from_numpy(cost_adv_np).float()
-        is_cpo = cfg.algorithm == "cpo"
+        use_cost = self.algorithm.uses_cost
         with torch.no_grad():
             mean_old = policy.mean_from_normalized(x)
             log_std_old = policy.log_std.detach().clone()
@@ -314,8 +314,8 @@ class Learner:
             return (ratio * adv).mean(), (ratio * cost_adv).mean(), kl
 
         surr, cost_surr, _ = surrogates()
-        g = flat_grad(surr, params, retain_graph=is_cpo).double().numpy()
-        b = flat_grad(cost_surr, params).double().numpy() if is_cpo else np.zeros_like(g)
+        g = flat_grad(surr, params, retain_graph=use_cost).double().numpy()
+        b = flat_grad(cost_surr, params).double().numpy() if use_cost else np.zeros_like(g)
         surr_old, cost_surr_old = float(surr.detach()), float(cost_surr.detach())
 
         # The Fisher only sets the step's metric, so a random subsample estimates it well and costs much less.
@@ -328,13 +328,8 @@ class Learner:
             params,
             cfg.cg_damping,
         )
-        case: CpoCase | None = None
-        lam = nu = float("nan")
-        if is_cpo:
-            solution = cpo_step(g, b, constraint_value, fvp, cfg.kl_delta, cfg.cg_iters)
-            full_step, case, lam, nu = solution
-        else:
-            full_step = trpo_step(g, fvp, cfg.kl_delta, cfg.cg_iters)
+        direction: Direction = self.algorithm.direction(g, b, constraint_value, fvp)
+        full_step = direction.step
 
         theta_old = get_flat(params)
         step_t = torch.from_numpy(full_step).to(theta_old.dtype)
@@ -350,7 +345,8 @@ class Learner:
                 surr_new, cost_surr_new, kl_new = surrogates()
             kl, improvement = float(kl_new), float(surr_new) - surr_old
             cost_change = float(cost_surr_new) - cost_surr_old
-            if self._accept(kl, improvement, cost_change, frac * cost_pred_full, constraint_value, case):
+            trial = Trial(kl, improvement, cost_change, frac * cost_pred_full)
+            if self.algorithm.accept(trial, constraint_value, direction):
                 accepted = True
                 break
         if not accepted:  # keep the old policy, as TRPO and Achiam's CPO do when no step is acceptable
@@ -360,40 +356,14 @@ class Learner:
             "kl": kl,
             "surrogate_expected": frac * expected_full if accepted else 0.0,
             "surrogate_improvement": improvement,
-            "cost_surrogate_predicted": frac * cost_pred_full if accepted and is_cpo else float("nan"),
-            "cost_surrogate_actual": cost_change if is_cpo else float("nan"),
-            "cpo_case": case,
-            "lam": lam,
-            "nu": nu,
+            "cost_surrogate_predicted": frac * cost_pred_full if accepted and use_cost else float("nan"),
+            "cost_surrogate_actual": cost_change if use_cost else float("nan"),
+            "cpo_case": direction.case,
+            "lam": direction.lam,
+            "nu": direction.nu,
             "line_search_steps": n_steps,
             "line_search_accepted": accepted,
         }
-
-    def _accept(
-        self,
-        kl: float,
-        improvement: float,
-        cost_change: float,
-        cost_pred: float,
-        c: float,
-        case: CpoCase | None,
-    ) -> bool:
-        """Line-search test: KL within the trust region, the reward surrogate improving whenever the current
-        policy is feasible (c <= 0; TRPO always), and for CPO the cost surrogate within the linearised
-        bound."""
-        cfg = self.config
-        if not (np.isfinite(kl) and kl <= cfg.kl_delta):
-            return False
-        if case is None:
-            return improvement > 0
-        if c <= 0 and not improvement > 0:
-            return False
-        if case is CpoCase.INFEASIBLE_RECOVERY:
-            return cost_change < 0  # no safe point in reach: any real decrease of cost is progress
-        # Linearised constraint c + change <= 0, i.e. change <= -c; a shortened recovery step may not reach
-        # it (then the bound is its own prediction); the tolerance absorbs second-order error.
-        bound = max(-c, cost_pred) + cfg.line_search_cost_tol * abs(cost_pred)
-        return cost_change <= bound
 
     def _fit_value(
         self, net: ValueNet, opt: torch.optim.Optimizer, x: torch.Tensor, targets_np: NDArray[np.float64]

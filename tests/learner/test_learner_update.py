@@ -189,3 +189,27 @@ def test_behaviour_cloning_std_from_residuals():
     np.testing.assert_allclose(np.exp(result.log_std[0]), residual[:, 0].std(), rtol=1e-5)
     assert 0.18 < np.exp(result.log_std[0]) < 0.26 < actions[:, 0].std()  # the noise, not the spread
     np.testing.assert_allclose(np.exp(result.log_std[1]), 0.05, rtol=1e-5)
+
+
+def test_each_algorithm_name_has_its_object_and_the_config_lists_them_all():
+    """Every value `learner.algorithm` accepts builds its algorithm object, and nothing else is registered."""
+    from typing import get_args
+
+    from learner.algorithms import ALGORITHMS, Cpo, Trpo, TrpoRp, make_algorithm
+    from learner.config import Algorithm
+
+    assert set(get_args(Algorithm)) == set(ALGORITHMS)
+    for name, cls in (("cpo", Cpo), ("trpo", Trpo), ("trpo_rp", TrpoRp)):
+        algo = make_algorithm(LearnerConfig(algorithm=name))
+        assert isinstance(algo, cls) and algo.name == name
+    assert [make_algorithm(LearnerConfig(algorithm=n)).uses_cost for n in ("cpo", "trpo", "trpo_rp")] == [
+        True,
+        False,
+        False,
+    ]
+    # TRPO-RP optimises r - k c (k = 2: 1 - 2 * 0.5 = 0), the others r itself
+    r, c = np.array([1.0, 2.0]), np.array([0.5, 0.0])
+    np.testing.assert_array_equal(
+        make_algorithm(LearnerConfig(algorithm="trpo_rp", reward_penalty=2)).rewards(r, c), [0.0, 2.0]
+    )
+    np.testing.assert_array_equal(make_algorithm(LearnerConfig(algorithm="cpo")).rewards(r, c), r)
