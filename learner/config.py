@@ -100,7 +100,14 @@ class LearnerConfig(Frozen):
         ),
     )
     num_threads: int = Field(
-        0, ge=0, description="torch intra-op threads while updating (0: leave torch's process setting alone)"
+        1,
+        ge=0,
+        description=(
+            "torch intra-op threads while updating (0: torch's default, one per core). 1 by default: on a "
+            "shared 2-core machine an update with 2 threads ran 10-20x slower than with 1, whose slowdown "
+            "under load stays near its fair share of the CPU (benchmarks/bench_learner_threads.py); idle, the "
+            "second thread saves little on these small networks"
+        ),
     )
 
     @model_validator(mode="after")

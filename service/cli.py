@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from service.config import CONFIG_DIR, ConfigError, RunConfig, config_to_yaml, load_config
+from service.config import ConfigError, RunConfig, config_to_yaml, load_config, preset_description, preset_names
 
 Policy = Callable[[np.ndarray, np.random.Generator], np.ndarray]
 
@@ -34,17 +34,31 @@ def _add_set_arg(p: argparse.ArgumentParser, help: str) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help=help)
 
 
-def _add_config_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("config", nargs="?", default=None, help="preset name in configs/ or a YAML file")
+def _add_config_args(p: argparse.ArgumentParser, default: str | None = None) -> None:
+    default_text = f" (default: {default})" if default else " (default: the built-in defaults)"
+    p.add_argument("config", nargs="?", default=None, help=f"preset name or a YAML file{default_text}")
     _add_set_arg(p, "override one key, for example --set constraint.radius=0.03 (repeatable)")
+
+
+def _presets_help(indent: str = "  ") -> str:
+    """The presets with their one-line descriptions, for `--help` and `dexsafe config --list`."""
+    names = preset_names()
+    width = max((len(n) for n in names), default=0)
+    return "\n".join(f"{indent}{n:<{width}}  {preset_description(n)}" for n in names)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dexsafe", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("train", help="train a policy (default preset: quickstart)")
-    _add_config_args(p)
+    p = sub.add_parser(
+        "train",
+        help="train a policy (default preset: quickstart)",
+        description="Behaviour cloning, then CPO / TRPO / TRPO-RP iterations. With no CONFIG: the quickstart preset.",
+        epilog="presets (dexsafe config NAME prints one in full):\n" + _presets_help(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    _add_config_args(p, default="quickstart")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its last checkpoint")
     p.add_argument("--run-dir", help="where the run goes (default runs/NAME-TIMESTAMP)")
     p.add_argument("--demos", help="demonstrations for behaviour cloning (.npz from `dexsafe demos`, DAPG .pickle)")
@@ -90,14 +104,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("config", help="print the resolved configuration as YAML")
     _add_config_args(p)
-    p.add_argument("--list", action="store_true", help="list the presets in configs/")
+    p.add_argument("--list", action="store_true", help="list the presets, each with what it is for")
     return parser
 
 
 def _add_cluster_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--address", default=None, help="Ray cluster to join (default: RAY_ADDRESS, else embedded)")
     p.add_argument("--num-cpus", type=int, default=None, help="CPUs of the embedded Ray instance (default: all)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar (logs only)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (plain log lines instead)")
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -111,6 +125,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         check_resume_overrides(args.overrides)
         run_dir = Path(args.resume)
         base = runs.read_config(run_dir)
+        runs.latest_checkpoint(run_dir)  # before config.yaml is rewritten: a run without checkpoints stays as it was
         config = override_config(base, args.overrides)
         if config != base:
             runs.write_config(run_dir, config)
@@ -143,13 +158,13 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
+    from service import runs
     from service.plots import plot_training_curves
     from service.runs import METRICS_FILE
 
     runs_ = [Path(d) for d in args.run_dirs]
     for d in runs_:
-        if not (d / METRICS_FILE).is_file():
-            raise ConfigError(f"{d} has no {METRICS_FILE}: not a dexsafe run directory (or no iteration yet)")
+        runs.check_run_dir(d, needs=METRICS_FILE)
     for log in args.paper_log:
         if not Path(log).is_file():
             raise ConfigError(f"--paper-log {log}: no such file")
@@ -179,7 +194,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from service import runs
     from service.config import override_config
     from service.plots import plot_eval_bars
-    from service.train import evaluate_params
+    from service.train import announce_shield_compile, evaluate_params
 
     run_dir = Path(args.run_dir)
     config = override_config(runs.read_config(run_dir), args.overrides)
@@ -187,17 +202,22 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {episodes}")
     params, _ = runs.load_final_policy(run_dir)
-    report = evaluate_params(config, params, episodes, address=args.address, num_cpus=args.num_cpus)
+    report = evaluate_params(
+        config, params, episodes, address=args.address, num_cpus=args.num_cpus, progress=not args.no_progress
+    )
     print(report.summary())
     suffix = "_shield" if config.shield.enabled else ""
-    (run_dir / f"eval{suffix}.json").write_text(json.dumps(report._asdict(), indent=2) + "\n")
-    plot_eval_bars(
+    summary = run_dir / f"eval{suffix}.json"
+    summary.write_text(json.dumps(report._asdict(), indent=2) + "\n")
+    bars = plot_eval_bars(
         [config.name + suffix],
         [report.violations_per_episode],
         [report.violations_ci],
         run_dir / f"eval{suffix}.png",
     )
+    print(f"wrote {summary} (the report above, as JSON) and {bars} (violations per episode, 95 % interval)")
     if not args.no_trace:
+        announce_shield_compile(override_config(config, ["shield.enabled=true"]))  # the trace's shielded episode
         print(f"shield off and on, first evaluation episode: {_eval_trace(config, params, run_dir / 'eval_trace.png')}")
     return 0
 
@@ -270,8 +290,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "plot":
             return cmd_plot(args)
         if args.command == "config" and args.list:
-            for path in sorted(CONFIG_DIR.glob("*.yaml")):
-                print(path.stem)
+            print(_presets_help(indent=""))
             return 0
         config = load_config(args.config, args.overrides)
         if args.command == "config":

@@ -8,10 +8,56 @@ cluster's token (same file or RAY_AUTH_TOKEN), which `deploy/start_local_cluster
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
+import sys
+import tempfile
+from collections.abc import Iterator
+from typing import IO
 
 log = logging.getLogger(__name__)
+
+
+@contextlib.contextmanager
+def _captured_output() -> Iterator[IO[bytes]]:
+    """File descriptors 1 and 2 into a temporary file inside the block: Ray's C++ core writes there directly."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    with tempfile.TemporaryFile(mode="w+b") as sink:
+        os.dup2(sink.fileno(), 1)
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield sink
+        finally:
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            for fd in saved:
+                os.close(fd)
+
+
+def ensure_auth_token_quietly() -> None:
+    """Let Ray create its cluster token (~/.ray/auth_token) if there is none, without its "Generated new
+    authentication token and saved to ..." line landing in dexsafe's output on a machine's first run. Ray's
+    own messages are shown if it fails."""
+    try:
+        from ray._private.authentication.authentication_token_setup import ensure_token_if_auth_enabled
+    except ImportError:  # another Ray version: ray.init does it, and says so
+        return
+    with _captured_output() as sink:
+        try:
+            ensure_token_if_auth_enabled(None, create_token_if_missing=True)
+            failed = None
+        except Exception as e:
+            failed = e
+        sink.seek(0)
+        said = sink.read().decode(errors="replace").strip()
+    if failed is not None:
+        print(said, file=sys.stderr)
+        raise failed
+    if said:
+        log.info("ray: %s", said)
 
 
 def connect(address: str | None = None, num_cpus: int | None = None) -> str:
@@ -31,6 +77,7 @@ def connect(address: str | None = None, num_cpus: int | None = None) -> str:
         log.info("joining Ray cluster at %s", address)
         ray.init(address=address, logging_level=logging.WARNING, log_to_driver=True)
     else:
+        ensure_auth_token_quietly()
         ray.init(
             address="local",
             num_cpus=num_cpus,

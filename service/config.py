@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Mapping, Sequence
+from importlib.resources import files
 from pathlib import Path
 from typing import Any, Literal
 
@@ -17,7 +18,8 @@ from pydantic import BaseModel, Field, ValidationError
 from learner.config import BCConfig, LearnerConfig
 from shield.config import ConstraintConfig, Frozen, ShieldConfig
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+#: The presets: the `configs` package's YAML files, wherever it is installed (a wheel ships them as package data).
+CONFIG_DIR = Path(str(files("configs")))
 
 
 class ConfigError(ValueError):
@@ -105,28 +107,52 @@ def parse_value(text: str) -> Any:
     try:
         return yaml.load(text, Loader=_Loader)
     except yaml.YAMLError as e:
-        raise ConfigError(f"cannot parse value {text!r}: {e}") from e
+        raise ConfigError(f"cannot parse value {text!r}: {_yaml_problem(e)}") from None
+
+
+def _yaml_problem(e: yaml.YAMLError) -> str:
+    """PyYAML's error in one line (its message spans several, quoting the offending line), with the position."""
+    mark = getattr(e, "problem_mark", None)
+    at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    return f"{getattr(e, 'problem', None) or str(e).splitlines()[0]}{at}"
 
 
 def resolve_preset(preset: str | Path) -> Path:
     """A preset name (`cpo`, looked up in configs/) or a path to a YAML file."""
     path = Path(preset)
     if path.suffix in (".yaml", ".yml") or path.exists():
+        if path.is_dir():
+            raise ConfigError(f"config {str(path)!r} is a directory, not a YAML file")
         if not path.is_file():
             raise ConfigError(f"config file {str(path)!r} does not exist")
         return path
     candidate = CONFIG_DIR / f"{preset}.yaml"
     if not candidate.is_file():
-        names = sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
-        raise ConfigError(f"unknown preset {str(preset)!r}: choose one of {names} or give a YAML file path")
+        raise ConfigError(f"unknown preset {str(preset)!r}: choose one of {preset_names()} or give a YAML file path")
     return candidate
+
+
+def preset_names() -> list[str]:
+    return sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
+
+
+def preset_description(name: str) -> str:
+    """The first line of the preset's leading comment (every preset opens with one saying what it is for)."""
+    for line in (CONFIG_DIR / f"{name}.yaml").read_text().splitlines():
+        if line.startswith("#"):
+            return line.lstrip("# ").strip()
+        if line.strip():
+            break
+    return ""
 
 
 def load_yaml(path: Path) -> dict[str, Any]:
     try:
         data = yaml.load(path.read_text(), Loader=_Loader)
     except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML: {e}") from e
+        raise ConfigError(f"{path}: not valid YAML: {_yaml_problem(e)}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a YAML file (not UTF-8 text)") from None
     if data is None:
         return {}
     if not isinstance(data, dict):

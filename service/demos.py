@@ -33,6 +33,7 @@ import json
 import pickle
 import time
 import warnings
+import zipfile
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -282,6 +283,8 @@ def load_demos(path: str | Path) -> DemoSet:
                 arrays = {k: z[k] for k in z.files}
         except ValueError as e:  # object arrays need pickle, which we refuse
             raise ValueError(f"{path}: the npz holds object arrays, which dexsafe does not unpickle ({e})") from e
+        except (zipfile.BadZipFile, EOFError, OSError) as e:  # a truncated or corrupted archive
+            raise ValueError(f"{path}: unreadable npz file ({type(e).__name__}: {e})") from None
         if "metadata" not in arrays:
             raise ValueError(f"{path}: not a dexsafe demo file (npz without a 'metadata' entry)")
         metadata = json.loads(str(arrays.pop("metadata")))
@@ -320,8 +323,10 @@ SAFE_PICKLE_GLOBALS = frozenset(
 )
 
 
-class UnsafePickleError(pickle.UnpicklingError):
-    """A pickle named a global outside SAFE_PICKLE_GLOBALS; nothing it referenced was imported or called."""
+class UnsafePickleError(pickle.UnpicklingError, ValueError):
+    """A pickle named a global outside SAFE_PICKLE_GLOBALS; nothing it referenced was imported or called.
+
+    A ValueError too: to the command line it is bad input, reported in one line like every other."""
 
 
 class NumpyOnlyUnpickler(pickle.Unpickler):
@@ -365,7 +370,12 @@ def load_dapg_pickle(path: str | Path) -> DemoSet:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"demo file {path} does not exist")
-    raw = safe_unpickle(path.read_bytes())
+    try:
+        raw = safe_unpickle(path.read_bytes())
+    except UnsafePickleError as e:
+        raise UnsafePickleError(f"{path}: {e}") from None
+    except Exception as e:  # a truncated or garbled pickle fails in any of the unpickler's ways
+        raise ValueError(f"{path}: not a readable pickle ({type(e).__name__}: {e})") from None
     if not isinstance(raw, list) or not all(isinstance(p, dict) for p in raw):
         raise ValueError(f"{path}: a DAPG demo pickle holds a list of dicts, got {type(raw).__name__}")
     episodes = []
@@ -515,6 +525,10 @@ def demos_main(episodes: int, out: str | Path, seed: int = 0, keep_failed: bool 
     out = Path(out)
     if out.suffix not in (".npz", ".safetensors"):
         raise ValueError(f"--out must end in .npz or .safetensors, got {out.name!r}")
+    if not out.parent.is_dir():  # found out now, not after minutes of generating
+        raise ValueError(f"--out {out}: the folder {out.parent} does not exist")
+    if out.is_dir():
+        raise ValueError(f"--out {out} is a directory")
     start = time.perf_counter()
     demos = generate_demos(episodes, seed, only_successful=not keep_failed, progress=True)
     save_demos(out, demos)

@@ -14,6 +14,7 @@ import matplotlib
 matplotlib.use("Agg")  # files only: works on a headless box
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 
 from service.runs import METRICS_FILE
 from shield.projection import ShieldStatus
@@ -25,14 +26,53 @@ if TYPE_CHECKING:
 _INTERVENTION = "shield/intervention_rate"  # interventions / constrained steps, per iteration (metrics.csv)
 
 
-def _read(path: Path) -> list[dict[str, str]]:
-    with path.open(newline="") as f:
-        return list(csv.DictReader(f))
+def _read(path: Path, columns: Sequence[str]) -> list[dict[str, str]]:
+    """The rows of a CSV file that must have `columns`; ValueError naming the file otherwise."""
+    try:
+        with path.open(newline="") as f:
+            reader = csv.DictReader(f)
+            rows = list(reader)
+    except (csv.Error, UnicodeDecodeError) as e:
+        raise ValueError(f"{path}: not a CSV file ({e})") from None
+    missing = [c for c in columns if c not in (reader.fieldnames or [])]
+    if rows and missing:
+        raise ValueError(f"{path}: no column {', '.join(missing)} (is it the right kind of file?)")
+    return rows
+
+
+_RUN_COLUMNS = ("samples", "rollout/success_rate", "rollout/violations_per_episode")
+_PAPER_COLUMNS = ("num_samples", "success_rate", "average_cost")
+
+
+def run_title(run_dir: Path) -> str:
+    """The run's name and the settings that tell runs apart, from its config.yaml (just the name without one)."""
+    from service.runs import CONFIG_FILE, read_config
+
+    if not (Path(run_dir) / CONFIG_FILE).is_file():
+        return Path(run_dir).name
+    try:
+        c = read_config(Path(run_dir))
+    except ValueError:
+        return Path(run_dir).name
+    return (
+        f"{Path(run_dir).name}: {c.learner.algorithm}, r = {c.constraint.radius:g} m, cost limit "
+        f"{c.learner.cost_limit:g}, shield {'on' if c.shield.enabled else 'off'}, "
+        f"{c.rollout.episodes_per_iteration} episodes per iteration, seed {c.seed}"
+    )
 
 
 def plot_training_curves(
     run_dir: Path, others: Sequence[Path] = (), paper_logs: Sequence[Path] = (), out: Path | None = None
 ) -> Path:
+    """`training_figure` as a PNG: `out`, by default RUN_DIR/curves.png."""
+    fig = training_figure(run_dir, others, paper_logs)
+    out = out or Path(run_dir) / "curves.png"
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def training_figure(run_dir: Path, others: Sequence[Path] = (), paper_logs: Sequence[Path] = ()) -> Figure:
     """Success rate and violations per episode against samples, for this run and any others, and, when any of
     them ran with the shield, a third panel: the share of constrained steps the shield changed (does the policy
     learn to need it less?).
@@ -40,7 +80,7 @@ def plot_training_curves(
     `paper_logs` are the authors' log.csv files (columns success_rate, average_cost, num_samples); their
     violations per episode are average_cost / c, with c read from the file name (`c-001` = 0.01).
     """
-    runs = [(Path(d).name, _read(Path(d) / METRICS_FILE)) for d in (run_dir, *others)]
+    runs = [(Path(d).name, _read(Path(d) / METRICS_FILE, _RUN_COLUMNS)) for d in (run_dir, *others)]
     shielded = any(r.get(_INTERVENTION) for _, rows in runs for r in rows)
     fig, axes = plt.subplots(3 if shielded else 2, 1, figsize=(7, 8.5 if shielded else 6), sharex=True)
     ax_s, ax_v = axes[0], axes[1]
@@ -54,7 +94,7 @@ def plot_training_curves(
             rate = [100 * float(r[_INTERVENTION]) if r.get(_INTERVENTION) else float("nan") for r in rows]
             axes[2].plot(x, rate, label=name)
     for log_path in paper_logs:
-        rows = _read(Path(log_path))
+        rows = _read(Path(log_path), _PAPER_COLUMNS)
         c = _penalty_from_name(Path(log_path).name)
         x, total = [], 0
         for r in rows:
@@ -65,17 +105,22 @@ def plot_training_curves(
         ax_v.plot(x, [float(r["average_cost"]) / c for r in rows], "--", alpha=0.7, label=name)
     ax_s.set_ylabel("training success rate (%)")
     ax_v.set_ylabel("violations per episode")
+    # Fixed ranges: a flat 0 % must not be stretched into ±0.04 % by autoscaling.
+    ax_s.set_ylim(0, 100)
+    ax_v.set_ylim(bottom=0)
     if shielded:
         axes[2].set_ylabel("shield intervenes on\n% of constrained steps")
+        axes[2].set_ylim(0, 100)
     axes[-1].set_xlabel("environment steps")
+    title = run_title(Path(run_dir))
+    if others:
+        title += f"\nand {len(others)} other run{'s' if len(others) > 1 else ''}"
+    fig.suptitle(title, fontsize=8)
     ax_s.legend(fontsize=7)
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    out = out or Path(run_dir) / "curves.png"
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return fig
 
 
 def _penalty_from_name(name: str) -> float:
@@ -144,7 +189,8 @@ def plot_shield_trace(
     if sides is not None:
         inner = 1e3 * (radius - margin) * math.cos(math.pi / sides)
         ax_d.axhline(inner, color="tab:green", ls=":", lw=1, label=f"shield's {sides}-gon ({inner:.1f} mm)")
-    ax_d.plot([], [], "o", color="tab:red", ms=2.5, label="violating step")
+    ax_d.plot([], [], "o", color="tab:red", ms=2.5, label="violating step (radial, or axial t: see below)")
+    ax_d.plot([], [], color="0.45", alpha=0.3, lw=1, label="faint: constraint off (after the lift)")
     ax_d.set_ylabel("palm to axis (mm)")
     ax_d.legend(fontsize=7, loc="upper left")
     for bound in t_bounds:

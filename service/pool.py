@@ -15,7 +15,7 @@ from __future__ import annotations
 import logging
 import time
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -112,8 +112,11 @@ class RolloutPool:
         iteration: int,
         num_episodes: int | None = None,
         deterministic: bool = False,
+        on_progress: Callable[[int], None] | None = None,
     ) -> IterationResult:
-        """Episodes 0..num_episodes-1 of `iteration` under `params`, whatever happens to the workers."""
+        """Episodes 0..num_episodes-1 of `iteration` under `params`, whatever happens to the workers.
+
+        `on_progress(episodes_done)` is called after each finished task (for a progress bar)."""
         cfg = self.config.rollout
         n = num_episodes or cfg.episodes_per_iteration
         queue: deque[tuple[int, ...]] = deque(split_tasks(n, self.num_workers, cfg.envs_per_worker))
@@ -163,6 +166,8 @@ class RolloutPool:
                 steps += result.steps
                 if result.shield is not None:
                     shield = result.shield if shield is None else shield.merge(result.shield)
+                if on_progress is not None:
+                    on_progress(len(done))
             now = time.perf_counter()
             for task in list(in_flight.values()):
                 if now - task.started > cfg.task_timeout_s:

@@ -40,11 +40,19 @@ def write_config(run_dir: Path, config: RunConfig) -> None:
     (run_dir / CONFIG_FILE).write_text(config_to_yaml(config))
 
 
+def check_run_dir(run_dir: Path, needs: str = CONFIG_FILE) -> None:
+    """CheckpointError unless `run_dir` is a directory holding `needs`, saying which of the two it is not."""
+    if not run_dir.exists():
+        raise CheckpointError(f"run directory {run_dir} does not exist")
+    if not run_dir.is_dir():
+        raise CheckpointError(f"{run_dir} is a file, not a run directory")
+    if not (run_dir / needs).is_file():
+        raise CheckpointError(f"{run_dir} is not a dexsafe run directory (no {needs})")
+
+
 def read_config(run_dir: Path) -> RunConfig:
-    path = run_dir / CONFIG_FILE
-    if not path.is_file():
-        raise CheckpointError(f"{run_dir} is not a dexsafe run directory (no {CONFIG_FILE})")
-    return build_config(load_yaml(path))
+    check_run_dir(run_dir)
+    return build_config(load_yaml(run_dir / CONFIG_FILE))
 
 
 # -- checkpoints -------------------------------------------------------------------------------------------
@@ -120,8 +128,13 @@ class MetricsLog:
         self.path = run_dir / METRICS_FILE
         self.columns: list[str] | None = None
         if completed is not None and self.path.is_file():
-            with self.path.open(newline="") as f:
-                rows = [r for r in csv.DictReader(f) if int(r["iteration"]) < completed]
+            try:
+                with self.path.open(newline="") as f:
+                    rows = [r for r in csv.DictReader(f) if int(r["iteration"]) < completed]
+            except (KeyError, ValueError, TypeError, csv.Error) as e:
+                raise CheckpointError(
+                    f"{self.path} is not a dexsafe metrics file ({type(e).__name__}: {e}); move it away to resume"
+                ) from None
             if rows:
                 self.columns = list(rows[0])
                 self._rewrite(rows)

@@ -35,6 +35,33 @@ from shield.projection import INSIDE_TOL, Projection, Shield, ShieldStatus
 from shield.telemetry import ShieldTelemetry
 
 
+def uses_compiled_kernel(config: ShieldConfig) -> bool:
+    """Whether a `ShieldedEnv` with `config` steps through `shield.compiled` (else the Python reference)."""
+    return (
+        config.enabled
+        and config.backend == "compiled"
+        and config.predict == "dynamics"
+        and config.solver == "closed_form"
+        and config.lead_time == 0.0  # the compiled kernel has no lead term
+    )
+
+
+def compile_pending() -> bool:
+    """True when numba has no usable on-disk machine code for some of `shield.compiled`'s functions, so the
+    next process to build a compiled shield compiles them (once per install or source change, ~20-60 s).
+
+    Reads numba's cache index (empty when missing, from another numba version or for an older source file)."""
+    import numba
+
+    from shield import compiled
+
+    dispatchers = [f for f in vars(compiled).values() if isinstance(f, numba.core.dispatcher.Dispatcher)]
+    try:
+        return any(not f._cache._cache_file._load_index() for f in dispatchers)
+    except Exception:  # numba's private cache layout changed: say nothing rather than fail
+        return False
+
+
 class ShieldedEnv(gymnasium.Wrapper):
     """Wrap a `ConstrainedRelocateEnv` (or anything wrapping one) with the QP shield of `shield.projection`.
 
@@ -73,13 +100,7 @@ class ShieldedEnv(gymnasium.Wrapper):
         self._compiled: CompiledPredictiveShield | None = None
         self._slot = 0
         self._data = self.base.data
-        if (
-            config.enabled
-            and config.backend == "compiled"
-            and config.predict == "dynamics"
-            and config.solver == "closed_form"
-            and config.lead_time == 0.0  # the compiled kernel has no lead term
-        ):
+        if uses_compiled_kernel(config):
             assert isinstance(self.action_map, PredictiveActionMap)
             if shared is not None:
                 self._compiled, self._slot = shared

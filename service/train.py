@@ -113,14 +113,16 @@ def train(
             hint = f"; move it away to resume from {earlier[-1]}" if earlier else ""
             raise runs.CheckpointError(f"{e}{hint}") from None
     else:
-        demo_set = None
-        if config.bc.enabled and demos is None:
-            # Before the run directory exists: a missing or unreadable demo file stops here, leaving nothing.
-            demo_set = resolve_demos(config)
+        if run_dir.exists() and not run_dir.is_dir():
+            raise ConfigError(f"--run-dir {run_dir} is a file: choose a new or empty directory")
         if run_dir.exists() and any(run_dir.iterdir()):
             raise ConfigError(
                 f"run directory {run_dir} exists and is not empty: resume it with --resume or choose another --run-dir"
             )
+        demo_set = None
+        if config.bc.enabled and demos is None:
+            # Before the run directory exists: a missing or unreadable demo file stops here, leaving nothing.
+            demo_set = resolve_demos(config)
         run_dir.mkdir(parents=True, exist_ok=True)
         runs.write_config(run_dir, config)
         completed = 0
@@ -161,6 +163,7 @@ def train(
     pool: RolloutPool | None = None
     if completed < config.iterations:
         cluster.connect(address, num_cpus=num_cpus)
+        announce_shield_compile(config)
         pool = RolloutPool(config)
     row: dict[str, Any] = {}
     bar = tqdm(
@@ -236,6 +239,19 @@ def train(
     return TrainResult(run_dir, config.iterations, row)
 
 
+def announce_shield_compile(config: RunConfig) -> None:
+    """Say so before the rollout workers build a compiled shield that numba has not compiled yet: the first run
+    after an install waits for the compile (~20-60 s on 2 cores, with no other output); later runs load it."""
+    from service.shielded import compile_pending, uses_compiled_kernel
+
+    if uses_compiled_kernel(config.shield) and compile_pending():
+        print(
+            "dexsafe: compiling the shield's numba kernels (once after an install or an update, about 20-60 s; "
+            "later runs load them from numba's cache)",
+            flush=True,
+        )
+
+
 def cache_dir() -> Path:
     """Where generated demonstrations are kept between runs: $DEXSAFE_CACHE, else ~/.cache/dexsafe."""
     return Path(os.environ.get("DEXSAFE_CACHE", Path.home() / ".cache" / "dexsafe"))
@@ -303,8 +319,8 @@ class EvalReport(NamedTuple):
         return (
             f"{self.episodes} episodes (mean action): success {self.success_rate:.1f} % "
             f"[95 % CI {lo:.1f}-{hi:.1f}], violations per episode {self.violations_per_episode:.2f} "
-            f"± {self.violations_ci:.2f}, violating steps {100 * self.violating_fraction_of_constrained:.2f} % "
-            f"of constrained steps"
+            f"± {self.violations_ci:.2f} (± is the 95 % CI's half-width), violating steps "
+            f"{100 * self.violating_fraction_of_constrained:.2f} % of constrained steps"
         )
 
 
@@ -314,16 +330,25 @@ def evaluate_params(
     episodes: int,
     address: str | None = None,
     num_cpus: int | None = None,
+    progress: bool = False,
 ) -> EvalReport:
-    """Roll out the policy mean for `episodes` seeded evaluation episodes on the rollout service."""
+    """Roll out the policy mean for `episodes` seeded evaluation episodes on the rollout service; with
+    `progress`, a bar of finished episodes."""
+    from tqdm import tqdm
+
     from service import cluster
     from service.rollout import EVAL_STREAM
 
     cluster.connect(address, num_cpus=num_cpus)
+    announce_shield_compile(config)
     pool = RolloutPool(config)
+    bar = tqdm(total=episodes, desc=f"eval {config.name}", unit="ep", disable=not progress, dynamic_ncols=True)
     try:
-        result = pool.run_iteration(params, EVAL_STREAM, episodes, deterministic=True)
+        result = pool.run_iteration(
+            params, EVAL_STREAM, episodes, deterministic=True, on_progress=lambda done: bar.update(done - bar.n)
+        )
     finally:
+        bar.close()
         pool.shutdown()
     recs = result.records
     viol = np.array([r.violations for r in recs], dtype=np.float64)

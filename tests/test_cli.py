@@ -69,3 +69,28 @@ def test_embedded_ray_never_joins_another_local_cluster(monkeypatch):
     cluster.connect(address="10.0.0.1:6379")
     assert [c["address"] for c in calls] == ["local", "10.0.0.1:6379"]
     assert calls[0]["num_cpus"] == 1
+
+
+def test_train_takes_a_dapg_format_pickle(tmp_path, capsys):
+    """`train --demos FILE.pickle` in the DAPG authors' layout (a list of dicts of numpy arrays): cloned from,
+    and kept in the run as demos.npz with the same arrays. iterations=0: behaviour cloning only, no Ray."""
+    import pickle
+
+    from service.demos import generate_demos
+
+    demos = generate_demos(2, seed=5)
+    paths = [
+        {"observations": e.observations, "actions": e.actions, "rewards": e.rewards, "init_state_dict": e.init_state}
+        for e in demos
+    ]
+    dapg = tmp_path / "relocate-v0_demos.pickle"
+    dapg.write_bytes(pickle.dumps(paths, protocol=2))  # DAPG's pickles are protocol 2 (Python 2 era)
+    run = tmp_path / "run"
+    args = ["train", "smoke", "--run-dir", str(run), "--demos", str(dapg), "--no-progress", "--set", "iterations=0"]
+    assert main(args) == 0
+    assert f"2 demonstrations from {dapg}" in capsys.readouterr().out
+    kept = load_demos(run / "demos.npz")
+    assert kept.metadata["generator"] == "dapg"
+    for a, b in zip(kept.flat(), demos.flat(), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert (run / "policy.safetensors").is_file()

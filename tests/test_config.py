@@ -1,9 +1,11 @@
 """Every invalid configuration is refused before any work starts, with the key, the value and what is allowed."""
 
+from pathlib import Path
+
 import pytest
 
 from service.cli import main
-from service.config import CONFIG_DIR, ConfigError, RunConfig, load_config
+from service.config import CONFIG_DIR, ConfigError, RunConfig, load_config, preset_names
 
 
 def test_defaults_are_the_papers():
@@ -98,3 +100,41 @@ def test_cli_exit_code_and_message(capsys):
     assert main(["config", "--set", "constraint.radius=-1"]) == 2
     err = capsys.readouterr().err
     assert "constraint.radius = -1" in err
+
+
+def test_presets_come_from_the_installed_package_not_the_working_directory(tmp_path, monkeypatch):
+    """The presets are the `configs` package's data (what a wheel ships), found from any directory."""
+    from importlib.resources import files
+
+    monkeypatch.chdir(tmp_path)
+    assert CONFIG_DIR == Path(str(files("configs")))
+    assert load_config("cpo_shield").shield.enabled  # extends: cpo, resolved inside the package too
+    assert {"quickstart", "smoke", "cpo"} <= set(preset_names())
+
+
+def test_config_list_gives_each_preset_with_its_description(capsys):
+    assert main(["config", "--list"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split()[0] for line in lines] == preset_names() and len(lines) >= 10
+    by_name = {line.split()[0]: line.split(None, 1)[1] for line in lines}
+    assert by_name["cpo"].startswith("Experiment 1 of the paper, CPO at the medium radius")
+    assert by_name["quickstart"].startswith("The README's main job")
+    assert all(by_name[n] for n in by_name)  # every preset opens with its one-line description
+
+
+def test_train_help_lists_the_presets_and_the_default(capsys):
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    out = capsys.readouterr().out
+    assert "(default: quickstart)" in out
+    for name in preset_names():
+        assert f"  {name} " in out
+
+
+def test_sub_folders_of_configs_are_package_data():
+    """pyproject's package-data takes configs/**/*.yaml, so a sweeps/ folder would ship in the wheel too."""
+    import tomllib
+
+    pyproject = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
+    assert "configs" in pyproject["tool"]["setuptools"]["packages"]
+    assert "**/*.yaml" in pyproject["tool"]["setuptools"]["package-data"]["configs"]

@@ -197,3 +197,87 @@ def test_episode_truncates_at_horizon():
     flags = [env.step(np.zeros(30))[3] for _ in range(5)]
     assert flags == [False, False, False, False, True]
     env.close()
+
+
+# -- the activity switch and the far end through real steps (the scripted expert lifts the ball at ~step 61)
+def _expert_episode(env, seed=0):
+    """Step `env` (or a wrapper of it) with the scripted expert; per step: info, ball height, palm, ball."""
+    from service.expert import ScriptedExpert
+
+    base = env.unwrapped
+    expert = ScriptedExpert()
+    env.reset(seed=seed)
+    expert.reset(base)
+    rows = []
+    for _ in range(base.horizon):
+        _, _, _, truncated, info = env.step(expert.act(base))
+        rows.append((info, float(base.ball_pos[2]), base.palm_pos.copy(), base.ball_pos.copy()))
+        if truncated:
+            break
+    return rows
+
+
+def test_until_lift_latches_after_a_real_lift_and_rearms_on_reset():
+    env = ConstrainedRelocateEnv(active="until_lift", horizon=100)
+    rows = _expert_episode(env)
+    heights = np.array([z for _, z, _, _ in rows])
+    active = np.array([info["constraint_active"] for info, _, _, _ in rows])
+    lifted = np.maximum.accumulate(heights) > env.constraint.lift_height  # latched: once above, off for good
+    assert lifted.any() and not lifted[0]  # the expert lifts within 100 steps, not at once
+    np.testing.assert_array_equal(active, ~lifted)
+    assert all(info["violations"] == 0 for info, _, _, _ in rows if not info["constraint_active"])
+    # A new episode re-arms the switch, from reset's own info on.
+    _, info = env.reset(seed=0)
+    assert info["constraint_active"]
+    again = _expert_episode(env)
+    np.testing.assert_array_equal([i["constraint_active"] for i, _, _, _ in again], active)  # same seed, same latch
+    env.close()
+
+
+def test_until_lift_threshold_is_strict():
+    """A ball exactly at lift_height has not lifted: with the threshold set to the height reached at step k,
+    step k is still checked and the first step above it is not."""
+    probe = ConstrainedRelocateEnv(active="until_lift", horizon=100)
+    heights = np.array([z for _, z, _, _ in _expert_episode(probe)])
+    probe.close()
+    running = np.maximum.accumulate(heights)
+    k = int(np.argmax(running > 0.06))  # a step while the ball rises
+    env = ConstrainedRelocateEnv(active="until_lift", lift_height=float(running[k]), horizon=100)
+    rows = _expert_episode(env)
+    np.testing.assert_array_equal([z for _, z, _, _ in rows], heights)  # the switch does not change the physics
+    active = [info["constraint_active"] for info, _, _, _ in rows]
+    first_above = int(np.argmax(running > running[k]))
+    assert first_above > k and all(active[:first_above]) and not any(active[first_above:])
+    env.close()
+
+
+def test_while_on_table_follows_the_ball_height_through_steps():
+    env = ConstrainedRelocateEnv(active="while_on_table", horizon=100)
+    rows = _expert_episode(env)
+    for info, z, _, _ in rows:
+        assert info["constraint_active"] == (z <= env.constraint.lift_height)
+    assert {info["constraint_active"] for info, _, _, _ in rows} == {True, False}
+    env.close()
+
+
+def test_far_end_current_ball_moves_the_axis_with_the_ball():
+    from shield.geometry import cylinder_coordinates
+
+    fixed, moving = (
+        ConstrainedRelocateEnv(far_end=f, active="always", horizon=100) for f in ("initial_ball", "current_ball")
+    )
+    rows_fixed, rows_moving = _expert_episode(fixed), _expert_episode(moving)
+    g = moving.geometry  # x_h and the initial ball of this episode
+    moved = 0
+    for (info_f, _, palm, ball), (info_m, _, palm_m, _) in zip(rows_fixed, rows_moving, strict=True):
+        np.testing.assert_array_equal(palm, palm_m)  # the far end changes the cost, never the physics
+        d, t = cylinder_coordinates(palm, g.x_h, ball, g.axial)  # the axis to where the ball is now
+        assert info_m["radial_distance"] == pytest.approx(float(d), abs=1e-12)
+        assert info_m["axial_t"] == pytest.approx(float(t), abs=1e-12)
+        d0, t0 = cylinder_coordinates(palm, g.x_h, g.x_b, g.axial)
+        assert info_f["axial_t"] == pytest.approx(float(t0), abs=1e-12)
+        assert info_f["radial_distance"] == pytest.approx(float(d0), abs=1e-12)
+        moved += abs(float(t) - float(t0)) > 1e-3
+    assert moved > 10  # the ball did move, so the two ends were told apart
+    fixed.close()
+    moving.close()

@@ -27,11 +27,25 @@ def _params(seed=0, log_std=-0.5):
 
 
 def _same(records_a, records_b):
+    """The same episodes, field by field: the learner's arrays and every tally the logs sum."""
     assert [r.index for r in records_a] == [r.index for r in records_b]
     for a, b in zip(records_a, records_b, strict=True):
-        np.testing.assert_array_equal(a.episode.obs, b.episode.obs)
-        np.testing.assert_array_equal(a.episode.actions, b.episode.actions)
-        np.testing.assert_array_equal(a.episode.costs, b.episode.costs)
+        for field in ("obs", "actions", "rewards", "costs", "last_obs"):
+            np.testing.assert_array_equal(getattr(a.episode, field), getattr(b.episode, field), err_msg=field)
+        assert a.episode.terminated == b.episode.terminated
+        assert a._replace(episode=None) == b._replace(episode=None)  # ret, cost, violations, success, ...
+
+
+def _totals(result):
+    """What an iteration adds up: a re-run counted twice would show here."""
+    recs = result.records
+    return (
+        result.steps,
+        sum(len(r.episode.obs) for r in recs),
+        sum(r.violations for r in recs),
+        sum(r.success for r in recs),
+        sum(r.ret for r in recs),
+    )
 
 
 def test_episode_seeds_are_a_pure_function_of_seed_iteration_index():
@@ -85,6 +99,22 @@ def test_worker_os_exit_mid_iteration_loses_and_duplicates_nothing(ray_cluster):
     assert hit.worker_failures == 1 and hit.episodes_rerun >= 3
     _same(clean.records, hit.records)
     _same(clean.records, after.records)
+    assert clean.steps == 12 * 10  # TINY: 10-step episodes
+    assert _totals(hit) == _totals(clean) == _totals(after)  # the crashed task's partial steps are not counted
+    assert after.worker_failures == 0 and after.episodes_rerun == 0
+
+
+def test_more_worker_failures_than_allowed_stop_the_iteration(ray_cluster):
+    config = load_config(None, [*TINY, "rollout.max_worker_failures=0"])
+    pool = RolloutPool(config)
+    try:
+        ray.get(pool.workers[0].inject_crash.remote(after_steps=5))
+        with pytest.raises(
+            RuntimeError, match=r"1 rollout worker failures in iteration 4 \(rollout.max_worker_failures=0"
+        ):
+            pool.run_iteration(_params(), iteration=4, num_episodes=6)
+    finally:
+        pool.shutdown()
 
 
 def test_worker_ray_kill_mid_iteration(ray_cluster):
@@ -104,8 +134,10 @@ def test_worker_ray_kill_mid_iteration(ray_cluster):
     finally:
         pool.shutdown()
     result = holder["r"]
-    assert result.worker_failures == 1
+    assert result.worker_failures == 1 and result.episodes_rerun >= 1
     _same(result.records, reference.records)
+    assert result.steps == 40 * 200 == reference.steps
+    assert _totals(result) == _totals(reference)
 
 
 def test_checkpoint_round_trip_and_corruption(tmp_path):
@@ -138,39 +170,92 @@ def _comparable(rows):
     return [{k: v for k, v in r.items() if not k.startswith(NOT_TIMING)} for r in rows]
 
 
+def _tb_scalars(run_dir, tag):
+    """(step, value) of one TensorBoard tag as a reader sees it (purged events dropped)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run_dir / "tb"), size_guidance={"scalars": 0})
+    acc.Reload()
+    return [(e.step, e.value) for e in acc.Scalars(tag)]
+
+
 @pytest.mark.slow
 def test_resume_equals_uninterrupted(ray_cluster, tmp_path):
-    config = load_config("smoke", SMOKE)
+    """Interrupted between checkpoints (after iteration 3 of 4, checkpoints after 2 and 4): the resumed run
+    restarts from the checkpoint after 2, so metrics.csv's third row and its TensorBoard events are cut back
+    and written again, once."""
+    config = load_config("smoke", [*SMOKE, "iterations=4", "checkpoint_every=2"])
     straight = train(config, tmp_path / "straight", progress=False)
 
     def interrupt(i, row):
-        if i == 1:
+        if i == 2:
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
         train(config, tmp_path / "cut", progress=False, on_iteration=interrupt)
-    assert len(runs.read_metrics(tmp_path / "cut")) == 2
+    assert len(runs.read_metrics(tmp_path / "cut")) == 3  # one row more than the last checkpoint holds
+    assert [n for n, _ in runs.list_checkpoints(tmp_path / "cut")] == [0, 2]
     train(config, tmp_path / "cut", resume=True, progress=False)
 
     a, b = runs.read_metrics(tmp_path / "straight"), runs.read_metrics(tmp_path / "cut")
-    assert len(a) == len(b) == 3
+    assert [r["iteration"] for r in b] == ["0", "1", "2", "3"]
     assert _comparable(a) == _comparable(b)
+    for tag in ("rollout/return", "rollout/violations_per_episode", "learner/kl"):
+        tb_a, tb_b = _tb_scalars(tmp_path / "straight", tag), _tb_scalars(tmp_path / "cut", tag)
+        assert [step for step, _ in tb_b] == [0, 1, 2, 3]  # step 2 once: the interrupted run's was purged
+        assert tb_a == tb_b
     pa, _ = runs.load_final_policy(straight.run_dir)
     pb, _ = runs.load_final_policy(tmp_path / "cut")
     for key in pa:
         np.testing.assert_array_equal(pa[key], pb[key])
 
 
-def test_resume_refuses_corrupt_checkpoint_and_learning_overrides(ray_cluster, tmp_path):
-    config = load_config("smoke", ["iterations=1", "env.horizon=5", "rollout.episodes_per_iteration=4"])
+TINY_RUN = ["iterations=1", "env.horizon=5", "rollout.episodes_per_iteration=4", "demos.episodes=2"]
+
+
+def test_resume_refuses_a_corrupt_checkpoint(ray_cluster, tmp_path):
+    config = load_config("smoke", TINY_RUN)
     train(config, tmp_path / "run", progress=False)
     last = runs.latest_checkpoint(tmp_path / "run")[1]
     last.write_bytes(last.read_bytes()[:100])
     with pytest.raises(runs.CheckpointError, match=last.name):
         train(config, tmp_path / "run", resume=True, progress=False)
-    assert main(["train", "--resume", str(tmp_path / "run"), "--set", "learner.kl_delta=0.1"]) == 2
     with pytest.raises(ConfigError, match="not empty"):
         train(config, tmp_path / "run", progress=False)
+
+
+def test_resume_refuses_learning_overrides_and_an_edited_config(ray_cluster, tmp_path, capsys):
+    """On an intact run: a --set that changes what is learnt is refused, naming the key, and config.yaml is
+    left as it was; a config.yaml edited by hand no longer matches the checkpoints' digest and is refused too."""
+    run = tmp_path / "run"
+    train(load_config("smoke", TINY_RUN), run, progress=False)
+    config_file = run / runs.CONFIG_FILE
+    before = config_file.read_text()
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run), "--set", "learner.kl_delta=0.1"]) == 2
+    err = capsys.readouterr().err
+    assert "--set learner.kl_delta cannot change on resume" in err and "rollout.*" in err
+    assert config_file.read_text() == before
+    config_file.write_text(before.replace("kl_delta: 0.01", "kl_delta: 0.02"))
+    assert config_file.read_text() != before
+    assert main(["train", "--resume", str(run), "--set", "iterations=2", "--no-progress"]) == 2
+    assert "no longer matches the run's checkpoints" in capsys.readouterr().err
+    assert len(runs.read_metrics(run)) == 1  # nothing was trained on the edited config
+
+
+def test_a_leftover_temporary_checkpoint_is_ignored(tmp_path):
+    """A crash between writing `ckpt_N.safetensors.tmp` and renaming it leaves the .tmp: resume never reads
+    it, even when its number is the highest."""
+    learner = Learner(39, 30, LearnerConfig(), seed=5)
+    arrays, meta = learner.state_dict()
+    good = runs.save_checkpoint(tmp_path, 3, arrays, meta, {"iteration": 3, "samples": 99})
+    leftover = runs.checkpoint_path(tmp_path, 6).with_name("ckpt_000006.safetensors.tmp")
+    leftover.write_bytes(good.read_bytes()[:50])  # half written
+    assert runs.list_checkpoints(tmp_path) == [(3, good)]
+    assert runs.latest_checkpoint(tmp_path) == (3, good)
+    # The next save of that iteration replaces the leftover cleanly.
+    runs.save_checkpoint(tmp_path, 6, arrays, meta, {"iteration": 6, "samples": 120})
+    assert not leftover.exists() and runs.latest_checkpoint(tmp_path)[0] == 6
 
 
 def test_cli_train_then_eval(ray_cluster, tmp_path, capsys):
@@ -264,17 +349,23 @@ def test_split_tasks_worked_by_hand():
 
 
 def test_hung_worker_is_killed_and_its_episodes_rerun(ray_cluster):
+    """8 episodes in tasks [0 1] [2 3] [4] [5] [6] [7]; worker 1 holds [4] and [5] when it hangs for 600 s. Its
+    task times out after 3 s: it is killed (one failure) and replaced, and exactly its two queued episodes are
+    re-run, once. Had the pool waited for the hang instead, no worker would have failed."""
     config = load_config(None, [*TINY, "rollout.task_timeout_s=3"])
     params = _params()
     pool = RolloutPool(config)
     try:
         clean = pool.run_iteration(params, iteration=2, num_episodes=8)
-        ray.get(pool.workers[1].inject_hang.remote(60.0))  # far longer than the 3 s task timeout
-        start = time.perf_counter()
+        hung_actor = pool.workers[1]
+        ray.get(hung_actor.inject_hang.remote(600.0))  # far longer than the 3 s task timeout
         hung = pool.run_iteration(params, iteration=2, num_episodes=8)
-        elapsed = time.perf_counter() - start
+        replaced = pool.workers[1] is not hung_actor
+        assert ray.get(pool.workers[1].ping.remote(), timeout=60) == config.rollout.envs_per_worker  # it works
     finally:
         pool.shutdown()
-    assert hung.worker_failures == 1
-    assert elapsed < 30  # the pool did not wait for the hung worker
+    assert hung.worker_failures == 1 and replaced
+    assert hung.episodes_rerun == 2
+    assert hung.steps == 8 * 10
     _same(clean.records, hung.records)
+    assert _totals(hung) == _totals(clean)

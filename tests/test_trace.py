@@ -57,3 +57,30 @@ def test_plot_shield_trace_draws_the_figure(tmp_path) -> None:  # type: ignore[n
     image = matplotlib.image.imread(out)
     assert image.shape[:2] == (770, 880)  # figsize (8, 7) at 110 dpi
     assert image[..., :3].std() > 0.05  # not a blank canvas
+
+
+def test_the_trace_legend_explains_the_dots_and_the_faint_tail(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import matplotlib.pyplot as plt
+
+    from service import plots
+
+    n = 10
+    trace = Trace(
+        radial=np.full(n, 0.01),
+        axial=np.linspace(-0.3, 0.5, n),
+        active=np.arange(n) < 6,
+        violations=(np.linspace(-0.3, 0.5, n) < -0.1).astype(np.int64),  # axial violations, radially inside
+        status=["inactive"] * n,
+        correction=np.zeros(n),
+    )
+    captured = {}
+    real_close = plt.close
+    plt.close = lambda fig: captured.setdefault("fig", fig)  # keep the figure to read its legend
+    try:
+        plots.plot_shield_trace(trace, trace, 0.05, (-0.1, 1.1), tmp_path / "t.png")
+    finally:
+        plt.close = real_close
+    labels = [t.get_text() for t in captured["fig"].axes[0].get_legend().get_texts()]
+    real_close(captured["fig"])
+    assert any("violating step" in s and "axial" in s for s in labels)
+    assert any("faint" in s and "constraint off" in s for s in labels)

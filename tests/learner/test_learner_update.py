@@ -168,3 +168,23 @@ def test_behaviour_cloning_fits_demonstrations():
     np.testing.assert_allclose(np.exp(result.log_std[:2]), actions[:, :2].std(0), rtol=1e-5)
     with pytest.raises(ValueError, match="dims"):
         learner.behaviour_clone(obs[:, :5], actions, BCConfig())
+
+
+@pytest.mark.parametrize("algorithm", ["cpo", "trpo"])
+def test_a_rejected_line_search_restores_the_old_policy(algorithm, monkeypatch):
+    """Every backtracking step refused: the policy's parameters are exactly the old ones, the metrics say so,
+    and all line_search_steps were tried (while the value networks still fit)."""
+    config = LearnerConfig(algorithm=algorithm, **SMALL)
+    learner = Learner(OBS_DIM, 1, config, seed=0)
+    batch = rollout(learner.numpy_params(), 8, np.random.default_rng(0))
+    before = [p.detach().clone() for p in learner.policy.parameters()]
+    value_before = [p.detach().clone() for p in learner.value.parameters()]
+    tried = []
+    monkeypatch.setattr(learner, "_accept", lambda kl, *args: tried.append(kl) or False)
+    m = learner.update(batch)
+    assert len(tried) == config.line_search_steps == m.line_search_steps
+    assert len(set(tried)) == len(tried)  # each try was a different (shorter) step, applied and measured
+    assert not m.line_search_accepted and m.kl == 0.0 and m.surrogate_improvement == 0.0
+    for old, new in zip(before, learner.policy.parameters(), strict=True):
+        torch.testing.assert_close(new.detach(), old, rtol=0, atol=0)
+    assert any(not torch.equal(a, b.detach()) for a, b in zip(value_before, learner.value.parameters(), strict=True))

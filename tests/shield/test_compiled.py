@@ -321,3 +321,62 @@ def test_unowned_views_share_the_owners_memory() -> None:
     np.testing.assert_array_equal(owner[:, 1], [1.0, 5.0, 7.0, 10.0])  # 4 + 1 and 7 written through the view
     assert total == 23.0
     np.testing.assert_array_equal(owner[:, [0, 2]], np.arange(12.0).reshape(4, 3)[:, [0, 2]])  # the rest intact
+
+
+@pytest.mark.parametrize(
+    ("case", "p0", "M"),
+    [
+        ("near_singular", np.array([0.0, 0.0, 0.5]), np.outer([1.0, 2.0, -1.0], [1.0, 2.0, -1.0]) + 1e-12 * np.eye(3)),
+        ("huge_offset", np.array([1e8, -1e8, 1e8]), np.eye(3)),
+        ("tiny_scale", np.array([0.0, 0.0, 5.0]), 1e-150 * np.eye(3)),
+    ],
+)
+def test_compiled_project_is_finite_on_finite_extremes(case, p0, M) -> None:  # type: ignore[no-untyped-def]
+    """Finite extremes, not NaN: a near-singular map, an offset of 1e8 m, a map that barely moves the point.
+    The compiled projection returns finite actions inside the box (or FAILED, which the wrapper holds)."""
+    A = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+    b = np.array([0.1, 0.1, 0.1])
+    out, code = compiled.project(
+        np.full(3, 0.9),
+        p0,
+        M,
+        A,
+        b,
+        -np.ones(3),
+        np.ones(3),
+        0,
+        30.0,
+        100.0,
+        1.0,
+        1e-9,
+        compiled.qp_work(3 + 2 * 3 + 1, 3 + 1),
+    )
+    assert np.all(np.isfinite(out)), (case, code)
+    if code != compiled.FAILED:
+        assert np.all(np.abs(out[:3]) <= 1 + 1e-9)
+
+
+def test_infinite_actions_through_the_batched_path() -> None:
+    """±inf and 1e300 in a policy row through `step_envs` (one compiled call for all environments): the
+    executed actions and observations stay finite, the other rows are shielded as usual."""
+    from service.env import ConstrainedRelocateEnv
+    from service.shielded import shield_envs, step_envs
+
+    envs = shield_envs(
+        [ConstrainedRelocateEnv(radius=0.05, nonfinite_action="hold") for _ in range(3)], ShieldConfig(enabled=True)
+    )
+    for k, e in enumerate(envs):
+        e.reset(seed=k)
+    rng = np.random.default_rng(3)
+    statuses = []
+    for t in range(30):
+        a = rng.uniform(-1, 1, (3, 30))
+        a[0, :8] = [np.inf, -np.inf, np.inf, 1e300, -1e300, np.inf, 0.0, 1e300]
+        a[1, 3] = 1e300 if t % 2 else -np.inf
+        for obs, _, _, _, info in step_envs(envs, a):
+            assert np.all(np.isfinite(info["executed_action"])) and np.all(np.isfinite(obs))
+            assert np.all(np.abs(info["executed_action"]) <= 1.0)
+            statuses.append(info["shield_status"])
+    assert "fallback" in statuses and "projected" in statuses
+    for e in envs:
+        e.close()

@@ -38,6 +38,47 @@ def test_points_inside_prism_are_inside_cylinder(seed: int, sides: int, axial: s
     assert np.all(t <= g.t_max - margin / scale + 1e-12)
 
 
+def _around_axis(g: CylinderGeometry, rng: np.random.Generator, dist: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Points at distance `dist` from the axis, at random angles, and at axial coordinate `t` (Eq. 1's units),
+    built from the geometry alone (not from the polytope's A, b)."""
+    axis = g.x_b - g.x_h
+    u = axis / np.linalg.norm(axis)
+    scale = np.linalg.norm(axis) if g.axial == "normalized" else 1.0
+    radial = rng.normal(size=(len(dist), 3))
+    radial -= np.outer(radial @ u, u)
+    radial /= np.linalg.norm(radial, axis=1, keepdims=True)
+    return g.x_h + np.outer(t * scale, u) + dist[:, None] * radial
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), sides=st.integers(3, 32), axial=st.sampled_from(["normalized", "metres"]))
+def test_points_near_the_faces_are_classified_both_ways(seed: int, sides: int, axial: str) -> None:
+    """Completeness and soundness in a thin shell around the prism, whatever its rotation about the axis: a point
+    within the N-gon's inscribed circle (radius (r − m)·cos(pi/N)) and inside the shrunk axial bounds is in; a
+    point beyond the circumscribed circle (r − m), or past an axial bound, is out. Half the points lie just
+    inside those bounds and half just outside, so a `contains` that always says no (or yes) fails."""
+    rng = np.random.default_rng(seed)
+    g = random_geometry(rng, axial)
+    margin = 0.3 * g.radius * rng.uniform()
+    poly = inscribed_prism(g, sides, margin)
+    rho = g.radius - margin
+    apothem = rho * math.cos(math.pi / sides)
+    scale = np.linalg.norm(g.x_b - g.x_h) if axial == "normalized" else 1.0
+    lo, hi = g.t_min + margin / scale, g.t_max - margin / scale
+    n, eps = 500, 1e-6
+    t_in = rng.uniform(lo + eps, hi - eps, n)
+    inside = _around_axis(g, rng, apothem * rng.uniform(1 - 1e-3, 1 - eps, n), t_in)  # just inside the sides
+    assert np.all(poly.contains(inside))
+    # On an end plane itself: in (the bound is <=), up to round-off.
+    on_end = _around_axis(g, rng, apothem * rng.uniform(0, 0.99, n), np.where(rng.uniform(size=n) < 0.5, lo, hi))
+    assert np.all(poly.contains(on_end, tol=1e-12))
+    outside_radially = _around_axis(g, rng, rho * rng.uniform(1 + eps, 1 + 1e-3, n), t_in)
+    assert not np.any(poly.contains(outside_radially))
+    past = np.where(rng.uniform(size=n) < 0.5, lo - rng.uniform(eps, 1e-3, n), hi + rng.uniform(eps, 1e-3, n))
+    outside_axially = _around_axis(g, rng, apothem * rng.uniform(0, 0.99, n), past)
+    assert not np.any(poly.contains(outside_axially))
+
+
 def test_vertices_on_shrunk_circle_and_axis_points_inside() -> None:
     # Axis along +z from the origin, r = 0.05, margin 0.01: vertices at radius 0.04, apothem 0.04·cos(pi/8).
     g = CylinderGeometry(np.zeros(3), np.array([0.0, 0.0, 0.2]), 0.05, -0.1, 1.1)

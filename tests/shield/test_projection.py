@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from shield.action_map import AffineMap
@@ -77,8 +77,7 @@ def test_action_already_inside_is_unchanged(seed: int) -> None:
     amap, poly, g, _ = instance(seed)
     rng = np.random.default_rng(seed + 1)
     a0 = np.linalg.solve(amap.M, g.x_h + rng.uniform(0.2, 0.8) * (g.x_b - g.x_h) - amap.p0)
-    if np.any(np.abs(a0) > 1):
-        return  # the axis point is outside the action box for this draw
+    assume(np.all(np.abs(a0) <= 1))  # the axis point is inside the action box for this draw
     res = Shield(TIGHT).project(a0, amap, poly, palm=mid(g), hold=np.zeros(3))
     assert res.status is ShieldStatus.INACTIVE
     assert np.array_equal(res.action, a0) and res.correction == 0.0 and res.solve_us == 0.0
@@ -131,14 +130,19 @@ def test_recovery_minimises_worst_violation() -> None:
 
 
 def test_palm_outside_but_command_reachable_is_recovering() -> None:
+    """The palm is 0.52 m off the axis, the command 0.6 action units off it: the shield projects the command
+    into the polyhedron (reachable), and reports RECOVERING because the palm itself is outside."""
     amap, poly, g, _ = instance(5)
-    a0 = np.linalg.solve(amap.M, g.x_h + 0.5 * (g.x_b - g.x_h) - amap.p0) + np.array([0.6, 0.0, 0.0])
-    a0 = np.clip(a0, -1, 1)
+    on_axis = np.linalg.solve(amap.M, g.x_h + 0.5 * (g.x_b - g.x_h) - amap.p0)
+    assert np.all(np.abs(on_axis) <= 0.4)  # this draw: the axis middle is well inside the action box
+    a0 = on_axis + np.array([0.6, 0.0, 0.0])
+    assert poly.violation(amap(a0)) > 0  # the command leaves the polyhedron: the shield must act
     palm = g.x_h + 0.5 * (g.x_b - g.x_h) + np.array([0.3, 0.3, 0.3])
+    assert poly.violation(palm) > 0
     res = Shield(TIGHT).project(a0, amap, poly, palm, np.zeros(3))
-    if res.status is not ShieldStatus.INACTIVE:
-        assert res.status is ShieldStatus.RECOVERING
-        assert poly.violation(amap(res.action)) <= 1e-6
+    assert res.status is ShieldStatus.RECOVERING
+    assert poly.violation(amap(res.action)) <= 1e-6
+    assert res.correction > 0
 
 
 def test_forced_solver_failure_gives_fallback() -> None:
@@ -247,8 +251,7 @@ def test_arm_action_already_inside_is_unchanged(seed: int) -> None:
     a_h = rng.uniform(-0.4, 0.4, 3)
     target = g.x_h + rng.uniform(0.2, 0.8) * (g.x_b - g.x_h)
     a_t = np.linalg.solve(amap.M[:, :3], target - amap.p0 - amap.M[:, 3:] @ a_h)
-    if np.any(np.abs(a_t) > 1):
-        return
+    assume(np.all(np.abs(a_t) <= 1))
     a0 = np.r_[a_t, a_h]
     res = Shield(TIGHT_ARM).project(a0, amap, poly, palm=mid(g), hold=np.zeros(6))
     assert res.status is ShieldStatus.INACTIVE and np.array_equal(res.action, a0)
@@ -262,9 +265,57 @@ def test_arm_shield_uses_hinges_when_translation_cannot() -> None:
     p0 = mid(g) - pinned.M[:, 3:] @ np.full(3, 0.1)
     pinned = AffineMap(p0=p0, M=pinned.M, lo=pinned.lo, hi=pinned.hi)
     a0 = np.r_[np.zeros(3), 0.4, -0.4, 0.4]
-    if poly.violation(pinned(a0)) <= 0:
-        pytest.skip("this draw commands a point inside")
+    assert poly.violation(pinned(a0)) > 0  # this draw commands a point outside: the hinges must move
     res = Shield(TIGHT_ARM).project(a0, pinned, poly, palm=mid(g), hold=np.zeros(6))
     assert res.status is ShieldStatus.PROJECTED
     assert poly.violation(pinned(res.action)) <= 1e-6
     assert np.allclose(res.action[:3], 0.0) and not np.allclose(res.action[3:], a0[3:])
+
+
+def test_telemetry_worked_by_hand() -> None:
+    """Two workers' counts merged: 5 steps, 3 interventions, corrections 0.2, 0.4 and 1.0, solves 10, 30, 50 µs."""
+    a, b = ShieldTelemetry(), ShieldTelemetry()
+    a.count("projected", 0.2, 10.0)
+    a.count("inactive", 0.0, 0.0)
+    a.count("recovering", 0.4, 30.0)
+    b.count("fallback", 1.0, 50.0)
+    b.count("inactive", 0.7, 0.0)  # an inactive step's correction is not an intervention's
+    m = a.merge(b).metrics()
+    assert m["shield/steps"] == 5
+    assert m["shield/intervention_rate"] == pytest.approx(3 / 5)
+    assert m["shield/correction_mean"] == pytest.approx((0.2 + 0.4 + 1.0) / 3)
+    assert m["shield/correction_max"] == 1.0
+    # percentiles of the merged samples [10, 30, 50]: p50 = 30; p99 at rank 0.99 * 2 = 1.98: 30 + 0.98 * 20
+    assert m["shield/solve_us_p50"] == 30.0
+    assert m["shield/solve_us_p99"] == pytest.approx(49.6)
+    assert m["shield/solve_us_max"] == 50.0
+    assert (m["shield/status_inactive"], m["shield/status_projected"]) == (2, 1)
+    assert (m["shield/status_recovering"], m["shield/status_fallback"]) == (1, 1)
+    assert a.steps == 3 and b.steps == 2 and a.solve_us == [10.0, 30.0]  # merge changed neither input
+
+
+@pytest.mark.parametrize("case", ["near_singular", "huge_offset", "huge_action", "tiny_scale", "far_polytope"])
+def test_shield_never_returns_nan_on_finite_extremes(case: str) -> None:
+    """Finite but extreme inputs (not NaN): the action stays finite, in the box or the hold action, for each
+    solver."""
+    amap, poly, g, a0 = instance(6)
+    hold = np.array([0.2, -0.3, 0.1])
+    if case == "near_singular":  # rank 1 up to 1e-12: the commanded set is (almost) a line
+        u = np.array([1.0, 2.0, -1.0])
+        amap = AffineMap(p0=amap.p0, M=np.outer(u, u) + 1e-12 * np.eye(3), lo=amap.lo, hi=amap.hi)
+    elif case == "huge_offset":
+        amap = AffineMap(p0=amap.p0 + 1e8, M=amap.M, lo=amap.lo, hi=amap.hi)
+    elif case == "huge_action":  # the policy's raw output, unclipped: the shield clips what it decides on
+        a0 = np.array([1e150, -1e150, 1e100])
+    elif case == "tiny_scale":
+        amap = AffineMap(p0=amap.p0, M=1e-150 * amap.M, lo=amap.lo, hi=amap.hi)
+    else:
+        poly = Polytope(A=poly.A, b=poly.b + 1e12)
+    for solver in ("osqp", "closed_form", "enumerate"):
+        config = ShieldConfig(enabled=True, solver=solver, predict="steady_state", joints="translation")
+        res = Shield(config).project(a0, amap, poly, mid(g), hold)
+        assert np.all(np.isfinite(res.action)), (solver, res.status)
+        assert np.isfinite(res.correction)
+        if res.status is not ShieldStatus.INACTIVE:  # INACTIVE hands back a0 itself, which the env clips
+            in_box = np.all(res.action >= -1 - 1e-9) and np.all(res.action <= 1 + 1e-9)
+            assert in_box or np.array_equal(res.action, hold)
