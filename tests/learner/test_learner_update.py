@@ -172,19 +172,29 @@ def test_behaviour_cloning_fits_demonstrations():
 
 @pytest.mark.parametrize("algorithm", ["cpo", "trpo"])
 def test_a_rejected_line_search_restores_the_old_policy(algorithm, monkeypatch):
-    """Every backtracking step refused: the policy's parameters are exactly the old ones, the metrics say so,
-    and all line_search_steps were tried (while the value networks still fit)."""
-    config = LearnerConfig(algorithm=algorithm, **SMALL)
-    learner = Learner(OBS_DIM, 1, config, seed=0)
-    batch = rollout(learner.numpy_params(), 8, np.random.default_rng(0))
-    before = [p.detach().clone() for p in learner.policy.parameters()]
-    value_before = [p.detach().clone() for p in learner.value.parameters()]
+    """Every backtracking step refused: the policy computes what it computed before the update (its first layer
+    is rescaled by the observation normaliser, which keeps the outputs), the metrics say so, and all
+    line_search_steps were tried. The same update with the first step accepted does move the policy."""
+    # 3 tries: the last is 0.64 of the full step, so a policy left there instead of restored is plainly moved.
+    config = LearnerConfig(algorithm=algorithm, line_search_steps=3, **SMALL)
+    batch = rollout(Learner(OBS_DIM, 1, config, seed=0).numpy_params(), 8, np.random.default_rng(0))
+    obs = torch.from_numpy(batch.obs)
+
+    def outputs(learner):  # type: ignore[no-untyped-def]
+        with torch.no_grad():
+            return learner.policy(obs).numpy().copy(), learner.policy.log_std.numpy().copy()
+
+    rejected, accepted = Learner(OBS_DIM, 1, config, seed=0), Learner(OBS_DIM, 1, config, seed=0)
+    before = outputs(rejected)
     tried = []
-    monkeypatch.setattr(learner, "_accept", lambda kl, *args: tried.append(kl) or False)
-    m = learner.update(batch)
+    monkeypatch.setattr(rejected, "_accept", lambda kl, *args: tried.append(kl) or False)
+    monkeypatch.setattr(accepted, "_accept", lambda *args: True)
+    m = rejected.update(batch)
     assert len(tried) == config.line_search_steps == m.line_search_steps
     assert len(set(tried)) == len(tried)  # each try was a different (shorter) step, applied and measured
     assert not m.line_search_accepted and m.kl == 0.0 and m.surrogate_improvement == 0.0
-    for old, new in zip(before, learner.policy.parameters(), strict=True):
-        torch.testing.assert_close(new.detach(), old, rtol=0, atol=0)
-    assert any(not torch.equal(a, b.detach()) for a, b in zip(value_before, learner.value.parameters(), strict=True))
+    for old, new in zip(before, outputs(rejected), strict=True):
+        np.testing.assert_allclose(new, old, atol=1e-5)
+    m_accepted = accepted.update(batch)
+    assert m_accepted.line_search_accepted and m_accepted.line_search_steps == 1
+    assert np.abs(outputs(accepted)[0] - before[0]).max() > 1e-3

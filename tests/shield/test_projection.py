@@ -134,8 +134,8 @@ def test_palm_outside_but_command_reachable_is_recovering() -> None:
     into the polyhedron (reachable), and reports RECOVERING because the palm itself is outside."""
     amap, poly, g, _ = instance(5)
     on_axis = np.linalg.solve(amap.M, g.x_h + 0.5 * (g.x_b - g.x_h) - amap.p0)
-    assert np.all(np.abs(on_axis) <= 0.4)  # this draw: the axis middle is well inside the action box
     a0 = on_axis + np.array([0.6, 0.0, 0.0])
+    assert np.all(np.abs(a0) <= 1)  # this draw: the shifted command is still inside the action box
     assert poly.violation(amap(a0)) > 0  # the command leaves the polyhedron: the shield must act
     palm = g.x_h + 0.5 * (g.x_b - g.x_h) + np.array([0.3, 0.3, 0.3])
     assert poly.violation(palm) > 0
@@ -294,6 +294,7 @@ def test_telemetry_worked_by_hand() -> None:
     assert a.steps == 3 and b.steps == 2 and a.solve_us == [10.0, 30.0]  # merge changed neither input
 
 
+@pytest.mark.filterwarnings("ignore:divide by zero encountered in det:RuntimeWarning")  # the enumeration's test
 @pytest.mark.parametrize("case", ["near_singular", "huge_offset", "huge_action", "tiny_scale", "far_polytope"])
 def test_shield_never_returns_nan_on_finite_extremes(case: str) -> None:
     """Finite but extreme inputs (not NaN): the action stays finite, in the box or the hold action, for each
