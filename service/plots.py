@@ -189,7 +189,7 @@ def plot_shield_trace(
     if sides is not None:
         inner = 1e3 * (radius - margin) * math.cos(math.pi / sides)
         ax_d.axhline(inner, color="tab:green", ls=":", lw=1, label=f"shield's {sides}-gon ({inner:.1f} mm)")
-    ax_d.plot([], [], "o", color="tab:red", ms=2.5, label="violating step (radial, or axial t: see below)")
+    ax_d.plot([], [], "o", color="tab:red", ms=2.5, label="violating step (below the radius line: t out of its bounds)")
     ax_d.plot([], [], color="0.45", alpha=0.3, lw=1, label="faint: constraint off (after the lift)")
     ax_d.set_ylabel("palm to axis (mm)")
     ax_d.legend(fontsize=7, loc="upper left")

@@ -25,21 +25,30 @@ def test_a_pending_compile_is_announced_before_the_workers_start(monkeypatch, ca
 
 
 def test_compile_pending_reads_numbas_cache_index(monkeypatch, tmp_path):
-    """Pending when any compiled function's cache index is missing (or stale: numba then reads it as empty);
-    not pending when every function has entries."""
-    import numba
-
-    from service.shielded import compile_pending
+    """Pending when an entry point's cache index is missing (or stale: numba then reads it as empty), not
+    pending when both have entries."""
+    from service.shielded import COMPILED_ENTRY_POINTS, compile_pending
     from shield import compiled
 
-    files = [f._cache._cache_file for f in vars(compiled).values() if isinstance(f, numba.core.dispatcher.Dispatcher)]
-    assert len(files) > 10
+    files = [getattr(compiled, name)._cache._cache_file for name in COMPILED_ENTRY_POINTS]
     for f in files:
         monkeypatch.setattr(f, "_load_index", lambda: {("sig", "cpu"): "x.1.nbc"})
     assert not compile_pending()
     monkeypatch.undo()
     monkeypatch.setattr(files[-1], "_index_path", str(tmp_path / "missing.nbi"))  # as after a fresh install
     assert compile_pending()
+
+
+@pytest.mark.mujoco
+def test_no_compile_is_announced_once_a_compiled_shield_was_built():
+    """Building a compiled shield leaves numba's cache warm (compiled or loaded), so the notice stays away."""
+    from service.config import load_config
+    from service.rollout import make_envs
+    from service.shielded import compile_pending
+
+    for env in make_envs(load_config(None, ["shield.enabled=true"]), 1):
+        env.close()
+    assert not compile_pending()
 
 
 @pytest.mark.ray
