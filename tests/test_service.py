@@ -268,8 +268,12 @@ def test_cli_train_then_eval(ray_cluster, tmp_path, capsys):
     assert (run_dir / "policy.safetensors").is_file() and (run_dir / "metrics.csv").is_file()
     assert "smoke iteration 1/1 | samples 40 |" in capsys.readouterr().out  # --no-progress: a log line
     assert main(["eval", str(run_dir), "--episodes", "6"]) == 0
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out = captured.out
     assert "6 episodes (mean action)" in out and "95 % CI" in out
+    assert "(± is the 95 % CI's half-width)" in out
+    assert f"wrote {run_dir / 'eval.json'}" in out and str(run_dir / "eval.png") in out
+    assert "eval smoke" in captured.err and "6/6" in captured.err  # the progress bar, episodes done
     assert (run_dir / "eval.json").is_file() and (run_dir / "eval.png").is_file()
     assert (run_dir / "eval_trace.png").is_file() and "shield off and on, first evaluation episode" in out
     assert main(["plot", str(run_dir), "--out", str(tmp_path / "curves.png")]) == 0
