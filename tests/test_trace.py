@@ -82,5 +82,5 @@ def test_the_trace_legend_explains_the_dots_and_the_faint_tail(tmp_path) -> None
         plt.close = real_close
     labels = [t.get_text() for t in captured["fig"].axes[0].get_legend().get_texts()]
     real_close(captured["fig"])
-    assert any("violating step" in s and "axial" in s for s in labels)
+    assert any("violating step" in s and "below the radius line" in s and "t out of" in s for s in labels)
     assert any("faint" in s and "constraint off" in s for s in labels)
