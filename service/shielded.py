@@ -35,6 +35,36 @@ from shield.projection import INSIDE_TOL, Projection, Shield, ShieldStatus
 from shield.telemetry import ShieldTelemetry
 
 
+def uses_compiled_kernel(config: ShieldConfig) -> bool:
+    """Whether a `ShieldedEnv` with `config` steps through `shield.compiled` (else the Python reference)."""
+    return (
+        config.enabled
+        and config.backend == "compiled"
+        and config.predict == "dynamics"
+        and config.solver == "closed_form"
+        and config.lead_time == 0.0  # the compiled kernel has no lead term
+    )
+
+
+#: The compiled functions a shielded step calls (`step` and `step_many`); they pull in every other kernel, and
+#: are the bulk of the compile.
+COMPILED_ENTRY_POINTS = ("shield_kernel", "shield_batch")
+
+
+def compile_pending() -> bool:
+    """True when numba has no usable on-disk machine code for the shield's compiled step, so the next process
+    to build a compiled shield compiles it (once per install or source change, ~20-60 s).
+
+    Reads numba's cache index of each entry point (empty when missing, from another numba version or for an
+    older source file)."""
+    from shield import compiled
+
+    try:
+        return any(not getattr(compiled, name)._cache._cache_file._load_index() for name in COMPILED_ENTRY_POINTS)
+    except Exception:  # numba's private cache layout (or shield.compiled's names) changed: say nothing
+        return False
+
+
 class ShieldedEnv(gymnasium.Wrapper):
     """Wrap a `ConstrainedRelocateEnv` (or anything wrapping one) with the QP shield of `shield.projection`.
 
@@ -73,13 +103,7 @@ class ShieldedEnv(gymnasium.Wrapper):
         self._compiled: CompiledPredictiveShield | None = None
         self._slot = 0
         self._data = self.base.data
-        if (
-            config.enabled
-            and config.backend == "compiled"
-            and config.predict == "dynamics"
-            and config.solver == "closed_form"
-            and config.lead_time == 0.0  # the compiled kernel has no lead term
-        ):
+        if uses_compiled_kernel(config):
             assert isinstance(self.action_map, PredictiveActionMap)
             if shared is not None:
                 self._compiled, self._slot = shared
