@@ -9,6 +9,9 @@
     dexsafe demos   --episodes 25 --out FILE          scripted-expert demonstrations, seeded
     dexsafe rollout [CONFIG] [--set key=value ...]    constrained roll-outs of a simple policy
     dexsafe config  [CONFIG] [--set key=value ...]    print the resolved, validated configuration
+    dexsafe stream  RUN_DIR --robot NAME [--follow]   publish the run's policies to a robot bridge (Zenoh)
+    dexsafe bridge  --robot NAME --key FILE [--sim]   the robot-side bridge: policy + shield, ROS 2 messages
+    dexsafe robot-sim --robot NAME                    the simulated robot (MuJoCo hand) the bridge drives
 
 With no CONFIG, `dexsafe train` runs the `quickstart` preset (a few minutes on 2 cores).
 
@@ -25,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from service.bridge import commands as bridge_commands
 from service.config import CONFIG_DIR, ConfigError, RunConfig, config_to_yaml, load_config
 
 Policy = Callable[[np.ndarray, np.random.Generator], np.ndarray]
@@ -49,6 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run-dir", help="where the run goes (default runs/NAME-TIMESTAMP)")
     p.add_argument("--demos", help="demonstrations for behaviour cloning (.npz from `dexsafe demos`, DAPG .pickle)")
     _add_cluster_args(p)
+    bridge_commands.add_train_args(p)
 
     p = sub.add_parser("eval", help="evaluate a run's final policy (mean action)")
     p.add_argument("run_dir", help="a run directory")
@@ -91,6 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("config", help="print the resolved configuration as YAML")
     _add_config_args(p)
     p.add_argument("--list", action="store_true", help="list the presets in configs/")
+    bridge_commands.add_parsers(sub)
     return parser
 
 
@@ -119,6 +125,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         run_dir = Path(args.run_dir) if args.run_dir else default_run_dir(config)
         if args.demos:
             config = override_config(config, update={"demos": {"source": args.demos}})
+    finish_stream = bridge_commands.start_train_stream(args, run_dir) if args.stream else None
     try:
         result = train(
             config,
@@ -132,6 +139,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(f"dexsafe: training stopped: {e}", file=sys.stderr)
         print(f"dexsafe: continue from the last checkpoint with: dexsafe train --resume {run_dir}", file=sys.stderr)
         return 1
+    finally:
+        if finish_stream is not None:
+            finish_stream()
     row = result.final_row
     if row:
         print(
@@ -269,6 +279,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_demos(args)
         if args.command == "plot":
             return cmd_plot(args)
+        if args.command in bridge_commands.COMMANDS:
+            return bridge_commands.run(args)
         if args.command == "config" and args.list:
             for path in sorted(CONFIG_DIR.glob("*.yaml")):
                 print(path.stem)

@@ -1,0 +1,77 @@
+"""One control step on the robot side: model synchronised to the measured state, policy, shield, servo targets.
+
+No Zenoh here: the bridge (`bridge.py`) feeds it states and publishes what it returns. The shield is
+`service.shielded.ShieldedEnv` on the bridge's own copy of the model, the same code as in training and in
+`dexsafe eval`; the bridge only sets its state instead of stepping it.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from learner.networks import NumpyPolicy
+from service.bridge.hand import HandModel, HandState
+from service.env import ConstrainedRelocateEnv
+from service.shielded import ShieldedEnv
+from shield.config import ConstraintConfig, ShieldConfig
+from shield.projection import ShieldStatus
+from shield.telemetry import ShieldTelemetry
+
+
+class _ExternallyDrivenShield(ShieldedEnv):
+    """A `ShieldedEnv` whose environment is never stepped: whether the constraint is active comes from the
+    synchronised state (in training it comes from the previous step's info)."""
+
+    def set_constraint_active(self, active: bool) -> None:
+        self._active = active
+
+
+class Decision(NamedTuple):
+    action: NDArray[np.float64]  # [30] the executed normalised action, in [-1, 1]
+    targets: NDArray[np.float64]  # [30] joint position targets for the command (actuator order)
+    status: str  # a ShieldStatus value
+    correction: float  # |executed - policy| of the shield's decision joints
+    constraint_active: bool
+
+
+class Controller:
+    """Owns the bridge's model, shield and per-period shield telemetry (used under the bridge's lock)."""
+
+    def __init__(self, constraint: ConstraintConfig, shield: ShieldConfig) -> None:
+        self.env = ConstrainedRelocateEnv(constraint=constraint)
+        self.shield_config = shield
+        self.shielded = _ExternallyDrivenShield(self.env, shield)
+        self.hand = HandModel(self.env)
+        self.telemetry = ShieldTelemetry()
+        self.tasks = 0
+
+    def start_task(self, state: HandState) -> None:
+        """A new goal: the cylinder runs from the palm now to the ball now (Eq. 1's x_h and x_b)."""
+        self.shielded.reset(options={"initial_state_dict": self.hand.initial_state(state)})
+        self.tasks += 1
+
+    def step(self, policy: NumpyPolicy, state: HandState) -> Decision | None:
+        """The command for `state`, or None if the policy's output is not finite (the caller holds)."""
+        hand, env = self.hand, self.env
+        hand.sync(state, dynamics=self.shield_config.enabled)  # without the shield, kinematics are enough
+        active = bool(env.evaluate_constraint(env.palm_pos, state.ball_pos)["constraint_active"])
+        self.shielded.set_constraint_active(active)
+        mean = policy.mean(hand.observation(state))
+        executed, result = self.shielded.shield_action(mean)
+        if not math.isfinite(float(executed.sum())):
+            return None
+        if active and self.shield_config.enabled:
+            self.telemetry.count(result.status.value, result.correction, result.solve_us)
+        ctrl = env.act_mean + np.clip(executed, -1.0, 1.0) * env.act_rng
+        return Decision(executed, hand.servo.targets(ctrl), result.status.value, result.correction, active)
+
+    def reset_telemetry(self) -> ShieldTelemetry:
+        old, self.telemetry = self.telemetry, ShieldTelemetry()
+        return old
+
+
+INACTIVE = ShieldStatus.INACTIVE.value

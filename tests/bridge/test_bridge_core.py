@@ -1,0 +1,169 @@
+"""The bridge's behaviour without a network: policy ordering, input checks, the control step against oracles."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from bridge_helpers import KEY, make_policy
+
+from learner.networks import NumpyPolicy
+from service.bridge import ros, wire
+from service.bridge.bridge import BridgeCore
+from service.bridge.config import BridgeConfig
+from service.bridge.hand import HandModel
+from service.env import ConstrainedRelocateEnv
+from service.shielded import ShieldedEnv
+from shield.config import ShieldConfig
+
+pytestmark = pytest.mark.mujoco
+IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
+
+
+def _message(core: BridgeCore, version: int, seed: int = 0, shift: float = 0.0, key: bytes | None = KEY) -> bytes:
+    params, meta = make_policy(seed=seed, shift=shift)
+    return wire.encode_policy(
+        params, meta, key, robot=core.config.robot, version=version, run="t", joints=core.joints,
+        act_mean=core.spec.act_mean, act_rng=core.spec.act_rng,
+    )  # fmt: skip
+
+
+def _send_state(
+    core: BridgeCore, robot: ConstrainedRelocateEnv, goal, stamp_t: float | None = None
+) -> ros.CommandReading:
+    """The robot's current state on the three keys (poses first); returns the decoded command."""
+    s = HandModel(robot).measure()
+    stamp = ros.to_time(time.time() if stamp_t is None else stamp_t)
+    core.on_object_pose(ros.pose_stamped(stamp, s.ball_pos, s.ball_quat))
+    core.on_target_pose(ros.pose_stamped(goal, s.target_pos, IDENTITY))
+    out = core.on_joint_state(ros.joint_state(stamp, HandModel(robot).joints, s.qpos, s.qvel))
+    return ros.read_command(out.command), ros.deserialize(out.status, ros.DIAGNOSTIC_STATUS)
+
+
+@pytest.fixture(scope="module")
+def core_off():
+    return BridgeCore(BridgeConfig(robot="t", shield=ShieldConfig(enabled=False), max_state_age_s=1.0), KEY)
+
+
+def test_no_key_needs_insecure():
+    with pytest.raises(ValueError, match="--insecure"):
+        BridgeCore(BridgeConfig(robot="t"), None)
+
+
+def test_first_command_of_a_task_is_the_policy_mean_worked_out_independently(core_off):
+    """Shield off: the command is -gain/bias1 · (act_mean + clip(mu(obs)) · act_rng), with obs the reset
+    observation gymnasium-robotics computes itself."""
+    assert core_off.offer_policy(_message(core_off, 1, seed=5), "put") == ("accepted", 1)
+    robot = ConstrainedRelocateEnv()
+    obs, _ = robot.reset(seed=11)
+    cmd, status = _send_state(core_off, robot, ros.to_time(time.time()))
+    params, _ = make_policy(seed=5)
+    mu = NumpyPolicy(params).mean(obs)
+    ctrl = robot.act_mean + np.clip(mu, -1, 1) * robot.act_rng
+    m = robot.model
+    expected = ctrl * -m.actuator_gainprm[:, 0] / m.actuator_biasprm[:, 1]
+    np.testing.assert_allclose(cmd.targets, expected, rtol=1e-12, atol=1e-12)
+    assert status.level == ros.OK and ros.read_values(status)["policy_version"] == "1"
+
+
+def test_shielded_command_equals_dexsafe_evals_shield():
+    """Shield on: at a reset the bridge's action is what `ShieldedEnv` (training's and eval's shield) executes."""
+    core = BridgeCore(BridgeConfig(robot="t", max_state_age_s=1.0), KEY)
+    core.offer_policy(_message(core, 1, seed=2, shift=0.8), "put")  # pushes the arm: the shield must act
+    reference = ShieldedEnv(ConstrainedRelocateEnv(), ShieldConfig(enabled=True))
+    robot = ConstrainedRelocateEnv()
+    for seed in (3, 4, 5):
+        obs, _ = robot.reset(seed=seed)
+        ref_obs, _ = reference.reset(seed=seed)
+        np.testing.assert_array_equal(obs, ref_obs)
+        mu = NumpyPolicy(make_policy(seed=2, shift=0.8)[0]).mean(obs)
+        executed, projection = reference.shield_action(mu)
+        cmd, status = _send_state(core, robot, ros.to_time(time.time() + seed))
+        ctrl = robot.act_mean + np.clip(executed, -1, 1) * robot.act_rng
+        np.testing.assert_allclose(cmd.targets, HandModel(robot).servo.targets(ctrl), atol=1e-9)
+        assert status.message == projection.status.value
+    assert core.shield_counts["projected"] + core.shield_counts["recovering"] >= 1
+
+
+def test_versions_only_go_forward(core_off):
+    core = BridgeCore(BridgeConfig(robot="t", shield=ShieldConfig(enabled=False), max_state_age_s=1.0), KEY)
+    v1, v2 = _message(core, 1), _message(core, 2, seed=1)
+    assert core.offer_policy(v1, "put") == ("accepted", 1)
+    assert core.offer_policy(v2, "put") == ("accepted", 2)
+    assert core.offer_policy(v1, "put") == ("stale_version", 1)  # a replay of an older, validly signed message
+    assert core.offer_policy(v2, "query") == ("duplicate", 2)  # the same policy again: not an error
+    assert core.offer_policy(_message(core, 2, seed=9), "put") == ("stale_version", 2)  # same number, other policy
+    assert core.offer_policy(_message(core, 3, key=None), "put") == ("unsigned", -1)
+    assert core.running.header.version == 2
+    values = ros.read_values(ros.deserialize(core.status(), ros.DIAGNOSTIC_ARRAY).status[0])
+    assert values["rejects_stale_version"] == "2" and values["rejects_unsigned"] == "1"
+    assert values["policy_duplicates"] == "1" and values["rejects_total"] == "3"
+
+
+def test_swap_takes_effect_at_the_next_step(core_off):
+    core = BridgeCore(BridgeConfig(robot="t", shield=ShieldConfig(enabled=False), max_state_age_s=1.0), KEY)
+    core.offer_policy(_message(core, 1, shift=0.0), "put")
+    robot = ConstrainedRelocateEnv()
+    robot.reset(seed=1)
+    goal = ros.to_time(time.time())
+    first, s1 = _send_state(core, robot, goal)
+    core.offer_policy(_message(core, 2, shift=0.5), "put")
+    second, s2 = _send_state(core, robot, goal)  # same state, new policy
+    assert ros.read_values(s1)["policy_version"] == "1" and ros.read_values(s2)["policy_version"] == "2"
+    assert not np.allclose(first.targets, second.targets)
+
+
+def _malformed(core, robot, **change):
+    hand = HandModel(robot)
+    s = hand.measure()
+    now = time.time()
+    stamp = ros.to_time(now + change.pop("stamp_dt", 0.0))
+    core.on_object_pose(ros.pose_stamped(ros.to_time(now + change.pop("pose_dt", 0.0)), s.ball_pos, s.ball_quat))
+    core.on_target_pose(ros.pose_stamped(ros.to_time(0.0), s.target_pos, IDENTITY))
+    names = change.pop("names", hand.joints)
+    qpos = change.pop("qpos", s.qpos)
+    out = core.on_joint_state(ros.joint_state(stamp, names, qpos, change.pop("qvel", s.qvel)))
+    status = ros.deserialize(out.status, ros.DIAGNOSTIC_STATUS)
+    return ros.read_command(out.command), status
+
+
+@pytest.mark.parametrize(
+    ("change", "reason"),
+    [
+        ({"names": [f"J{i}" for i in range(30)]}, "wrong_joints"),
+        ({"names": ["ARTx"] * 30}, "wrong_joints"),
+        ({"qpos": np.zeros(29)}, "wrong_count"),
+        ({"qpos": np.full(30, np.nan)}, "nonfinite"),
+        ({"qvel": np.full(30, np.inf)}, "nonfinite"),
+        ({"stamp_dt": -5.0, "pose_dt": -5.0}, "stale_stamp"),
+        ({"stamp_dt": 5.0, "pose_dt": 5.0}, "stale_stamp"),
+        ({"pose_dt": -0.5}, "stale_pose"),
+    ],
+)
+def test_malformed_joint_states_get_hold_and_an_error(core_off, change, reason):
+    robot = ConstrainedRelocateEnv()
+    robot.reset(seed=0)
+    if core_off.running is None:
+        core_off.offer_policy(_message(core_off, 1, seed=5), "put")
+    before = core_off.errors[reason]
+    cmd, status = _malformed(core_off, robot, **change)
+    assert cmd.targets is None  # the hold command: a trajectory without points
+    assert status.level == ros.ERROR and status.message == f"hold: {reason}"
+    assert core_off.errors[reason] == before + 1
+
+
+def test_watchdog_trips_once_per_silence():
+    core = BridgeCore(
+        BridgeConfig(robot="t", shield=ShieldConfig(enabled=False), watchdog_s=0.05, max_state_age_s=1.0), KEY
+    )
+    assert core.watchdog() is None  # no robot yet: nothing to watch
+    robot = ConstrainedRelocateEnv()
+    robot.reset(seed=0)
+    _send_state(core, robot, ros.to_time(time.time()))  # no policy: a hold, but the robot is alive
+    assert core.watchdog() is None
+    time.sleep(0.1)
+    out = core.watchdog()
+    assert out is not None and ros.read_command(out.command).targets is None
+    assert ros.deserialize(out.status, ros.DIAGNOSTIC_STATUS).level == ros.STALE
+    assert core.watchdog() is None and core.watchdog_trips == 1
