@@ -148,8 +148,7 @@ def test_policy_stream_end_to_end(net: dict[str, Any]) -> None:
 
     sim = net["start"](["robot-sim", "--robot", robot, "--connect", _endpoint(net)], "sim")
     wait_until(lambda: "1" in obs.versions_since(0), STARTUP_S, "commands made by v1")
-    with obs.lock:
-        assert any(len(c.points) == 1 and len(c.points[0].positions) == 30 for c in obs.commands)
+    wait_until(lambda: any(len(c.points) == 1 and len(c.points[0].positions) == 30 for c in obs.commands), 5, "one")
 
     # v2: the run directory gains a new policy, the publisher follows it, the bridge swaps it in.
     write_run(run_dir, *make_policy(seed=1, shift=0.3))

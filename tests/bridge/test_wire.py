@@ -8,13 +8,13 @@ import struct
 
 import numpy as np
 import pytest
+from bridge_helpers import KEY, make_policy
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from learner.policy_io import policy_to_bytes
 from service.bridge import wire
 from service.bridge.wire import PolicyRejected, RejectReason, RobotSpec
-from bridge_helpers import KEY, make_policy
 
 JOINTS = tuple(f"J{i}" for i in range(30))
 ACT_MEAN = np.linspace(-0.5, 0.5, 30)
