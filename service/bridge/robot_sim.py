@@ -58,6 +58,7 @@ class RobotSim:
         self._pending: tuple[int, int] | None = None
         self._answer: _Answer | None = None
         self._versions: set[int] = set()
+        self._sent: dict[tuple[int, int], float] = {}  # stamp -> perf_counter at publication, the last few
         self.round_trips_us: list[float] = []
         self.late = 0
         self.bad_commands = 0
@@ -74,6 +75,9 @@ class RobotSim:
             return
         key = ros.stamp_key(cmd.stamp)
         with self._cond:
+            sent = self._sent.get(key)
+            if sent is not None:  # every answer's round trip, in time or late
+                self.round_trips_us.append((received - sent) * 1e6)
             if key != self._pending:
                 self.late += 1
                 return
@@ -131,8 +135,12 @@ class RobotSim:
                 self._pending, self._answer = ros.stamp_key(stamp), None
             pubs.object_pose.put(ros.pose_stamped(stamp, s.ball_pos, s.ball_quat))
             pubs.target_pose.put(ros.pose_stamped(goal, s.target_pos, np.array([1.0, 0.0, 0.0, 0.0])))
-            sent = time.perf_counter()
-            pubs.joint_states.put(ros.joint_state(stamp, self.hand.joints, s.qpos, s.qvel))
+            payload = ros.joint_state(stamp, self.hand.joints, s.qpos, s.qvel)
+            with self._cond:
+                self._sent[self._pending] = time.perf_counter()
+                if len(self._sent) > 50:
+                    del self._sent[next(iter(self._sent))]
+            pubs.joint_states.put(payload)
             next_tick += period
             with self._cond:
                 if c.lockstep:
@@ -142,8 +150,6 @@ class RobotSim:
                         lambda: self._answer is not None, timeout=max(next_tick - time.perf_counter(), 0)
                     )
                 answer, self._pending = self._answer, None
-            if answer is not None:
-                self.round_trips_us.append((answer.received - sent) * 1e6)
             if not c.lockstep:
                 delay = next_tick - time.perf_counter()
                 if delay > 0:
