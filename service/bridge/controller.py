@@ -48,15 +48,20 @@ class Controller:
         self.hand = HandModel(self.env)
         self.telemetry = ShieldTelemetry()
         self.tasks = 0
+        self._ctrl = self.env.data.ctrl.copy()  # what the robot is executing: the last command sent
 
     def start_task(self, state: HandState) -> None:
         """A new goal: the cylinder runs from the palm now to the ball now (Eq. 1's x_h and x_b)."""
         self.shielded.reset(options={"initial_state_dict": self.hand.initial_state(state)})
+        self._ctrl = self.env.data.ctrl.copy()  # zero after a reset, as in the simulation
         self.tasks += 1
 
     def step(self, policy: NumpyPolicy, state: HandState) -> Decision | None:
         """The command for `state`, or None if the policy's output is not finite (the caller holds)."""
         hand, env = self.hand, self.env
+        # The shield's prediction starts from the accelerations under the command being executed (qacc, and
+        # data.ctrl as the previous action), so the model runs forward with that command applied.
+        env.data.ctrl[:] = self._ctrl
         hand.sync(state, dynamics=self.shield_config.enabled)  # without the shield, kinematics are enough
         active = bool(env.evaluate_constraint(env.palm_pos, state.ball_pos)["constraint_active"])
         self.shielded.set_constraint_active(active)
@@ -67,6 +72,7 @@ class Controller:
         if active and self.shield_config.enabled:
             self.telemetry.count(result.status.value, result.correction, result.solve_us)
         ctrl = env.act_mean + np.clip(executed, -1.0, 1.0) * env.act_rng
+        self._ctrl = ctrl
         return Decision(executed, hand.servo.targets(ctrl), result.status.value, result.correction, active)
 
     def reset_telemetry(self) -> ShieldTelemetry:

@@ -167,3 +167,33 @@ def test_watchdog_trips_once_per_silence():
     assert out is not None and ros.read_command(out.command).targets is None
     assert ros.deserialize(out.status, ros.DIAGNOSTIC_STATUS).level == ros.STALE
     assert core.watchdog() is None and core.watchdog_trips == 1
+
+
+def _closed_loop(core: BridgeCore, seed: int, steps: int) -> int:
+    """A robot stepped in lockstep by the bridge's commands (in process); returns its violating steps."""
+    robot = ConstrainedRelocateEnv()
+    hand = HandModel(robot)
+    robot.reset(seed=seed)
+    goal = ros.to_time(time.time() + seed)
+    violating = 0
+    for _ in range(steps):
+        cmd, _ = _send_state(core, robot, goal)
+        assert cmd.targets is not None
+        action = (hand.servo.ctrl(cmd.targets) - robot.act_mean) / robot.act_rng
+        violating += robot.step(action)[4]["violations"] > 0
+    return violating
+
+
+def test_the_shield_keeps_the_palm_inside_through_the_bridge():
+    """A policy that drives the arm out of the cylinder: off, the palm leaves it; through the bridge with the
+    shield on, it stays inside, as `ShieldedEnv` keeps it in `dexsafe eval` for this policy and seed. (The
+    shield's prediction needs the model run forward with the command being executed: with ctrl left at zero
+    this test saw a violating step, and the BC policy 65 of 200.)"""
+    cores = {}
+    for on in (False, True):
+        core = BridgeCore(BridgeConfig(robot="t", shield=ShieldConfig(enabled=on), max_state_age_s=5.0), KEY)
+        core.offer_policy(_message(core, 1, seed=2, shift=0.3), "put")
+        cores[on] = core
+    off, on = (_closed_loop(cores[s], seed=6, steps=60) for s in (False, True))
+    assert off >= 10, off
+    assert on == 0, on
