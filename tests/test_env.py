@@ -281,3 +281,36 @@ def test_far_end_current_ball_moves_the_axis_with_the_ball():
     assert moved > 10  # the ball did move, so the two ends were told apart
     fixed.close()
     moving.close()
+
+
+@pytest.mark.mujoco
+def test_shield_goes_passive_once_the_lift_latches():
+    """With `until_lift`, the shield decides while the constraint is on and passes every action through
+    unchanged (status inactive) once the lift has switched it off, even an action that pushes the palm far
+    sideways. The push before the lift is what gives the shield something to correct."""
+    from service.expert import ScriptedExpert
+    from service.shielded import ShieldedEnv
+    from shield.config import ShieldConfig
+
+    base = ConstrainedRelocateEnv(active="until_lift", horizon=120)
+    env = ShieldedEnv(base, ShieldConfig(enabled=True))
+    expert = ScriptedExpert()
+    env.reset(seed=0)
+    expert.reset(base)
+    statuses_before, after = [], []
+    latched = False
+    for t in range(120):
+        action = expert.act(base)
+        if t < 10 or latched:
+            action = action.copy()
+            action[0] = 1.0  # ARTx at its limit: the palm swings off the cylinder's axis
+        _, _, _, _, info = env.step(action)
+        if latched:
+            after.append((info["shield_status"], np.array_equal(info["executed_action"], action)))
+        else:
+            statuses_before.append(info["shield_status"])
+        latched = latched or not info["constraint_active"]
+    env.close()
+    assert latched and len(after) > 10  # the expert lifted within the episode
+    assert any(s != "inactive" for s in statuses_before)  # the shield was at work before the lift
+    assert all(status == "inactive" and unchanged for status, unchanged in after)
