@@ -25,42 +25,32 @@ from numpy.typing import NDArray
 with contextlib.redirect_stderr(io.StringIO()):
     from gymnasium_robotics.envs.adroit_hand.adroit_relocate import AdroitHandRelocateEnv
 
+from service.task import (
+    ACT_DIM,
+    GOAL_RADIUS,
+    OBS_DIM,
+    SUCCESS_MIN_STEPS,
+    TaskBatch,
+    dapg_reward,
+    nonfinite_error,
+    to_ctrl,
+)
 from shield.config import ConstraintConfig
-from shield.geometry import MIN_SEGMENT_LENGTH, CylinderGeometry
+from shield.geometry import CylinderGeometry
+
+__all__ = ["ACT_DIM", "ENV_ID", "GOAL_RADIUS", "HORIZON", "OBS_DIM", "SUCCESS_MIN_STEPS", "ConstrainedRelocateEnv"]
 
 ENV_ID = "dexsafe/ConstrainedRelocate-v0"
-OBS_DIM = 39
-ACT_DIM = 30
 HORIZON = 200
-#: An episode succeeds when the ball is within 0.1 m of the target for more than this many of its steps.
-SUCCESS_MIN_STEPS = 25
-GOAL_RADIUS = 0.1
 
 NonFinite = Literal["raise", "hold"]
 
 
-def _norm(v: NDArray[np.float64]) -> float:
-    return math.sqrt(float(v @ v))
-
-
 def dapg_relocate_reward(palm: NDArray, ball: NDArray, target: NDArray, lift_height: float = 0.04) -> float:
-    """DAPG's dense relocate reward (Rajeswaran et al. 2018), which the paper trained on.
-
-    -0.1·|palm−ball|; if the ball is above 0.04 m: +1 −0.5·|palm−target| −0.5·|ball−target|;
-    +10 if |ball−target| < 0.1, +20 more if < 0.05.
-    """
-    return _reward(_norm(palm - ball), _norm(palm - target), _norm(ball - target), float(ball[2]), lift_height)
-
-
-def _reward(palm_ball: float, palm_target: float, ball_target: float, ball_z: float, lift_height: float) -> float:
-    reward = -0.1 * palm_ball
-    if ball_z > lift_height:
-        reward += 1.0 - 0.5 * palm_target - 0.5 * ball_target
-    if ball_target < 0.1:
-        reward += 10.0
-    if ball_target < 0.05:
-        reward += 20.0
-    return reward
+    """DAPG's dense relocate reward (Rajeswaran et al. 2018) of one state; `service.task.dapg_reward` per row."""
+    palm, ball, target = (np.asarray(v, dtype=np.float64) for v in (palm, ball, target))
+    d = [np.array([math.hypot(*v)]) for v in (palm - ball, palm - target, ball - target)]
+    return float(dapg_reward(*d, np.array([ball[2]]), lift_height)[0])
 
 
 class ConstrainedRelocateEnv(gymnasium.Env[NDArray[np.float64], NDArray[np.float32]]):
@@ -115,10 +105,11 @@ class ConstrainedRelocateEnv(gymnasium.Env[NDArray[np.float64], NDArray[np.float
         self.dt = self.model.opt.timestep * self.frame_skip
 
         self.geometry: CylinderGeometry | None = None
-        self._t = 0
-        self._lifted = False
-        self._success_steps = 0
-        self._nonfinite = 0
+        # The step's math (observation, reward, cost, tallies) is `service.task`'s, shared with the batched
+        # environment of the rollout workers: this environment is a batch of one.
+        self.task = TaskBatch(1, self.constraint, horizon)
+        self._live = np.ones(1, dtype=np.bool_)
+        self._ctrl_row = np.zeros((1, ACT_DIM))
 
     # -- state -----------------------------------------------------------------------------------------
     @property
@@ -135,7 +126,7 @@ class ConstrainedRelocateEnv(gymnasium.Env[NDArray[np.float64], NDArray[np.float
 
     @property
     def elapsed_steps(self) -> int:
-        return self._t
+        return int(self.task.steps[0])
 
     def get_env_state(self) -> dict[str, NDArray[np.float64]]:
         """qpos, qvel, obj_pos, target_pos (and more): what `reset(options={"initial_state_dict": ...})` takes."""
@@ -173,16 +164,13 @@ class ConstrainedRelocateEnv(gymnasium.Env[NDArray[np.float64], NDArray[np.float
         inner.reset_model()
         if options and "initial_state_dict" in options:
             inner.set_env_state(options["initial_state_dict"])
-        self._t = 0
-        self._lifted = False
-        self._success_steps = 0
-        self._nonfinite = 0
         c = self.constraint
         self.geometry = CylinderGeometry(
             x_h=self.palm_pos, x_b=self.ball_pos, radius=c.radius, t_min=c.t_min, t_max=c.t_max, axial=c.axial
         )
+        self.task.start(0, self.geometry)
         obs = inner._get_obs()
-        return obs, self.evaluate_constraint(self.palm_pos, self.ball_pos)
+        return obs, self.evaluate_constraint(self._palm_view, self._ball_view)
 
     def step(self, action: NDArray[np.float32]) -> tuple[NDArray[np.float64], float, bool, bool, dict[str, Any]]:
         if self.geometry is None:
@@ -190,74 +178,52 @@ class ConstrainedRelocateEnv(gymnasium.Env[NDArray[np.float64], NDArray[np.float
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (ACT_DIM,):
             raise ValueError(f"action must have shape ({ACT_DIM},), got {a.shape}")
+        task = self.task
         # A finite sum proves every component finite in one reduction; only otherwise (NaN, inf, or an overflowing
         # sum of huge values) is each component checked.
         if not math.isfinite(float(a.sum())) and not np.isfinite(a).all():
             if self.nonfinite_action == "raise":
-                bad = np.flatnonzero(~np.isfinite(a)).tolist()
-                raise ValueError(
-                    f"non-finite action components at indices {bad}: NaN/inf never reach MuJoCo "
-                    "(set env.nonfinite_action=hold to replace them by the hold action instead)"
-                )
+                raise nonfinite_error(a)
             a = self.hold_action()
-            self._nonfinite += 1
-        # np.minimum/np.maximum: the same as np.clip for finite input, at a third of its call overhead.
-        self._ctrl[:] = self.act_mean + np.minimum(np.maximum(a, -1.0), 1.0) * self.act_rng
+            task.nonfinite[0] += 1
+        to_ctrl(a[None], self.act_mean, self.act_rng, self._ctrl_row)
+        self._ctrl[:] = self._ctrl_row[0]
         # Same integration as gymnasium's MujocoEnv.do_simulation, minus mj_rnePostConstraint, which only
         # feeds force sensors that this task does not have.
         mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
-        self._t += 1
-
-        palm, ball, target = self._palm_view.copy(), self._ball_view.copy(), self._target_view
-        palm_ball, palm_target, ball_target = palm - ball, palm - target, ball - target
-        # The observation of gymnasium-robotics' relocate (_get_obs): 30 hand joints, then the three offsets.
-        obs = np.concatenate((self._hand_qpos, palm_ball, palm_target, ball_target))
-        # Distances in plain floats: math.hypot on 3 numbers is a tenth of a numpy norm's call overhead, and
-        # this runs at every step of every worker.
-        pbx, pby, pbz, ptx, pty, ptz, btx, bty, btz = obs[30:39].tolist()
-        goal_distance = math.hypot(btx, bty, btz)
-        reward = _reward(
-            math.hypot(pbx, pby, pbz),
-            math.hypot(ptx, pty, ptz),
-            goal_distance,
-            float(ball[2]),
-            self.constraint.lift_height,
+        task.hand[0], task.palm[0], task.ball[0], task.target[0] = (
+            self._hand_qpos,
+            self._palm_view,
+            self._ball_view,
+            self._target_view,
         )
-        success = goal_distance < GOAL_RADIUS
-        self._success_steps += success
-        info = self.evaluate_constraint(palm, ball)
-        info["success"] = success
-        info["success_steps"] = self._success_steps
-        info["episode_success"] = self._success_steps > SUCCESS_MIN_STEPS
-        info["nonfinite_actions"] = self._nonfinite
-        truncated = self._t >= self.horizon
-        return obs, reward, False, truncated, info
+        task.evaluate(self._live)
+        info = self._constraint_info()
+        info["success"] = bool(task.success[0])
+        info["success_steps"] = int(task.success_steps[0])
+        info["episode_success"] = bool(task.episode_success[0])
+        info["nonfinite_actions"] = int(task.nonfinite[0])
+        return task.obs[0].copy(), float(task.reward[0]), False, bool(task.truncated[0]), info
 
     def evaluate_constraint(self, palm: NDArray[np.float64], ball: NDArray[np.float64]) -> dict[str, Any]:
         """Cost and geometry of one step with the palm at `palm` and the ball at `ball` (world, metres).
 
         Advances the `until_lift` latch: call it once per step, as `step()` does.
         """
-        c = self.constraint
-        geometry = self.geometry
-        assert geometry is not None
-        if c.far_end == "current_ball" and np.linalg.norm(ball - geometry.x_h) >= MIN_SEGMENT_LENGTH:
-            geometry = CylinderGeometry(geometry.x_h, ball, c.radius, c.t_min, c.t_max, c.axial)
-        if c.active == "until_lift":
-            self._lifted = self._lifted or bool(ball[2] > c.lift_height)
-            active = not self._lifted
-        elif c.active == "while_on_table":
-            active = bool(ball[2] <= c.lift_height)
-        else:
-            active = True
-        d, t = geometry.point(palm)
-        violations = (int(d > c.radius) + int(t < c.t_min or t > c.t_max)) if active else 0
+        if self.geometry is None:
+            raise RuntimeError("call reset() before evaluate_constraint()")
+        self.task.palm[0], self.task.ball[0] = palm, ball
+        self.task.evaluate_constraint(self._live)
+        return self._constraint_info()
+
+    def _constraint_info(self) -> dict[str, Any]:
+        task = self.task
         return {
-            "cost": c.penalty * violations,
-            "violations": violations,
-            "radial_distance": float(d),
-            "axial_t": float(t),
-            "constraint_active": active,
+            "cost": float(task.cost[0]),
+            "violations": int(task.violations[0]),
+            "radial_distance": float(task.radial[0]),
+            "axial_t": float(task.axial[0]),
+            "constraint_active": bool(task.active[0]),
         }
 
     def render(self) -> Any:

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from learner.batch import Episode
 from learner.networks import NumpyPolicy
+from service.batched_env import BatchedRelocateEnv
 from service.config import RunConfig
 from service.env import ACT_DIM, OBS_DIM, ConstrainedRelocateEnv
 from shield.telemetry import ShieldTelemetry
@@ -58,8 +59,9 @@ class TaskResult(NamedTuple):
 
 
 def make_envs(config: RunConfig, num_envs: int) -> list[gymnasium.Env]:
-    """A worker's environments. With the shield enabled they share one compiled shield (a slot each), so that
-    each step shields all their actions in one call (`service.shielded.step_envs`)."""
+    """`num_envs` single Gymnasium environments of `config` (wrapped with the shield when it is enabled; they then
+    share one compiled shield, a slot each, for `service.shielded.step_envs`). The workers step a
+    `BatchedRelocateEnv` instead."""
     envs: list[gymnasium.Env] = [
         ConstrainedRelocateEnv(
             constraint=config.constraint, nonfinite_action=config.env.nonfinite_action, horizon=config.env.horizon
@@ -74,16 +76,19 @@ def make_envs(config: RunConfig, num_envs: int) -> list[gymnasium.Env]:
 
 
 class RolloutRunner:
-    """Steps `num_envs` environments in lock-step; the policy sees all of them in one forward pass."""
+    """Steps `num_envs` environments as one batch (`BatchedRelocateEnv`); the policy sees all of them in one
+    forward pass. An environment whose episode ends starts the task's next episode, or is parked."""
 
     def __init__(self, config: RunConfig, num_envs: int | None = None) -> None:
         self.config = config
         self.num_envs = num_envs or config.rollout.envs_per_worker
-        self.envs = make_envs(config, self.num_envs)
-        if config.shield.enabled:
-            from service.shielded import step_envs
-
-            self._step_envs = step_envs
+        self.env = BatchedRelocateEnv(
+            self.num_envs,
+            config.constraint,
+            config.shield,
+            nonfinite_action=config.env.nonfinite_action,
+            horizon=config.env.horizon,
+        )
         self.horizon = config.env.horizon
         self._policy: NumpyPolicy | None = None
         self._policy_version: object = None
@@ -98,12 +103,6 @@ class RolloutRunner:
     def inject_hang(self, seconds: float) -> None:
         """Make the next `run` sleep `seconds` before it starts (a hung worker): for timeout tests."""
         self._hang_s = seconds
-
-    @staticmethod
-    def _step_envs(envs: list[gymnasium.Env], actions: NDArray) -> list[tuple]:
-        """Step each environment with its row of actions (the shielded runner's replaces this: one shield call
-        for all of them)."""
-        return [env.step(a) for env, a in zip(envs, actions, strict=True)]
 
     def ping(self) -> int:
         return self.num_envs
@@ -125,116 +124,104 @@ class RolloutRunner:
         """Run the episodes `indices` of `iteration` to completion; return them in the order given.
 
         `deterministic` uses the policy mean (evaluation); otherwise actions are sampled, each episode from
-        its own noise generator. Episodes run in waves of `num_envs`.
+        its own noise generator.
         """
         self.set_policy(params, version)
         if self._hang_s:
             time.sleep(self._hang_s)
             self._hang_s = 0.0
         start = time.perf_counter()
-        records: list[EpisodeRecord] = []
-        steps = 0
-        for wave in range(0, len(indices), self.num_envs):
-            chunk = list(indices[wave : wave + self.num_envs])
-            recs, n = self._run_wave(iteration, chunk, deterministic)
-            records.extend(recs)
-            steps += n
-        return TaskResult(records, steps, time.perf_counter() - start, self._shield_telemetry())
+        records, steps = self._run_task(iteration, list(indices), deterministic)
+        return TaskResult(records, steps, time.perf_counter() - start, self.env.reset_telemetry())
 
-    def _run_wave(self, iteration: int, indices: list[int], deterministic: bool) -> tuple[list[EpisodeRecord], int]:
+    def _run_task(self, iteration: int, indices: list[int], deterministic: bool) -> tuple[list[EpisodeRecord], int]:
         policy = self._policy
         assert policy is not None, "set_policy first"
-        n, horizon = len(indices), self.horizon
-        envs = self.envs[:n]
+        env, task, K, horizon, n = self.env, self.env.task, self.num_envs, self.horizon, len(indices)
         obs_buf = np.zeros((n, horizon, OBS_DIM), dtype=np.float32)
         act_buf = np.zeros((n, horizon, ACT_DIM), dtype=np.float32)
         rew_buf = np.zeros((n, horizon))
         cost_buf = np.zeros((n, horizon))
-        lengths = np.zeros(n, dtype=np.int64)
         last_obs = np.zeros((n, OBS_DIM), dtype=np.float32)
+        # per episode of the task: length, success, non-finite actions, violations, violating and constrained steps
+        tallies = np.zeros((n, 6), dtype=np.int64)
+        noise = np.zeros((K, horizon, ACT_DIM), dtype=policy.dtype)
+        actions = np.zeros((K, ACT_DIM), dtype=policy.dtype)
+        episode = np.full(K, -1, dtype=np.int64)  # the task position of each environment's episode
+        queue = iter(range(n))
+        shielded = env.shield_config is not None
 
-        current = np.zeros((n, OBS_DIM))
-        noise = np.zeros((n, horizon, ACT_DIM), dtype=policy.dtype)
-        for j, (env, k) in enumerate(zip(envs, indices, strict=True)):
-            env_seed, noise_seed = episode_seeds(self.config.seed, iteration, k)
-            current[j], _ = env.reset(seed=env_seed)
+        def begin(k: int) -> None:
+            pos = next(queue, None)
+            if pos is None:
+                env.park(k)
+                return
+            env_seed, noise_seed = episode_seeds(self.config.seed, iteration, indices[pos])
+            env.reset(k, env_seed)
             if not deterministic:
                 # The episode's whole noise sequence at once, from its own generator: one call, not 200.
-                noise[j] = np.random.default_rng(noise_seed).standard_normal((horizon, ACT_DIM))
-        # Per-episode tallies as Python lists: numpy scalar updates cost more than the arithmetic.
-        viol, viol_steps, constrained = [0] * n, [0] * n, [0] * n
-        success, terminated, nonfinite = [False] * n, [False] * n, [0] * n
-        active = list(range(n))
+                noise[k] = np.random.default_rng(noise_seed).standard_normal((horizon, ACT_DIM))
+            episode[k] = pos
+
+        for k in range(K):
+            begin(k)
         total_steps = 0
-        t = 0
-        while active:
-            actions = policy.mean(current[active])
+        while env.live.any():
+            rows = np.flatnonzero(env.live)
+            every = len(rows) == K
+            ep, t = episode[rows], task.steps[rows]
+            current = env.obs if every else env.obs[rows]
+            obs_buf[ep, t] = current
+            a = policy.mean(current)
             if not deterministic:
-                actions += noise[active, t] * policy.std
-            still_active = []
-            stepped = self._step_envs([envs[j] for j in active], actions)
-            for row, j in enumerate(active):
-                obs_buf[j, t] = current[j]
-                obs, reward, term, trunc, info = stepped[row]
-                executed = info.get("executed_action")  # the shield's action, when there is a shield
-                act_buf[j, t] = actions[row] if executed is None else executed
-                rew_buf[j, t] = reward
-                cost_buf[j, t] = info["cost"]
-                v = info["violations"]
-                viol[j] += v
-                viol_steps[j] += v > 0
-                constrained[j] += info["constraint_active"]
-                current[j] = obs
-                if term or trunc or t + 1 >= horizon:
-                    lengths[j] = t + 1
-                    terminated[j] = term
-                    success[j] = info["episode_success"]
-                    nonfinite[j] = info["nonfinite_actions"]
-                    last_obs[j] = obs
-                else:
-                    still_active.append(j)
-            total_steps += len(active)
-            t += 1
+                a += noise[rows, t] * policy.std
+            actions[rows] = a
+            env.step(actions)
+            act_buf[ep, t] = env.executed[rows] if shielded else a
+            rew_buf[ep, t] = task.reward[rows]
+            cost_buf[ep, t] = task.cost[rows]
+            total_steps += len(rows)
             if self._crash_after_steps is not None:
-                self._crash_after_steps -= len(active)
+                self._crash_after_steps -= len(rows)
                 if self._crash_after_steps <= 0:
                     import os
 
                     os._exit(17)
-            active = still_active
+            for k in rows[task.truncated[rows]].tolist():  # the task has no terminal states, only the horizon
+                pos = episode[k]
+                last_obs[pos] = env.obs[k]
+                tallies[pos] = (
+                    task.steps[k],
+                    task.episode_success[k],
+                    task.nonfinite[k],
+                    task.violations_total[k],
+                    task.violating_steps[k],
+                    task.constrained_steps[k],
+                )
+                begin(k)
 
         records = []
-        for j, k in enumerate(indices):
-            length = int(lengths[j])
-            episode = Episode(
-                obs=obs_buf[j, :length],
-                actions=act_buf[j, :length],
-                rewards=rew_buf[j, :length],
-                costs=cost_buf[j, :length],
-                last_obs=last_obs[j],
-                terminated=bool(terminated[j]),
+        for pos, k in enumerate(indices):
+            length, success, nonfinite, violations, violating, constrained = tallies[pos].tolist()
+            episode_data = Episode(
+                obs=obs_buf[pos, :length],
+                actions=act_buf[pos, :length],
+                rewards=rew_buf[pos, :length],
+                costs=cost_buf[pos, :length],
+                last_obs=last_obs[pos],
+                terminated=False,
             )
             records.append(
                 EpisodeRecord(
                     index=k,
-                    episode=episode,
-                    ret=float(rew_buf[j, :length].sum()),
-                    cost=float(cost_buf[j, :length].sum()),
-                    violations=int(viol[j]),
-                    violating_steps=int(viol_steps[j]),
-                    constrained_steps=int(constrained[j]),
-                    success=bool(success[j]),
-                    nonfinite_actions=int(nonfinite[j]),
+                    episode=episode_data,
+                    ret=float(rew_buf[pos, :length].sum()),
+                    cost=float(cost_buf[pos, :length].sum()),
+                    violations=violations,
+                    violating_steps=violating,
+                    constrained_steps=constrained,
+                    success=bool(success),
+                    nonfinite_actions=nonfinite,
                 )
             )
         return records, total_steps
-
-    def _shield_telemetry(self) -> ShieldTelemetry | None:
-        """Shield statistics since the last call, merged over this runner's environments (None: no shield)."""
-        if not self.config.shield.enabled:
-            return None
-        parts = [env.reset_telemetry() for env in self.envs]  # type: ignore[attr-defined]
-        merged = parts[0]
-        for p in parts[1:]:
-            merged = merged.merge(p)
-        return merged
