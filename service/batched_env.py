@@ -39,7 +39,9 @@ class BatchedRelocateEnv:
     every live environment with its row of `actions` [K, 30]. After a step, the live rows of these arrays hold
     its results (they are overwritten by the next step): `obs` [K, 39], `executed` [K, 30] (the action after
     the shield, what the learner trains on), and the `task`'s `reward`, `cost`, `violations`, `active`,
-    `episode_success`, `truncated` and tallies (`TaskBatch`).
+    `episode_success`, `truncated` and tallies (`TaskBatch`). With the shield: `shield_codes` [K] (the index of
+    each row's `ShieldStatus` in `STATUSES`; inactive where the shield was not active) and
+    `shield_corrections` [K] (|executed − policy| of the decision actions).
     """
 
     def __init__(
@@ -86,8 +88,8 @@ class BatchedRelocateEnv:
         self.shield_active = np.zeros(K, dtype=np.bool_)
         self._poly_ready = np.zeros(K, dtype=np.bool_)
         self._slots = np.arange(K, dtype=np.int64)
-        self._codes = np.zeros(K, dtype=np.int64)
-        self._corrections = np.zeros(K)
+        self.shield_codes = np.zeros(K, dtype=np.int64)
+        self.shield_corrections = np.zeros(K)
         self._tele_counts = np.zeros((K, len(STATUSES)), dtype=np.int64)
         self._tele_corr_sum = np.zeros(K)
         self._tele_corr_max = np.zeros(K)
@@ -160,11 +162,11 @@ class BatchedRelocateEnv:
         wrappers = self.wrappers
         assert wrappers is not None
         counted = self.live & self.shield_active
-        if not counted.any():
-            return
-        codes, corrections = self._codes, self._corrections
+        codes, corrections = self.shield_codes, self.shield_corrections
         codes[:] = INSIDE
         corrections[:] = 0.0
+        if not counted.any():
+            return
         share = 0.0
         compiled = self.compiled
         if compiled is not None:
