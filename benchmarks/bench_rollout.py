@@ -4,12 +4,18 @@
         the controls of the same kind of episodes as (d) (same policy, same reset distribution)
     (b) a plain single-process gymnasium loop (dexsafe env, numpy policy in the loop)
     (c) gymnasium's AsyncVectorEnv, one process per core (numpy policy in the main process)
-    (d) the dexsafe rollout service: one Ray worker per core, batched numpy policy in each worker
+    (d) the dexsafe rollout service: one Ray worker per core, each stepping a `BatchedRelocateEnv` of
+        envs_per_worker environments with its batched numpy policy
 
-Prints env steps per second for each and the ratios d/a and d/c (goals: d/a >= 0.85, d/c >= 1.3 on 2 cores),
-then times one full training iteration of 40,000 steps (200 episodes x 200 steps): sampling vs learner.
+Prints env steps per second for each and the ratios d/a and d/c (goals: d/a >= 0.90 with the policy in the
+loop, shield off; d/c >= 1.3 on 2 cores). d/a is the service's throughput as a share of the physics limit, the
+unit to compare with other simulators' batched environments (issue 18: EnvPool's C++ Adroit reaches about
+0.70 of the same limit on this machine). Then (e), where one worker's time goes, in this process: the physics,
+the policy, the batched environment's vectorised pass, the resets, and the rest (the runner's bookkeeping,
+controls, copies). Then one full training iteration of 40,000 steps (200 episodes x 200 steps): sampling vs
+learner.
 
-    python benchmarks/bench_rollout.py [--steps 20000] [--cores 2] [--skip-iteration]
+    python benchmarks/bench_rollout.py [--steps 20000] [--cores 2] [--skip-iteration] [--skip-split]
 """
 
 from __future__ import annotations
@@ -137,6 +143,47 @@ def rollout_service(steps: int, cores: int, envs_per_worker: int) -> tuple[float
     return max(rates), pool
 
 
+def worker_split(steps: int, envs_per_worker: int) -> dict[str, float]:
+    """Seconds per env step of one `RolloutRunner` in this process, by part (timers wrapped around mj_step,
+    the policy's forward pass, `TaskBatch.evaluate` and the resets; each wrapper adds ~0.3 µs per call)."""
+    import mujoco
+
+    from learner.networks import NumpyPolicy
+    from service.batched_env import BatchedRelocateEnv
+    from service.config import load_config
+    from service.rollout import RolloutRunner
+    from service.task import TaskBatch
+
+    spent = {"physics": 0.0, "policy": 0.0, "env pass": 0.0, "resets": 0.0}
+    patched = [(mujoco, "mj_step", "physics"), (NumpyPolicy, "mean", "policy"), (TaskBatch, "evaluate", "env pass"),
+               (BatchedRelocateEnv, "reset", "resets")]  # fmt: skip
+    originals = [getattr(owner, name) for owner, name, _ in patched]
+
+    def timer(fn, key):  # type: ignore[no-untyped-def]
+        def timed(*args, **kwargs):  # type: ignore[no-untyped-def]
+            t0 = time.perf_counter()
+            out = fn(*args, **kwargs)
+            spent[key] += time.perf_counter() - t0
+            return out
+
+        return timed
+
+    params, _ = _policy()
+    runner = RolloutRunner(load_config(None, [f"rollout.envs_per_worker={envs_per_worker}"]))
+    runner.run(params, 0, list(range(envs_per_worker)))  # warm-up
+    for (owner, name, key), fn in zip(patched, originals, strict=True):
+        setattr(owner, name, timer(fn, key))
+    try:
+        t0 = time.perf_counter()
+        result = runner.run(params, 1, list(range(max(envs_per_worker, steps // 200))))
+        wall = time.perf_counter() - t0
+    finally:
+        for (owner, name, _), fn in zip(patched, originals, strict=True):
+            setattr(owner, name, fn)
+    out = {k: v / result.steps for k, v in spent.items()}
+    return out | {"rest": wall / result.steps - sum(out.values()), "total": wall / result.steps}
+
+
 def training_iteration(pool, config_overrides=()) -> dict[str, float]:
     from learner.batch import Batch
     from learner.learner import Learner
@@ -166,6 +213,7 @@ def main() -> None:
     parser.add_argument("--cores", type=int, default=os.cpu_count() or 2)
     parser.add_argument("--envs-per-worker", type=int, default=8)
     parser.add_argument("--skip-iteration", action="store_true")
+    parser.add_argument("--skip-split", action="store_true", help="skip (e), the split of one worker's time")
     args = parser.parse_args()
 
     print(f"{args.steps} env steps per measurement, {args.cores} cores")
@@ -177,7 +225,15 @@ def main() -> None:
     print(f"(c) gymnasium AsyncVectorEnv, {args.cores} processes:     {c:8.0f} steps/s")
     d, pool = rollout_service(args.steps, args.cores, args.envs_per_worker)
     print(f"(d) dexsafe rollout service, {args.cores} Ray workers:   {d:8.0f} steps/s (best of 3 iterations)")
-    print(f"d/a = {d / a:.2f} (goal >= 0.85)   d/c = {d / c:.2f} (goal >= 1.3)   d/b = {d / b:.2f}")
+    print(
+        f"d/a = {d / a:.2f} (goal >= 0.90; EnvPool's C++ Adroit: about 0.70)   d/c = {d / c:.2f} (goal >= 1.3)   "
+        f"d/b = {d / b:.2f}"
+    )
+    if not args.skip_split:
+        split = worker_split(args.steps // args.cores, args.envs_per_worker)
+        total = split.pop("total")
+        parts = ", ".join(f"{k} {1e6 * v:.1f} ({100 * v / total:.0f} %)" for k, v in split.items())
+        print(f"(e) one worker in this process, µs per env step: {1e6 * total:.1f} = {parts}")
     if not args.skip_iteration:
         it = training_iteration(pool)
         total = it["sampling_s"] + it["learner_s"]

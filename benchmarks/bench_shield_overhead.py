@@ -3,6 +3,7 @@ worker and environment counts, iterations interleaved (off, on, off, on, ...) so
 
     python benchmarks/bench_shield_overhead.py [--policies bc trained] [--policy-file RUN/policy.safetensors]
         [--episodes 64] [--rounds 6] [--radius 0.05] [--bc-params /tmp/bc.npz] [--set shield.KEY=VALUE]
+        [--split-only] [--split-episodes 3]
 
 Two RolloutPools (2 workers x 8 envs each, as `dexsafe train`) live side by side; only one samples at a time.
 Actions are sampled as in training (policy mean + its std). Reported per policy: median steps/s off and on,
@@ -12,9 +13,9 @@ environment), and the shield's telemetry (intervention rate, statuses, per-call 
 `init` (a fresh learner's policy), `bc` (behaviour cloning on 25 scripted-expert demos, built on first use and
 cached with --bc-params), `trained` (--policy-file).
 
-Then, in one process, what the slowdown is made of (`decompose`): the changed trajectory (the shielded hand
-stays near the ball: more contacts), which is not the shield's compute, and the shield's cost on the same
-trajectory, of which its compiled call.
+Then, in one process, what the slowdown is made of (`decompose`, on the workers' `BatchedRelocateEnv`): the
+changed trajectory (the shielded hand stays near the ball: more contacts), which is not the shield's compute,
+and the shield's cost on the same trajectory (goal <= 5 %), split into its compiled call and the rest.
 """
 
 from __future__ import annotations
@@ -56,27 +57,30 @@ def policy_params(name: str, policy_file: Path | None, bc_cache: Path | None) ->
 
 
 def decompose(params: dict[str, np.ndarray], radius: float, episodes: int = 3, num_envs: int = 8) -> dict[str, float]:
-    """Where the slowdown comes from, in one process, as a worker steps (µs per env step, `num_envs`
-    environments in lock-step). Three sets of environments, stepped in turn at every step (the order rotates),
-    so machine load hits all alike: `off` (no shield, its own trajectory), `shielded` (`step_envs`: one
-    compiled call for all) and `replay` (no shield, executing the shielded set's actions of the same step, so
-    always after `shielded`: the shielded trajectory, checked bit for bit). So replay / off is what the changed
-    trajectory costs (more contacts when the hand stays near the ball: not the shield's compute) and
-    shielded / replay the shield's cost on the same trajectory; of that, `call` is the compiled call itself.
-    `niter_off` / `niter_on`: MuJoCo's constraint-solver iterations (the last substep's `solver_niter`) per env
-    step on the unshielded and on the shielded trajectory, which is where a changed trajectory costs time."""
+    """Where the slowdown comes from, in one process, as a worker steps (µs per env step): three batched
+    environments of `num_envs` (`BatchedRelocateEnv`, what a worker runs), stepped in turn at every step (the
+    order rotates), so machine load hits all alike: `off` (no shield, its own trajectory), `shielded` (the
+    shield in one compiled call for all) and `replay` (no shield, executing the shielded set's actions of the
+    same step, so always after `shielded`: the shielded trajectory, checked bit for bit). So replay / off is
+    what the changed trajectory costs (more contacts when the hand stays near the ball: not the shield's
+    compute) and shielded / replay the shield's cost on the same trajectory; of that, `call` is the compiled
+    call itself. `niter_off` / `niter_on`: MuJoCo's constraint-solver iterations (the last substep's
+    `solver_niter`) per env step on the unshielded and on the shielded trajectory, which is where a changed
+    trajectory costs time."""
     import time
 
     from learner.networks import NumpyPolicy
-    from service.env import ConstrainedRelocateEnv
-    from service.shielded import shield_envs, step_envs
-    from shield.config import ShieldConfig
+    from service.batched_env import BatchedRelocateEnv
+    from shield.config import ConstraintConfig, ShieldConfig
 
     policy = NumpyPolicy(params)
-    off = [ConstrainedRelocateEnv(radius=radius) for _ in range(num_envs)]
-    replay = [ConstrainedRelocateEnv(radius=radius) for _ in range(num_envs)]
-    shielded = shield_envs([ConstrainedRelocateEnv(radius=radius) for _ in range(num_envs)], ShieldConfig(enabled=True))
-    compiled = shielded[0]._compiled
+    constraint = ConstraintConfig(radius=radius)
+    sets = {
+        "off": BatchedRelocateEnv(num_envs, constraint),
+        "shielded": BatchedRelocateEnv(num_envs, constraint, shield=ShieldConfig(enabled=True)),
+        "replay": BatchedRelocateEnv(num_envs, constraint),
+    }
+    compiled = sets["shielded"].compiled
     assert compiled is not None
     inner = compiled.step_many
     spent = {"off": 0.0, "shielded": 0.0, "replay": 0.0, "call": 0.0}
@@ -93,36 +97,21 @@ def decompose(params: dict[str, np.ndarray], radius: float, episodes: int = 3, n
     orders = [("off", "shielded", "replay"), ("shielded", "replay", "off"), ("shielded", "off", "replay")]
     steps = 0
     for e in range(episodes):
-        seeds = [1000 * e + k for k in range(num_envs)]
-        obs_off = np.stack([env.reset(seed=s)[0] for env, s in zip(off, seeds, strict=True)])
-        obs_on = np.stack([env.reset(seed=s)[0] for env, s in zip(shielded, seeds, strict=True)])
-        for env, s in zip(replay, seeds, strict=True):
-            env.reset(seed=s)
+        for env in sets.values():
+            for k in range(num_envs):
+                env.reset(k, 1000 * e + k)
         rng = np.random.default_rng(e)
-        executed: list[np.ndarray] = []
         for t in range(200):  # the horizon; these episodes do not terminate early
             noise = rng.standard_normal((num_envs, 30)).astype(np.float32) * policy.std
-            a_off = policy.mean(obs_off) + noise
-            a_on = policy.mean(obs_on) + noise
+            actions = {key: policy.mean(sets[key].obs) + noise for key in ("off", "shielded")}
             for key in orders[t % 3]:
+                env = sets[key]
                 t0 = time.perf_counter()
-                if key == "off":
-                    out = [env.step(a) for env, a in zip(off, a_off, strict=True)]
-                elif key == "shielded":
-                    out = step_envs(shielded, a_on)
-                else:
-                    out = [env.step(a) for env, a in zip(replay, executed, strict=True)]
+                env.step(sets["shielded"].executed if key == "replay" else actions[key])
                 spent[key] += time.perf_counter() - t0
                 if key in niter:
-                    niter[key] += sum(int(env.data.solver_niter[0]) for env in (off if key == "off" else replay))
-                if key == "off":
-                    obs_off = np.stack([o[0] for o in out])
-                elif key == "shielded":
-                    obs_on = np.stack([o[0] for o in out])
-                    executed = [o[4]["executed_action"] for o in out]
-                else:
-                    obs_replay = np.stack([o[0] for o in out])
-            if not np.array_equal(obs_replay, obs_on):
+                    niter[key] += sum(int(x.data.solver_niter[0]) for x in env.envs)
+            if not np.array_equal(sets["replay"].obs, sets["shielded"].obs):
                 raise RuntimeError(f"decompose: the replay left the shielded trajectory (episode {e}, step {t})")
             steps += num_envs
     out = {k: 1e6 * v / steps for k, v in spent.items()}
@@ -145,7 +134,16 @@ def main() -> None:
     parser.add_argument("--radius", type=float, default=0.05)
     parser.add_argument("--cores", type=int, default=2)
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override of the 'on' run")
+    parser.add_argument("--split-only", action="store_true", help="only the one-process split (no Ray pools)")
+    parser.add_argument("--split-episodes", type=int, default=3, help="episodes of 8 environments in the split")
     args = parser.parse_args()
+    if not args.split_only:
+        pooled(args)
+    split(args)
+
+
+def pooled(args: argparse.Namespace) -> None:
+    """The slowdown in the rollout service: two pools, off and on, iterations interleaved."""
 
     from service import cluster
     from service.config import load_config
@@ -198,18 +196,23 @@ def main() -> None:
     for pool in pools.values():
         pool.shutdown()
     cluster.shutdown()
-    print("\nin one process, 8 environments in lock-step (µs per env step): what the slowdown is made of")
+
+
+def split(args: argparse.Namespace) -> None:
+    """The replay-matched split in one process (`decompose`)."""
+    print("\nin one process, batched environments of 8 (µs per env step): what the slowdown is made of")
     print(
         f"{'policy':<8} {'off':>7} {'replay':>7} {'shielded':>8} {'call':>6} | trajectory (replay/off)  "
-        "shield on the same trajectory (shielded/replay): total, of which the compiled call | "
-        "solver iterations off -> on"
+        "shield on the same trajectory (shielded/replay; goal <= 5 %): total = the compiled call + the rest "
+        "(the batched env's shield bookkeeping, polyhedra, colder caches) | solver iterations off -> on"
     )
     for name in args.policies:
-        d = decompose(policy_params(name, args.policy_file, args.bc_params), args.radius)
+        d = decompose(policy_params(name, args.policy_file, args.bc_params), args.radius, args.split_episodes)
+        total, call = 100 * (d["shielded"] / d["replay"] - 1), 100 * d["call"] / d["replay"]
         print(
             f"{name:<8} {d['off']:>7.1f} {d['replay']:>7.1f} {d['shielded']:>8.1f} {d['call']:>6.1f} | "
-            f"{100 * (d['replay'] / d['off'] - 1):>+22.1f}%  {100 * (d['shielded'] / d['replay'] - 1):>+10.1f}%, "
-            f"{100 * d['call'] / d['replay']:.1f}% | {d['niter_off']:.2f} -> {d['niter_on']:.2f}"
+            f"{100 * (d['replay'] / d['off'] - 1):>+22.1f}%  {total:>+10.1f}% = {call:.1f}% + {total - call:.1f}% | "
+            f"{d['niter_off']:.2f} -> {d['niter_on']:.2f}"
         )
 
 

@@ -128,7 +128,7 @@ class BatchedRelocateEnv:
         # ConstrainedRelocateEnv.step): checked on the live rows only, a parked row may hold anything.
         commanded = executed
         finite = np.isfinite(executed.sum(axis=1))
-        if not finite[self.live].all():
+        if not (finite | ~self.live).all():
             commanded = executed.copy()
             for k in np.flatnonzero(self.live & ~finite).tolist():
                 if np.isfinite(commanded[k]).all():
@@ -151,10 +151,9 @@ class BatchedRelocateEnv:
         np.concatenate(self._ball, out=task.ball.reshape(-1))
         np.concatenate(self._target, out=task.target.reshape(-1))
         task.evaluate(self.live)
-        live = self.live
-        self.obs[live] = task.obs[live]
+        np.copyto(self.obs, task.obs, where=self.live[:, None])
         if self.shield_config is not None:
-            np.copyto(self.shield_active, task.active, where=live)
+            np.copyto(self.shield_active, task.active, where=self.live)
 
     def _shield(self, executed: NDArray[np.float64]) -> None:
         """Shield the rows of `executed` in place (live rows whose constraint is active), as

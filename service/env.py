@@ -49,8 +49,8 @@ NonFinite = Literal["raise", "hold"]
 def dapg_relocate_reward(palm: NDArray, ball: NDArray, target: NDArray, lift_height: float = 0.04) -> float:
     """DAPG's dense relocate reward (Rajeswaran et al. 2018) of one state; `service.task.dapg_reward` per row."""
     palm, ball, target = (np.asarray(v, dtype=np.float64) for v in (palm, ball, target))
-    d = [np.array([math.hypot(*v)]) for v in (palm - ball, palm - target, ball - target)]
-    return float(dapg_reward(*d, np.array([ball[2]]), lift_height)[0])
+    pb, pt, bt = (np.array([math.hypot(*v)]) for v in (palm - ball, palm - target, ball - target))
+    return float(dapg_reward(pb, pt, bt, np.array([ball[2]]), lift_height)[0])
 
 
 class ConstrainedRelocateEnv(gymnasium.Env[NDArray[np.float64], NDArray[np.float32]]):

@@ -76,6 +76,10 @@ class RolloutPool:
             max_restarts=0,  # replaced explicitly by the pool, which knows which episodes were lost
             max_concurrency=1,
         )
+        if config.shield.enabled:
+            from service.shielded import load_kernels
+
+            load_kernels(config.shield)  # once here, not in every worker at once (first use after an install)
         self.workers: list[Any] = [self._spawn() for _ in range(self.num_workers)]
         self.total_failures = 0
         self._version = 0

@@ -269,6 +269,16 @@ def shield_envs(envs: Sequence[gymnasium.Env], config: ShieldConfig) -> list[Shi
     return [first, *rest]
 
 
+def load_kernels(config: ShieldConfig) -> None:
+    """Compile the compiled shield's kernels in this process, or load them from numba's cache (about 1 s).
+
+    The rollout pool calls this before it starts its workers: they then load the kernels from the cache this
+    leaves, instead of all compiling them at once on the first use after an install, which takes minutes on a
+    loaded machine and can overrun the workers' start timeout (`rollout.start_timeout_s`)."""
+    if config.enabled:
+        ShieldedEnv(ConstrainedRelocateEnv(), config).close()
+
+
 _STATUS = {PROJECTED: ShieldStatus.PROJECTED.value, RECOVERING: ShieldStatus.RECOVERING.value}
 _INACTIVE = ShieldStatus.INACTIVE.value
 

@@ -9,8 +9,11 @@ steps only), including the exact forward kinematics of the palm's chain and its 
 product of the chain's joint transforms read from the model: no scratch `MjData`).
 
 The Python reference stays the specification and the test oracle (tests/shield/test_compiled.py compares the
-two on states met in roll-outs). numba caches the machine code next to this file (`cache=True`), so only the
-first process after an install pays the compile (~20-40 s).
+two on states met in roll-outs). numba caches the machine code next to this file (`cache=True`, or in
+NUMBA_CACHE_DIR), so only the first process after an install pays the compile (about a minute on a quiet
+2-core machine, several under load), and says so on stderr while it lasts (`shield.notice`). Each
+distinct argument type compiles a function again, literal constants included: calls pass int(0), bool(False)
+and the same `work` tuple from Python as from `shield_batch` so that each function is compiled once.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from numba.extending import intrinsic
 from numpy.typing import NDArray
 
 from shield.action_map import chain_bodies
+from shield.notice import compile_notice
 from shield.projection import INSIDE_TOL, PREDICTIVE_SLACK_PENALTY, SLACK_QUADRATIC
 
 if TYPE_CHECKING:
@@ -568,7 +572,7 @@ def _active_set_core(Gz: Array, h: Array, z: Array, work: tuple, tol: float = 1e
                     for j in range(n):
                         acc += Gz[ra, j] * gp[j]
                     Ng[a, 0] = acc
-                if not _eliminate(NN, Ng, na):
+                if not _eliminate(NN, Ng, int(na)):  # int(): one compiled _eliminate (see project)
                     return z, ERROR
                 for a in range(na):
                     rs[a] = Ng[a, 0]
@@ -730,14 +734,17 @@ def project(
         return a0.copy(), INSIDE
     kh = K if k_hard == 0 or k_hard > K else k_hard
     slack = False
+    # int() and bool() around constant arguments: numba compiles a function once per distinct literal argument
+    # (Literal[int](0), Literal[bool](True), ...), so that each of these calls would compile its own _solve.
+    no, yes, zero, one = bool(False), bool(True), int(0), int(1)  # noqa: UP018, RUF046
     if kh < K:
-        x, code = _solve(p0, M, A, b, kh, K - kh, False, a0c, w, True, soft_penalty, slack_quadratic, work)
+        x, code = _solve(p0, M, A, b, kh, K - kh, no, a0c, w, yes, soft_penalty, slack_quadratic, work)
     else:
-        x, code = _solve(p0, M, A, b, kh, 0, False, a0c, w, False, 0.0, slack_quadratic, work)
+        x, code = _solve(p0, M, A, b, kh, zero, no, a0c, w, no, 0.0, slack_quadratic, work)
     if code == INFEASIBLE:  # drop the far horizons one by one, the near ones hard
         slack = True
         for k in range(kh - 1, 0, -1):
-            x, code = _solve(p0, M, A, b, k, 0, False, a0c, w, False, 0.0, slack_quadratic, work)
+            x, code = _solve(p0, M, A, b, k, zero, no, a0c, w, no, 0.0, slack_quadratic, work)
             if code != INFEASIBLE:
                 break
         if code == INFEASIBLE:
@@ -748,12 +755,12 @@ def project(
                 M[3 * last : 3 * last + 3],
                 A,
                 b,
-                1,
-                0,
-                True,
+                one,
+                zero,
+                yes,
                 a0c,
                 w,
-                True,
+                yes,
                 slack_penalty,
                 slack_quadratic,
                 work,
@@ -1028,7 +1035,8 @@ def shield_kernel(
         for j in range(nd):
             u_try[j] = min(max(a[j], -1.0), 1.0)
         lin[:] = u_try[:nd]
-        _relock(MI, q, v, qa, u_prev, u_try, False, nd, substeps, multiples, cf, ci, cache, LK, lock)
+        no = bool(False)  # noqa: UP018 (not a literal: one compiled _relock, see project)
+        _relock(MI, q, v, qa, u_prev, u_try, no, nd, substeps, multiples, cf, ci, cache, LK, lock)
         predict_cached(
             q, v, qa, u_prev, u_try, lock, nd, cf, ci, RA, RS, MK, SD, DI, MC, fk_q, fkf, fki, p0, free, JK, scratch
         )
@@ -1290,12 +1298,14 @@ class CompiledPredictiveShield:
         self._unbound = np.zeros(int(self._sizes.max()))
         self._addr = np.full((S, 5), self._unbound.ctypes.data, dtype=np.int64)
         self._slot_views = [(self._minv[s], self.outs[s], self.caches[s], self.locks[s]) for s in range(S)]
+        self._works: dict[int, tuple] = {}  # `_work`
         # Load (or compile) the machine code now, not inside the first timed roll-out step.
         scratch = mujoco.MjData(m)
         mujoco.mj_forward(m, scratch)
-        self.step(scratch, np.zeros(m.nu), np.array([[1.0, 0.0, 0.0]]), np.array([1.0]), np.zeros(3))
-        self.bind(0, scratch)
-        self.step_many(np.zeros(1, dtype=np.int64), np.zeros((1, m.nu)))
+        with compile_notice(getattr(getattr(shield_batch, "_cache", None), "_cache_path", "numba's cache")):
+            self.step(scratch, np.zeros(m.nu), np.array([[1.0, 0.0, 0.0]]), np.array([1.0]), np.zeros(3))
+            self.bind(0, scratch)
+            self.step_many(np.zeros(1, dtype=np.int64), np.zeros((1, m.nu)))
         for s in range(S):
             self.reset(s)
             self._data[s] = None
@@ -1367,8 +1377,20 @@ class CompiledPredictiveShield:
             lock,
             self.w,
             self.params,
+            self._work(len(A)),
         )
         return out[: self.nd], status
+
+    def _work(self, faces: int) -> tuple:
+        """`kernel_work` for `step` with a polyhedron of `faces` rows, made once per face count. Passing it (as
+        `shield_batch` does) makes `step` run the same compiled `shield_kernel` as `step_many`: without it numba
+        compiles a second one on first use (~10 % of the compile)."""
+        work = self._works.get(faces)
+        if work is None:
+            n, K = self.locks.shape[1], len(self.multiples)
+            nfk = len(self.ci) - 5 * n - self.nd
+            work = self._works[faces] = kernel_work(faces * K + 2 * self.nd + 1, self.nd + 1, n, self.nd, K, nfk)
+        return work
 
     def step_many(self, slots: NDArray[np.int64], actions: Array) -> NDArray[np.int64]:
         """Shield row r of `actions` [k, nu] (float64, C order) for slot slots[r] (-1: skip it), in place:
