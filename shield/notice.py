@@ -10,10 +10,11 @@ from collections.abc import Iterator
 
 
 @contextlib.contextmanager
-def compile_notice(where: str, after_s: float = 3.0) -> Iterator[threading.Event]:
+def compile_notice(where: str, after_s: float = 10.0) -> Iterator[threading.Event]:
     """Say on stderr what is happening when the block (loading the shield's kernels) takes longer than
     `after_s`: numba is compiling them, which only the first use after an install or an upgrade does; `where`
-    is the cache they go to. Yields an event that is set once the notice is out."""
+    is the cache they go to. Yields an event that is set once the notice is out. Loading them from the cache
+    takes 1-2 s, and 3-5 s on a loaded machine; compiling them takes a minute or more."""
     start = time.perf_counter()
     said = threading.Event()
 
