@@ -226,7 +226,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from service import runs
     from service.config import override_config
     from service.plots import plot_eval_bars
-    from service.train import announce_shield_compile, evaluate_params
+    from service.train import evaluate_params
 
     run_dir = Path(args.run_dir)
     config = override_config(runs.read_config(run_dir), args.overrides)
@@ -249,7 +249,6 @@ def cmd_eval(args: argparse.Namespace) -> int:
     )
     print(f"wrote {summary} (the report above, as JSON) and {bars} (violations per episode, 95 % interval)")
     if not args.no_trace:
-        announce_shield_compile(override_config(config, ["shield.enabled=true"]))  # the trace's shielded episode
         print(f"shield off and on, first evaluation episode: {_eval_trace(config, params, run_dir / 'eval_trace.png')}")
     return 0
 

@@ -46,25 +46,6 @@ def uses_compiled_kernel(config: ShieldConfig) -> bool:
     )
 
 
-#: The compiled functions a shielded step calls (`step` and `step_many`); they pull in every other kernel, and
-#: are the bulk of the compile.
-COMPILED_ENTRY_POINTS = ("shield_kernel", "shield_batch")
-
-
-def compile_pending() -> bool:
-    """True when numba has no usable on-disk machine code for the shield's compiled step, so the next process
-    to build a compiled shield compiles it (once per install or source change, ~20-60 s).
-
-    Reads numba's cache index of each entry point (empty when missing, from another numba version or for an
-    older source file)."""
-    from shield import compiled
-
-    try:
-        return any(not getattr(compiled, name)._cache._cache_file._load_index() for name in COMPILED_ENTRY_POINTS)
-    except Exception:  # numba's private cache layout (or shield.compiled's names) changed: say nothing
-        return False
-
-
 class ShieldedEnv(gymnasium.Wrapper):
     """Wrap a `ConstrainedRelocateEnv` (or anything wrapping one) with the QP shield of `shield.projection`.
 

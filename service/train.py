@@ -163,7 +163,6 @@ def train(
     pool: RolloutPool | None = None
     if completed < config.iterations:
         cluster.connect(address, num_cpus=num_cpus)
-        announce_shield_compile(config)
         pool = RolloutPool(config)
     row: dict[str, Any] = {}
     bar = tqdm(
@@ -237,19 +236,6 @@ def train(
         flush=True,
     )
     return TrainResult(run_dir, config.iterations, row)
-
-
-def announce_shield_compile(config: RunConfig) -> None:
-    """Say so before the rollout workers build a compiled shield that numba has not compiled yet: the first run
-    after an install waits for the compile (~20-60 s on 2 cores, with no other output); later runs load it."""
-    from service.shielded import compile_pending, uses_compiled_kernel
-
-    if uses_compiled_kernel(config.shield) and compile_pending():
-        print(
-            "dexsafe: compiling the shield's numba kernels (once after an install or an update, about 20-60 s; "
-            "later runs load them from numba's cache)",
-            flush=True,
-        )
 
 
 def cache_dir() -> Path:
@@ -342,7 +328,6 @@ def evaluate_params(
     from service.rollout import EVAL_STREAM
 
     cluster.connect(address, num_cpus=num_cpus)
-    announce_shield_compile(config)
     pool = RolloutPool(config)
     bar = tqdm(total=episodes, desc=f"eval {config.name}", unit="ep", disable=not progress, dynamic_ncols=True)
     try:
