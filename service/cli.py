@@ -9,6 +9,8 @@
     dexsafe demos   --episodes 25 --out FILE          scripted-expert demonstrations, seeded
     dexsafe rollout [CONFIG] [--set key=value ...]    constrained roll-outs of a simple policy
     dexsafe config  [CONFIG] [--set key=value ...]    print the resolved, validated configuration
+    dexsafe sweep   FILE [--dry-run] | --resume DIR   a sweep file's trainings on Ray Tune, each evaluated
+    dexsafe report  SWEEP_DIR... [--paper-logs DIR]   the paper's figures and a table from sweeps
 
 With no CONFIG, `dexsafe train` runs the `quickstart` preset (a few minutes on 2 cores).
 
@@ -91,6 +93,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("config", help="print the resolved configuration as YAML")
     _add_config_args(p)
     p.add_argument("--list", action="store_true", help="list the presets in configs/")
+
+    from service.sweep.cli import add_parsers
+
+    add_parsers(sub)
     return parser
 
 
@@ -269,6 +275,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_demos(args)
         if args.command == "plot":
             return cmd_plot(args)
+        if args.command in ("sweep", "report"):
+            from service.sweep import cli as sweep_cli
+
+            return sweep_cli.run(args)
         if args.command == "config" and args.list:
             for path in sorted(CONFIG_DIR.glob("*.yaml")):
                 print(path.stem)

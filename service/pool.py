@@ -68,10 +68,13 @@ class _Task(NamedTuple):
 class RolloutPool:
     """`num_workers` `RolloutRunner` actors, each reserving `rollout.worker_cpus` CPUs."""
 
-    def __init__(self, config: RunConfig, num_workers: int | None = None) -> None:
+    def __init__(
+        self, config: RunConfig, num_workers: int | None = None, runner: type[RolloutRunner] = RolloutRunner
+    ) -> None:
+        """`runner`: the workers' class, a `RolloutRunner` or a subclass (the sweep's evaluation counts more)."""
         self.config = config
         self.num_workers = num_workers or config.rollout.num_workers
-        self._actor_cls = ray.remote(RolloutRunner).options(
+        self._actor_cls = ray.remote(runner).options(
             num_cpus=config.rollout.worker_cpus,
             max_restarts=0,  # replaced explicitly by the pool, which knows which episodes were lost
             max_concurrency=1,

@@ -92,12 +92,14 @@ def train(
     num_cpus: int | None = None,
     progress: bool = True,
     on_iteration: Callable[[int, dict[str, Any]], None] | None = None,
+    pool: RolloutPool | None = None,
 ) -> TrainResult:
     """Train `config` into `run_dir` (or resume the run there); return where it went and its last metrics.
 
     `demos` = (observations [N, 39], actions [N, 30]) for behaviour cloning before the first iteration;
     by default they come from `config.demos` (the scripted expert's, generated once and cached).
     `on_iteration(i, row)` is called after each iteration's row is logged (tests use it to interrupt a run).
+    `pool`: roll out on these running workers, and leave them running (a sweep evaluates on them next).
     """
     from tqdm import tqdm
 
@@ -158,8 +160,8 @@ def train(
         _checkpoint(run_dir, learner, 0, samples, config)
 
     metrics = runs.MetricsLog(run_dir, completed=completed)
-    pool: RolloutPool | None = None
-    if completed < config.iterations:
+    own_pool = pool is None
+    if completed < config.iterations and pool is None:
         cluster.connect(address, num_cpus=num_cpus)
         pool = RolloutPool(config)
     row: dict[str, Any] = {}
@@ -212,7 +214,7 @@ def train(
     finally:
         bar.close()
         metrics.close()
-        if pool is not None:
+        if own_pool and pool is not None:
             pool.shutdown()
 
     meta = learner.policy_metadata() | {
