@@ -1,0 +1,253 @@
+"""The report's figures, after the paper's: Fig. 3 (training curves per radius), Fig. 4 (evaluation violations,
+with the paper's bars), Fig. 5 (Experiments 2-4: one column per single-algorithm sweep) and the shield's
+comparison. Each `fig_*` function returns a matplotlib Figure (tests read its panels), `draw_all` saves them."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: works on a headless box
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
+
+from service.sweep import paper
+from service.sweep.report import Group, pooled, pooled_success
+
+SUCCESS, VIOLATIONS = "rollout/success_rate", "rollout/violations_per_episode"
+
+
+def _colours(groups: Sequence[Group]) -> dict[str, str]:
+    labels = list(dict.fromkeys(g.label for g in groups))
+    cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    return {label: cycle[i % len(cycle)] for i, label in enumerate(labels)}
+
+
+def _curves(group: Group, key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """(iterations, mean, min, max) over the seeds, up to the shortest run."""
+    runs = [t.rows for t in group.trials if t.rows]
+    if not runs:
+        return None
+    n = min(len(r) for r in runs)
+    values = np.array([[row[key] for row in r[:n]] for r in runs])
+    return np.array([row["iteration"] for row in runs[0][:n]]), values.mean(0), values.min(0), values.max(0)
+
+
+def _plot_group(axes: Sequence, group: Group, colour: str, logs: list[paper.PaperLog]) -> None:
+    """Success (axes[0]) and violations (axes[1]) of one configuration: mean over seeds, min-max band, and the
+    authors' log of the same settings dashed, over our iterations."""
+    for ax, key in zip(axes, (SUCCESS, VIOLATIONS), strict=True):
+        curves = _curves(group, key)
+        if curves is None:
+            continue
+        x, mean, lo, hi = curves
+        seeds = len([t for t in group.trials if t.rows])
+        ax.plot(x, mean, color=colour, label=f"{group.label} ({seeds} seed{'s' * (seeds > 1)})")
+        if seeds > 1:
+            ax.fill_between(x, lo, hi, color=colour, alpha=0.2, lw=0)
+        log = paper.match_log(logs, group.config)
+        if log is not None:
+            curve = paper.read_curve(log, group.config.constraint.penalty)
+            keep = [i for i, it in enumerate(curve.iterations) if it <= x[-1]]
+            values = curve.success if key == SUCCESS else curve.violations
+            ax.plot(
+                [curve.iterations[i] for i in keep],
+                [values[i] for i in keep],
+                "--",
+                color=colour,
+                alpha=0.8,
+                label=f"paper: {group.label}",
+            )
+
+
+def _finish(axes: np.ndarray, xlabel: str = "iteration") -> None:
+    axes[0, 0].set_ylabel("training success (%)")
+    axes[1, 0].set_ylabel("violations per episode")
+    for ax in axes[1]:
+        ax.set_xlabel(xlabel)
+    for ax in axes.flat:
+        ax.grid(alpha=0.3)
+    for ax in axes[0]:
+        ax.legend(fontsize=7)
+
+
+def fig3_training(groups: Sequence[Group], logs: list[paper.PaperLog]) -> Figure | None:
+    """Fig. 3: training success and violations against iteration, one column per radius, one line per
+    configuration (mean over seeds, min-max band), the authors' curves dashed."""
+    trained = [g for g in groups if any(t.rows for t in g.trials)]
+    if not trained:
+        return None
+    radii = sorted({g.radius for g in trained})
+    fig, axes = plt.subplots(2, len(radii), figsize=(4.5 * len(radii), 6.5), sharex=True, squeeze=False)
+    colours = _colours(groups)
+    for col, radius in enumerate(radii):
+        axes[0, col].set_title(f"r = {radius:g} m")
+        for g in trained:
+            if g.radius == radius:
+                _plot_group(axes[:, col], g, colours[g.label], logs)
+    _finish(axes)
+    fig.tight_layout()
+    return fig
+
+
+def _bars(ax, groups: Sequence[Group], count: str, with_paper: bool, colours: dict[str, str]) -> None:
+    radii = sorted({g.radius for g in groups})
+    labels = list(dict.fromkeys(g.label for g in groups))
+    slots = len(labels) * (2 if with_paper else 1)
+    width = 0.8 / slots
+    for gi, radius in enumerate(radii):
+        for li, label in enumerate(labels):
+            g = next((g for g in groups if g.radius == radius and g.label == label), None)
+            if g is None:
+                continue
+            x = gi + (li * (2 if with_paper else 1) - (slots - 1) / 2) * width
+            result = pooled(g, count)
+            if result is None:
+                continue
+            mean, half, seeds = result
+            ax.bar(
+                x,
+                mean,
+                width,
+                yerr=half if np.isfinite(half) else None,
+                capsize=3,
+                color=colours[label],
+                label=label if gi == 0 or label not in ax.get_legend_handles_labels()[1] else None,
+            )
+            ax.plot([x] * len(seeds), seeds, "k.", ms=4)
+            bar = paper.paper_bar(g.config)
+            if with_paper and bar is not None:
+                name = f"paper: {label}"
+                shown = name in ax.get_legend_handles_labels()[1]
+                ax.bar(
+                    x + width,
+                    bar,
+                    width,
+                    color="white",
+                    edgecolor=colours[label],
+                    hatch="//",
+                    label=None if shown else name,
+                )
+    ax.set_xticks(range(len(radii)), [f"r = {r:g} m" for r in radii])
+    ax.grid(axis="y", alpha=0.3)
+
+
+def fig4_eval_violations(groups: Sequence[Group]) -> Figure | None:
+    """Fig. 4: evaluation violations per episode per configuration and radius, pooled over seeds with 95 %
+    whiskers and the seeds' means as dots; left as the authors' code counted (beside the paper's bars), right
+    by Eq. 1."""
+    evaluated = [g for g in groups if g.evaluated]
+    if not evaluated:
+        return None
+    fig, (ax_a, ax_e) = plt.subplots(1, 2, figsize=(12, 4.5), sharey=False)
+    colours = _colours(groups)
+    _bars(ax_a, evaluated, "authors", True, colours)
+    _bars(ax_e, evaluated, "eq1", False, colours)
+    ax_a.set_title("violations per episode, the authors' count (the paper's)")
+    ax_e.set_title("violations per episode, Eq. 1")
+    ax_a.set_ylabel("violations per episode (evaluation)")
+    ax_a.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def fig5_experiments(groups: Sequence[Group], logs: list[paper.PaperLog]) -> Figure | None:
+    """Fig. 5: one column per sweep whose trials all share one algorithm (Experiments 2-4), one line per
+    configuration."""
+    sweeps = []
+    for sweep in dict.fromkeys(g.sweep for g in groups):
+        members = [g for g in groups if g.sweep == sweep and any(t.rows for t in g.trials)]
+        algorithms = {(g.config.learner.algorithm, g.config.shield.enabled) for g in members}
+        if len(members) > 1 and len(algorithms) == 1:
+            sweeps.append((sweep, members))
+    if not sweeps:
+        return None
+    fig, axes = plt.subplots(2, len(sweeps), figsize=(4.5 * len(sweeps), 6.5), sharex=True, squeeze=False)
+    colours = _colours([g for _, members in sweeps for g in members])
+    for col, (sweep, members) in enumerate(sweeps):
+        axes[0, col].set_title(sweep)
+        for g in members:
+            _plot_group(axes[:, col], g, colours[g.label], logs)
+    _finish(axes)
+    fig.tight_layout()
+    return fig
+
+
+def fig_shield(groups: Sequence[Group]) -> Figure | None:
+    """The shield: evaluation violations (Eq. 1) and success of each shielded configuration with the shield on
+    and off (same resets), and of the same algorithm trained without the shield when the report has it."""
+    shielded = [g for g in groups if g.config.shield.enabled and g.evaluated]
+    if not shielded:
+        return None
+    radii = sorted({g.radius for g in shielded})
+    labels = list(dict.fromkeys(g.label for g in shielded))
+    fig, (ax_v, ax_s) = plt.subplots(1, 2, figsize=(12, 4.5))
+    variants = (("as_trained", "shield on", 1.0, None), ("shield_off", "shield off", 0.45, "//"))
+    slots = len(labels) * 3
+    width = 0.8 / slots
+    for ri, radius in enumerate(radii):
+        for li, label in enumerate(labels):
+            g = next((g for g in shielded if g.radius == radius and g.label == label), None)
+            if g is None:
+                continue
+            unshielded = next(
+                (
+                    u
+                    for u in groups
+                    if not u.config.shield.enabled
+                    and u.config.iterations > 0
+                    and u.radius == radius
+                    and u.config.learner.algorithm == g.config.learner.algorithm
+                    and u.evaluated
+                ),
+                None,
+            )
+            base = ri + (3 * li - (slots - 1) / 2) * width
+            bars = [(g, which, name, alpha, hatch) for which, name, alpha, hatch in variants]
+            if unshielded is not None and g.config.iterations > 0:
+                bars.append((unshielded, "as_trained", "trained without shield", 0.25, ".."))
+            for k, (grp, which, name, alpha, hatch) in enumerate(bars):
+                v, s = pooled(grp, "eq1", which), pooled_success(grp, which)
+                if v is None or s is None:
+                    continue
+                tag = f"{label}: {name}"
+                for ax, value, err in ((ax_v, v[0], v[1]), (ax_s, s[0], None)):
+                    shown = tag in ax.get_legend_handles_labels()[1]
+                    ax.bar(
+                        base + k * width,
+                        value,
+                        width,
+                        yerr=err if err is not None and np.isfinite(err) else None,
+                        capsize=3,
+                        color=f"C{li}",
+                        alpha=alpha,
+                        hatch=hatch,
+                        label=None if shown else tag,
+                    )
+    for ax, title in ((ax_v, "evaluation violations per episode (Eq. 1)"), (ax_s, "evaluation success (%)")):
+        ax.set_xticks(range(len(radii)), [f"r = {r:g} m" for r in radii])
+        ax.set_title(title)
+        ax.grid(axis="y", alpha=0.3)
+    ax_v.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def draw_all(groups: Sequence[Group], logs: list[paper.PaperLog], out: Path) -> list[Path]:
+    written = []
+    for name, fig in (
+        ("fig3_training", fig3_training(groups, logs)),
+        ("fig4_eval_violations", fig4_eval_violations(groups)),
+        ("fig5_experiments", fig5_experiments(groups, logs)),
+        ("shield_comparison", fig_shield(groups)),
+    ):
+        if fig is None:
+            continue
+        path = out / f"{name}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    return written

@@ -1,0 +1,373 @@
+"""`dexsafe report`: what one or more sweeps measured, as the paper's figures and a markdown table.
+
+A configuration is the trials of one sweep that differ only in their seed. Training numbers are given as the
+mean over seeds with their range; evaluation numbers pool every seed's episodes (the same resets per seed for
+every configuration) and give the 95 % interval and the seeds' range. "Iterations to X %" is the first
+iteration (numbered from 0, as in metrics.csv and in the authors' logs) whose training success reached X %.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from service import runs
+from service.config import build_config, load_yaml
+from service.sweep import paper
+from service.sweep.evaluate import read_evaluation
+from service.sweep.index import INDEX_FILE, read_index
+from service.sweep.spec import SHORT_NAMES, set_text
+from service.sweep.tune import TRIALS_DIR
+
+REPORT_FILE = "report.md"
+ALGORITHMS = {"cpo": "CPO", "trpo": "TRPO", "trpo_rp": "TRPO-RP"}
+#: Config keys that the label's algorithm part already tells, or that every trial differs in.
+_NOT_IN_LABEL = {"seed", "name", "learner.algorithm", "shield.enabled", "constraint.radius", "iterations"}
+
+
+class TrialData(NamedTuple):
+    sweep: str
+    id: str
+    seed: int
+    config: Any  # RunConfig
+    rows: list[dict[str, float]]  # metrics.csv, numbers only
+    evaluation: dict[str, Any] | None
+
+
+class Group(NamedTuple):
+    """One configuration of one sweep: its trials, one per seed."""
+
+    sweep: str
+    label: str
+    radius: float
+    trials: list[TrialData]
+
+    @property
+    def config(self) -> Any:
+        return self.trials[0].config
+
+    @property
+    def evaluated(self) -> list[TrialData]:
+        return [t for t in self.trials if t.evaluation is not None]
+
+
+# -- loading -----------------------------------------------------------------------------------------------
+def _numbers(row: dict[str, str]) -> dict[str, float]:
+    out = {}
+    for key, text in row.items():
+        try:
+            out[key] = float(text)
+        except (TypeError, ValueError):
+            pass
+    return out
+
+
+def load_trials(sweep_dir: Path) -> list[TrialData]:
+    """Every trial of the sweep that has started (has a config.yaml), in the index's order."""
+    sweep = str(load_yaml(sweep_dir / "sweep.yaml").get("name", sweep_dir.name))
+    out = []
+    for entry in read_index(sweep_dir / INDEX_FILE):
+        run_dir = sweep_dir / TRIALS_DIR / entry["trial"]  # not the index's path: the folder may have moved
+        if not (run_dir / runs.CONFIG_FILE).is_file():
+            continue
+        rows = [_numbers(r) for r in runs.read_metrics(run_dir)] if (run_dir / runs.METRICS_FILE).is_file() else []
+        config = build_config(load_yaml(run_dir / runs.CONFIG_FILE))
+        out.append(TrialData(sweep, entry["trial"], int(entry["seed"]), config, rows, read_evaluation(run_dir)))
+    return out
+
+
+def _flat(tree: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(tree, dict):
+        out: dict[str, Any] = {}
+        for key, value in tree.items():
+            out.update(_flat(value, f"{prefix}{key}."))
+        return out
+    return {prefix[:-1]: tree}
+
+
+def algorithm_label(config: Any) -> str:
+    """CPO, TRPO, TRPO-RP; +shield with the shield; BC+shield for the behaviour-cloned policy alone."""
+    name = "BC" if config.iterations == 0 else ALGORITHMS.get(config.learner.algorithm, config.learner.algorithm)
+    return f"{name}+shield" if config.shield.enabled else name
+
+
+def group_trials(trials: Sequence[TrialData]) -> list[Group]:
+    """Trials grouped by sweep and config (seed and name aside), labelled by algorithm and by whatever else
+    varies among all the trials given (`cl=0.1`, `c=10 cl=250`)."""
+    flats = [_flat(t.config.model_dump(mode="json")) for t in trials]
+    keys = sorted({k for f in flats for k in f})
+    varying = [k for k in keys if k not in _NOT_IN_LABEL and len({json.dumps(f.get(k)) for f in flats}) > 1]
+    groups: dict[tuple[str, str], list[TrialData]] = {}
+    for trial, flat in zip(trials, flats, strict=True):
+        key = (trial.sweep, json.dumps({k: v for k, v in flat.items() if k not in ("seed", "name")}, sort_keys=True))
+        groups.setdefault(key, []).append(trial)
+    out = []
+    for (sweep, _), members in groups.items():
+        c = members[0].config
+        flat = _flat(c.model_dump(mode="json"))
+        extra = " ".join(f"{SHORT_NAMES.get(k, k.rsplit('.', 1)[-1])}={set_text(flat[k])}" for k in varying)
+        label = f"{algorithm_label(c)} {extra}".strip()
+        out.append(Group(sweep, label, c.constraint.radius, members))
+    labels = [g.label for g in out]
+    sweeps = {g.sweep for g in out}
+    if len(sweeps) > 1:  # the same label from two sweeps: say which
+        out = [g._replace(label=f"{g.label} ({g.sweep})") if labels.count(g.label) > 1 else g for g in out]
+    return out
+
+
+# -- numbers -----------------------------------------------------------------------------------------------
+def iterations_to(iterations: Sequence[float], success: Sequence[float], threshold: float) -> int | None:
+    """The first iteration whose training success (%) reached `threshold`, or None."""
+    for i, s in zip(iterations, success, strict=True):
+        if s >= threshold:
+            return int(i)
+    return None
+
+
+def _iterations_to(trial: TrialData, threshold: float) -> int | None:
+    return iterations_to(
+        [r["iteration"] for r in trial.rows], [r["rollout/success_rate"] for r in trial.rows], threshold
+    )
+
+
+def _eval(trial: TrialData, which: str = "as_trained") -> dict[str, Any] | None:
+    if trial.evaluation is None:
+        return None
+    return trial.evaluation["evaluations"].get(which)
+
+
+def pooled(group: Group, count: str, which: str = "as_trained") -> tuple[float, float, list[float]] | None:
+    """Violations per episode pooled over the seeds' evaluation episodes: (mean, 95 % half-width, per-seed means)."""
+    evals = [e for t in group.trials if (e := _eval(t, which)) is not None]
+    if not evals:
+        return None
+    values = np.concatenate([np.asarray(e["per_episode"][count], dtype=np.float64) for e in evals])
+    mean, half = runs.mean_ci95(values)
+    return mean, half, [float(e["violations"][count]["per_episode"]) for e in evals]
+
+
+def pooled_success(group: Group, which: str = "as_trained") -> tuple[float, tuple[float, float], list[float]] | None:
+    """Success (%) pooled over the seeds' evaluation episodes: (rate, Wilson 95 % interval, per-seed rates)."""
+    evals = [e for t in group.trials if (e := _eval(t, which)) is not None]
+    if not evals:
+        return None
+    wins = [int(s) for e in evals for s in e["per_episode"]["success"]]
+    lo, hi = runs.wilson_ci95(sum(wins), len(wins))
+    return 100.0 * sum(wins) / len(wins), (100.0 * lo, 100.0 * hi), [float(e["success_rate"]) for e in evals]
+
+
+def _spread(values: Sequence[float], digits: int) -> str:
+    if not values:
+        return "—"
+    if len(values) == 1:
+        return f"{values[0]:.{digits}f}"
+    return f"{np.mean(values):.{digits}f} ({min(values):.{digits}f}–{max(values):.{digits}f})"
+
+
+def _seeds_range(values: Sequence[float], digits: int) -> str:
+    return f" (seeds {min(values):.{digits}f}–{max(values):.{digits}f})" if len(values) > 1 else ""
+
+
+def _violations_cell(result: tuple[float, float, list[float]] | None) -> str:
+    if result is None:
+        return "—"
+    mean, half, seeds = result
+    ci = f" ± {half:.2f}" if math.isfinite(half) else ""
+    return f"{mean:.2f}{ci}{_seeds_range(seeds, 2)}"
+
+
+def _success_cell(result: tuple[float, tuple[float, float], list[float]] | None) -> str:
+    if result is None:
+        return "—"
+    rate, (lo, hi), seeds = result
+    return f"{rate:.1f} [{lo:.1f}–{hi:.1f}]{_seeds_range(seeds, 1)}"
+
+
+def _its(group: Group, threshold: float) -> str:
+    if not any(t.rows for t in group.trials):
+        return "—"
+    found = [_iterations_to(t, threshold) for t in group.trials]
+    return " / ".join("—" if v is None else str(v) for v in found)
+
+
+def _row(group: Group) -> list[str]:
+    trained = [t for t in group.trials if t.rows]
+    wall = [sum(r.get("time/iteration", 0.0) for r in t.rows) / 60 for t in trained]
+    samples = [t.rows[-1]["samples"] for t in trained]
+    return [
+        group.label,
+        f"{group.radius:g}",
+        ", ".join(str(t.seed) for t in group.trials),
+        _its(group, 50),
+        _its(group, 90),
+        _spread([t.rows[-1]["rollout/success_rate"] for t in trained], 1),
+        _success_cell(pooled_success(group)),
+        _violations_cell(pooled(group, "eq1")),
+        _violations_cell(pooled(group, "authors")),
+        f"{np.mean(samples):,.0f}" if samples else "0",
+        _spread(wall, 1),
+    ]
+
+
+MAIN_COLUMNS = [
+    "configuration",
+    "r (m)",
+    "seeds",
+    "iterations to 50 %",
+    "iterations to 90 %",
+    "final training success %",
+    "eval success %",
+    "eval violations / episode (Eq. 1)",
+    "eval violations / episode (authors' count)",
+    "samples",
+    "training wall time (min)",
+]
+
+
+def markdown_table(columns: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(columns) + " |", "|" + "|".join("---" for _ in columns) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def main_table(groups: Sequence[Group]) -> str:
+    return markdown_table(MAIN_COLUMNS, [_row(g) for g in groups])
+
+
+def paper_rows(groups: Sequence[Group], logs: list[paper.PaperLog]) -> list[list[str]]:
+    """Ours beside the authors' log of the same settings (one seed, 123) and the paper's Fig. 4 bar."""
+    rows = []
+    for g in groups:
+        log = paper.match_log(logs, g.config)
+        bar = paper.paper_bar(g.config)
+        if log is None and bar is None:
+            continue
+        trained = [t for t in g.trials if t.rows]
+        last = int(trained[0].rows[-1]["iteration"]) if trained else None
+        ours_last = _spread([t.rows[-1]["rollout/violations_per_episode"] for t in trained], 1)
+        theirs_90 = theirs_last = "—"
+        if log is not None:
+            curve = paper.read_curve(log, g.config.constraint.penalty)
+            found = iterations_to(curve.iterations, curve.success, 90)
+            theirs_90 = "—" if found is None else str(found)
+            at = dict(zip(curve.iterations, curve.violations, strict=True))
+            theirs_last = f"{at[last]:.1f}" if last in at else "—"
+        authors = pooled(g, "authors")
+        rows.append(
+            [
+                g.label,
+                f"{g.radius:g}",
+                _its(g, 90),
+                theirs_90,
+                "—" if last is None else str(last),
+                ours_last,
+                theirs_last,
+                "—" if authors is None else f"{authors[0]:.1f}",
+                "—" if bar is None else f"{bar:.1f}",
+            ]
+        )
+    return rows
+
+
+PAPER_COLUMNS = [
+    "configuration",
+    "r (m)",
+    "iterations to 90 %: ours",
+    "authors' log",
+    "at iteration",
+    "training violations / episode: ours",
+    "authors' log",
+    "eval violations / episode (authors' count): ours",
+    "paper's Fig. 4",
+]
+
+
+def shield_rows(groups: Sequence[Group]) -> list[list[str]]:
+    """Shielded configurations evaluated with the shield on (as trained) and off, from the same resets."""
+    rows = []
+    for g in groups:
+        if not g.config.shield.enabled or not g.evaluated:
+            continue
+        fractions = {
+            which: [
+                e["violations"]["eq1"]["violating_fraction_of_constrained"] for t in g.trials if (e := _eval(t, which))
+            ]
+            for which in ("as_trained", "shield_off")
+        }
+        training = [
+            100 * np.mean([r["rollout/violating_fraction_of_constrained"] for r in t.rows]) for t in g.trials if t.rows
+        ]
+        rows.append(
+            [
+                g.label,
+                f"{g.radius:g}",
+                _success_cell(pooled_success(g)),
+                _success_cell(pooled_success(g, "shield_off")),
+                _violations_cell(pooled(g, "eq1")),
+                _violations_cell(pooled(g, "eq1", "shield_off")),
+                _spread([100 * f for f in fractions["as_trained"]], 2),
+                _spread([100 * f for f in fractions["shield_off"]], 2),
+                _spread(training, 2),
+            ]
+        )
+    return rows
+
+
+SHIELD_COLUMNS = [
+    "configuration",
+    "r (m)",
+    "eval success %: shield on",
+    "shield off",
+    "eval violations / episode (Eq. 1): shield on",
+    "shield off",
+    "violating % of constrained steps: shield on",
+    "shield off",
+    "training: violating % of constrained steps (mean over iterations)",
+]
+
+NOTES = """\
+Training columns: mean over seeds (min–max). "Iterations to X %": the first iteration (from 0, as in the
+authors' logs) whose training success reached X %, per seed, in the order of the seeds column; — if never.
+Evaluation columns pool every seed's episodes (the policy's mean action, seeded resets): success with its Wilson
+95 % interval, violations per episode with the half-width of their 95 % interval, and the seeds' range.
+Violations are counted twice on the same episodes: by Eq. 1 (the paper) and as the authors' code counted them
+(t in metres, the current ball as the far end, checked while the ball is on the table), which is how the
+paper's Fig. 4 was counted. Training wall time: the sum of the iterations' times (sampling and learner)."""
+
+
+def write_report(sweep_dirs: Sequence[Path], out: Path, paper_logs: Path | None = None) -> list[Path]:
+    """Figures and report.md for the sweeps into `out`; returns the files written."""
+    from service.sweep import figures
+
+    trials = [t for d in sweep_dirs for t in load_trials(d)]
+    if not trials:
+        raise ValueError(f"no trial has started in {', '.join(map(str, sweep_dirs))}: nothing to report")
+    groups = group_trials(trials)
+    logs = paper.find_logs(paper_logs) if paper_logs is not None else []
+    out.mkdir(parents=True, exist_ok=True)
+    written = figures.draw_all(groups, logs, out)
+
+    names = ", ".join(sorted({t.sweep for t in trials}))
+    finished = sum(t.evaluation is not None for t in trials)
+    parts = [
+        f"# Sweep report: {names}",
+        f"{len(trials)} trials started, {finished} finished (evaluated), in {len(groups)} configurations.",
+        NOTES,
+        "## Training and evaluation",
+        main_table(groups),
+    ]
+    rows = paper_rows(groups, logs)
+    if rows:
+        parts += ["## Beside the paper (the authors' logs: one seed, 123)", markdown_table(PAPER_COLUMNS, rows)]
+    rows = shield_rows(groups)
+    if rows:
+        parts += ["## The shield: evaluated on and off, from the same resets", markdown_table(SHIELD_COLUMNS, rows)]
+    parts += ["## Figures", *(f"![{p.stem}]({p.name})" for p in written)]
+    report = out / REPORT_FILE
+    report.write_text("\n\n".join(parts) + "\n")
+    return [*written, report]
