@@ -15,7 +15,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from service.sweep import paper
-from service.sweep.report import Group, pooled, pooled_success
+from service.sweep.report import Group, pooled, pooled_success, relabel
 
 SUCCESS, VIOLATIONS = "rollout/success_rate", "rollout/violations_per_episode"
 
@@ -162,7 +162,7 @@ def fig5_experiments(groups: Sequence[Group], logs: list[paper.PaperLog]) -> Fig
         members = [g for g in groups if g.sweep == sweep and any(t.rows for t in g.trials)]
         algorithms = {(g.config.learner.algorithm, g.config.shield.enabled) for g in members}
         if len(members) > 1 and len(algorithms) == 1:
-            sweeps.append((sweep, members))
+            sweeps.append((sweep, relabel(members, with_radius=True)))
     if not sweeps:
         return None
     fig, axes = plt.subplots(2, len(sweeps), figsize=(4.5 * len(sweeps), 6.5), sharex=True, squeeze=False)

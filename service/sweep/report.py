@@ -96,27 +96,38 @@ def algorithm_label(config: Any) -> str:
     return f"{name}+shield" if config.shield.enabled else name
 
 
+def _varying(configs: Sequence[Any], skip: set[str]) -> list[str]:
+    flats = [_flat(c.model_dump(mode="json")) for c in configs]
+    keys = sorted({k for f in flats for k in f})
+    return [k for k in keys if k not in skip and len({json.dumps(f.get(k)) for f in flats}) > 1]
+
+
+def label(config: Any, varying: Sequence[str]) -> str:
+    """The algorithm, then the `varying` keys' values: `CPO cl=0.1`, `CPO c=10 cl=250`, `TRPO+shield`."""
+    flat = _flat(config.model_dump(mode="json"))
+    extra = " ".join(f"{SHORT_NAMES.get(k, k.rsplit('.', 1)[-1])}={set_text(flat[k])}" for k in varying)
+    return f"{algorithm_label(config)} {extra}".strip()
+
+
+def relabel(groups: Sequence[Group], with_radius: bool) -> list[Group]:
+    """The groups labelled by what varies among them (the radius too, where no panel tells it)."""
+    skip = _NOT_IN_LABEL - ({"constraint.radius"} if with_radius else set())
+    varying = _varying([g.config for g in groups], skip)
+    return [g._replace(label=label(g.config, varying)) for g in groups]
+
+
 def group_trials(trials: Sequence[TrialData]) -> list[Group]:
     """Trials grouped by sweep and config (seed and name aside), labelled by algorithm and by whatever else
-    varies among all the trials given (`cl=0.1`, `c=10 cl=250`)."""
-    flats = [_flat(t.config.model_dump(mode="json")) for t in trials]
-    keys = sorted({k for f in flats for k in f})
-    varying = [k for k in keys if k not in _NOT_IN_LABEL and len({json.dumps(f.get(k)) for f in flats}) > 1]
+    but the radius varies among all the trials given (`cl=0.1`, `c=10 cl=250`)."""
     groups: dict[tuple[str, str], list[TrialData]] = {}
-    for trial, flat in zip(trials, flats, strict=True):
+    for trial in trials:
+        flat = _flat(trial.config.model_dump(mode="json"))
         key = (trial.sweep, json.dumps({k: v for k, v in flat.items() if k not in ("seed", "name")}, sort_keys=True))
         groups.setdefault(key, []).append(trial)
-    out = []
-    for (sweep, _), members in groups.items():
-        c = members[0].config
-        flat = _flat(c.model_dump(mode="json"))
-        extra = " ".join(f"{SHORT_NAMES.get(k, k.rsplit('.', 1)[-1])}={set_text(flat[k])}" for k in varying)
-        label = f"{algorithm_label(c)} {extra}".strip()
-        out.append(Group(sweep, label, c.constraint.radius, members))
-    labels = [g.label for g in out]
-    sweeps = {g.sweep for g in out}
-    if len(sweeps) > 1:  # the same label from two sweeps: say which
-        out = [g._replace(label=f"{g.label} ({g.sweep})") if labels.count(g.label) > 1 else g for g in out]
+    out = relabel([Group(sweep, "", m[0].config.constraint.radius, m) for (sweep, _), m in groups.items()], False)
+    if len({g.sweep for g in out}) > 1:  # the same label and radius from two sweeps: say which
+        seen = [(g.label, g.radius) for g in out]
+        out = [g._replace(label=f"{g.label} ({g.sweep})") if seen.count((g.label, g.radius)) > 1 else g for g in out]
     return out
 
 

@@ -1,0 +1,228 @@
+"""`dexsafe report` on sweep directories the test writes itself: known numbers in, known table and panels out."""
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+import yaml
+
+from service.cli import main
+from service.config import config_to_yaml, load_config
+from service.sweep import figures, paper, report
+from service.sweep.counting import Tally
+from service.sweep.evaluate import CountedEpisode, summarise
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _episodes(success, eq1, authors, constrained=100):
+    return [
+        CountedEpisode(i, bool(s), 0.0, e, {"eq1": Tally(e, e, constrained), "authors": Tally(a, a, constrained)})
+        for i, (s, e, a) in enumerate(zip(success, eq1, authors, strict=True))
+    ]
+
+
+def _trial(sweep_dir, trial_id, seed, preset, overrides, success, violations, seconds, evaluations, fraction=None):
+    run = sweep_dir / "trials" / trial_id
+    run.mkdir(parents=True)
+    config = load_config(preset, [*overrides, f"seed={seed}", f"name={trial_id}"])
+    (run / "config.yaml").write_text(config_to_yaml(config))
+    with (run / "metrics.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["iteration", "samples", "rollout/success_rate", "rollout/violations_per_episode", "cpo/case",
+                    "time/iteration", "rollout/violating_fraction_of_constrained"])  # fmt: skip
+        for i, (s, v) in enumerate(zip(success, violations, strict=True)):
+            w.writerow([i, 40_000 * (i + 1), s, v, "feasible", seconds, 0.0 if fraction is None else fraction[i]])
+    if evaluations is not None:
+        out = {name: summarise(_episodes(*lists)) for name, lists in evaluations.items()}
+        (run / "evaluation.json").write_text(json.dumps({"episodes": 2, "seed": seed, "evaluations": out}))
+    return {"trial": trial_id, "seed": seed, "status": "finished", "run_dir": "/elsewhere/" + trial_id}
+
+
+def _sweep(tmp_path, name, trials):
+    d = tmp_path / name
+    d.mkdir()
+    (d / "sweep.yaml").write_text(yaml.safe_dump({"name": name, "base": "cpo"}))
+    rows = [_trial(d, *t) for t in trials]
+    with (d / "trials.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return d
+
+
+@pytest.fixture
+def exp(tmp_path):
+    """CPO (seeds 123 and 1), TRPO and CPO with the shield, at r = 0.05 with Experiment 1's settings."""
+    return _sweep(
+        tmp_path,
+        "hand",
+        [
+            ("cpo,seed=123", 123, "cpo", [], [0, 40, 60, 95], [100, 50, 20, 8], 60.0,
+             {"as_trained": ([1, 0], [2, 4], [1, 1])}),
+            ("cpo,seed=1", 1, "cpo", [], [10, 55, 80, 85], [90, 40, 30, 10], 30.0,
+             {"as_trained": ([1, 1], [0, 2], [0, 2])}),
+            ("trpo,seed=123", 123, "trpo", [], [0, 50, 90, 100], [120, 80, 60, 40], 45.0,
+             {"as_trained": ([1, 1], [10, 20], [9, 19])}),
+            ("cpo_shield,seed=123", 123, "cpo_shield", [], [0, 20, 30, 40], [0, 0, 1, 0], 90.0,
+             {"as_trained": ([0, 1], [0, 0], [0, 0]), "shield_off": ([0, 0], [30, 50], [28, 44])},
+             [0.0, 0.0, 0.006, 0.0]),
+        ],
+    )  # fmt: skip
+
+
+@pytest.fixture
+def logs(tmp_path):
+    """Two authors' logs with the settings in their names: CPO and TRPO, c = 0.01, r = 0.05, cl = 0.25."""
+    d = tmp_path / "paper_logs"
+    d.mkdir()
+    cpo = ("cpo", [0, 30, 91, 99, 99], [1.5, 1.0, 0.5, 0.2, 0.1])
+    trpo = ("trpo", [0, 95, 99, 99, 99], [1.6, 1.4, 1.2, 1.1, 1.0])
+    for algo, success, cost in (cpo, trpo):
+        with (d / f"experiment_1__{algo}_out_c-001_r-005_l--01p11_cl-025.csv").open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["iteration", "success_rate", "average_cost", "num_samples"])
+            w.writerows([i, s, c, 40000] for i, (s, c) in enumerate(zip(success, cost, strict=True)))
+    (d / "README.txt").write_text("not a log")
+    return d
+
+
+def _table(text, heading):
+    section = text.split(f"## {heading}")[1].split("\n## ")[0]
+    return [line for line in section.strip().splitlines() if line.startswith("| ") and "---" not in line][1:]
+
+
+def test_report_table_from_known_numbers(exp, logs, capsys):
+    assert main(["report", str(exp), "--paper-logs", str(logs)]) == 0
+    text = (exp / "report" / "report.md").read_text()
+    assert "4 trials started, 4 finished (evaluated), in 3 configurations." in text
+    rows = _table(text, "Training and evaluation")
+    # CPO, seeds 123 and 1: 50 % first at iterations 2 and 1; 90 % at 3 and never; final success 95 and 85.
+    # Pooled eval: success 3 of 4 = 75 %, Wilson [30.1, 95.4], seeds 50 and 100 %. Eq. 1 violations 2, 4, 0, 2:
+    # mean 2, sample sd sqrt(8/3) = 1.63299, 1.96 * 1.63299 / 2 = 1.60; seeds 3 and 1. Authors' 1, 1, 0, 2: mean 1,
+    # sd sqrt(2/3) = 0.816497, 1.96 * 0.816497 / 2 = 0.80. 4 iterations of 40,000 samples; 4 x 60 s and 4 x 30 s.
+    assert rows[0] == (
+        "| CPO | 0.05 | 123, 1 | 2 / 1 | 3 / — | 90.0 (85.0–95.0) | 75.0 [30.1–95.4] (seeds 50.0–100.0) | "
+        "2.00 ± 1.60 (seeds 1.00–3.00) | 1.00 ± 0.80 (seeds 1.00–1.00) | 160,000 | 3.0 (2.0–4.0) |"
+    )
+    # TRPO, one seed: 2 of 2, Wilson [34.2, 100]; 10 and 20: sd 7.0711, 1.96 * 7.0711 / sqrt(2) = 9.80
+    assert rows[1] == (
+        "| TRPO | 0.05 | 123 | 1 | 2 | 100.0 | 100.0 [34.2–100.0] | 15.00 ± 9.80 | 14.00 ± 9.80 | 160,000 | 3.0 |"
+    )
+    assert rows[2].startswith(
+        "| CPO+shield | 0.05 | 123 | — | — | 40.0 | 50.0 [9.5–90.5] | 0.00 ± 0.00 | 0.00 ± 0.00 |"
+    )
+
+    # The authors' logs: CPO first >= 90 % at iteration 2, TRPO at 1; at our last iteration (3), their cost / c
+    # = 0.2 / 0.01 = 20.0 and 1.1 / 0.01 = 110.0. Ours at 3: (8 + 10) / 2 = 9.0 and 40. Fig. 4: 7.7 and 15.2.
+    assert _table(text, "Beside the paper") == [
+        "| CPO | 0.05 | 3 / — | 2 | 3 | 9.0 (8.0–10.0) | 20.0 | 1.0 | 7.7 |",
+        "| TRPO | 0.05 | 2 | 1 | 3 | 40.0 | 110.0 | 14.0 | 15.2 |",
+    ]
+    # The shield, on and off: success 1/2 [9.5, 90.5] and 0/2 [0, 65.8]; violations 0 and 30, 50 (mean 40,
+    # 1.96 * 14.142 / sqrt(2) = 19.60); violating steps 0 and 80 of 200 constrained = 40 %; training: the mean
+    # of 0, 0, 0.6, 0 % = 0.15 %.
+    assert _table(text, "The shield") == [
+        "| CPO+shield | 0.05 | 50.0 [9.5–90.5] | 0.0 [0.0–65.8] | 0.00 ± 0.00 | 40.00 ± 19.60 | 0.00 | 40.00 | 0.15 |"
+    ]
+    out = capsys.readouterr().out
+    for name in ("fig3_training", "fig4_eval_violations", "shield_comparison"):
+        assert f"{name}.png" in out and (exp / "report" / f"{name}.png").stat().st_size > 10_000
+        assert f"![{name}]({name}.png)" in text
+    assert not (exp / "report" / "fig5_experiments.png").exists()  # one sweep of three algorithms: no Fig. 5
+
+
+def _legend(ax):
+    return set(ax.get_legend_handles_labels()[1])
+
+
+def test_figures_have_the_expected_panels(exp, logs):
+    groups = report.group_trials(report.load_trials(exp))
+    found = paper.find_logs(logs)
+    assert [log.algorithm for log in found] == ["cpo", "trpo"]
+
+    fig3 = figures.fig3_training(groups, found)
+    assert [ax.get_title() for ax in fig3.axes] == ["r = 0.05 m", ""]
+    assert _legend(fig3.axes[0]) == {
+        "CPO (2 seeds)",
+        "TRPO (1 seed)",
+        "CPO+shield (1 seed)",
+        "paper: CPO",
+        "paper: TRPO",
+    }
+    assert fig3.axes[1].get_ylabel() == "violations per episode"
+    cpo_mean = next(line for line in fig3.axes[1].get_lines() if line.get_label() == "CPO (2 seeds)")
+    assert list(cpo_mean.get_ydata()) == [95.0, 45.0, 25.0, 9.0]  # (100+90)/2, (50+40)/2, ...
+
+    fig4 = figures.fig4_eval_violations(groups)
+    assert [ax.get_title() for ax in fig4.axes] == [
+        "violations per episode, the authors' count (the paper's)",
+        "violations per episode, Eq. 1",
+    ]
+    heights = sorted(round(p.get_height(), 6) for p in fig4.axes[0].patches)
+    assert heights == [0.0, 1.0, 7.7, 14.0, 15.2]  # ours (CPO+shield, CPO, TRPO) and the paper's CPO and TRPO
+    assert sorted(round(p.get_height(), 6) for p in fig4.axes[1].patches) == [0.0, 2.0, 15.0]
+
+    shield = figures.fig_shield(groups)
+    # CPO+shield with the shield on, off, and CPO trained without it: Eq. 1 violations 0, 40 and 2
+    assert sorted(round(p.get_height(), 6) for p in shield.axes[0].patches) == [0.0, 2.0, 40.0]
+    assert _legend(shield.axes[0]) == {
+        "CPO+shield: shield on",
+        "CPO+shield: shield off",
+        "CPO+shield: trained without shield",
+    }
+    assert figures.fig5_experiments(groups, found) is None
+
+
+def test_fig5_has_a_column_per_single_algorithm_sweep(tmp_path):
+    ev = {"as_trained": ([1], [1], [1])}
+    exp3 = _sweep(tmp_path, "exp3", [
+        ("cl=0.1,seed=123", 123, "cpo", ["learner.cost_limit=0.1"], [0, 50], [9, 8], 1.0, ev),
+        ("cl=0.5,seed=123", 123, "cpo", ["learner.cost_limit=0.5"], [0, 70], [9, 7], 1.0, ev),
+    ])  # fmt: skip
+    exp2 = _sweep(tmp_path, "exp2", [
+        ("r=0.15,seed=123", 123, "cpo", ["constraint.radius=0.15"], [0, 80], [3, 1], 1.0, ev),
+        ("r=0.03,seed=123", 123, "cpo", ["constraint.radius=0.03"], [0, 10], [30, 20], 1.0, ev),
+    ])  # fmt: skip
+    groups = report.group_trials([*report.load_trials(exp2), *report.load_trials(exp3)])
+    # the table and Fig. 3 tell the radius apart; what else varies goes into the label
+    assert [(g.label, g.radius) for g in groups] == [
+        ("CPO cl=0.25", 0.15), ("CPO cl=0.25", 0.03), ("CPO cl=0.1", 0.05), ("CPO cl=0.5", 0.05),
+    ]  # fmt: skip
+    fig5 = figures.fig5_experiments(groups, [])
+    assert [ax.get_title() for ax in fig5.axes[:2]] == ["exp2", "exp3"]
+    # each column labels its lines by what varies in its sweep
+    assert _legend(fig5.axes[0]) == {"CPO r=0.15 (1 seed)", "CPO r=0.03 (1 seed)"}
+    assert _legend(fig5.axes[1]) == {"CPO cl=0.1 (1 seed)", "CPO cl=0.5 (1 seed)"}
+    assert list(fig5.axes[2].get_lines()[1].get_ydata()) == [30.0, 20.0]  # exp2's r = 0.03 violations
+
+
+def test_iterations_to_and_log_names():
+    assert report.iterations_to([0, 1, 2, 3], [0.0, 49.9, 50.0, 95.0], 50) == 2
+    assert report.iterations_to([0, 1], [0.0, 89.9], 90) is None
+    assert [paper.code(v) for v in (0.25, 2.5, 250, 0.01, 10, 0.1, 0.15, -0.1, 1.1)] == [
+        "025", "25", "250", "001", "10", "01", "015", "-01", "11",
+    ]  # fmt: skip
+    assert paper.paper_bar(load_config("trpo_rp", ["constraint.radius=0.03"])) == 21.4
+    assert paper.paper_bar(load_config("cpo_shield")) is None
+
+
+def _reference_logs():
+    for base in (ROOT.parent, ROOT.parent.parent):
+        d = base / "shared" / "reference" / "paper_logs"
+        if d.is_dir():
+            return d
+    pytest.skip("shared/reference/paper_logs is not beside the repository")
+
+
+@pytest.mark.parametrize(
+    ("preset", "radius", "at_90"), [("cpo", 0.05, 133), ("trpo", 0.05, 121), ("trpo_rp", 0.05, 110), ("cpo", 0.03, 373)]
+)
+def test_the_authors_logs_give_the_reference_readmes_numbers(preset, radius, at_90):
+    """shared/reference/README.md: the iteration at which the authors' training success first reached 90 %."""
+    config = load_config(preset, [f"constraint.radius={radius}"])
+    log = paper.match_log(paper.find_logs(_reference_logs()), config)
+    assert log is not None and log.experiment == 1
+    curve = paper.read_curve(log, config.constraint.penalty)
+    assert report.iterations_to(curve.iterations, curve.success, 90) == at_90

@@ -1,0 +1,179 @@
+"""Sweep files: validation before anything starts (keys and values named), expansion, the shipped files, --dry-run."""
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from service.cli import main
+from service.config import ConfigError, parse_value
+from service.sweep.spec import SWEEP_DIR, expand, load_sweep, parse_sweep, set_text
+
+
+def _spec(**fields):
+    return parse_sweep({"name": "t", "base": "smoke", **fields})
+
+
+def test_unknown_sweep_key_is_named():
+    with pytest.raises(ConfigError, match=r"unknown key 'grdi' \(allowed: name, description, base, set, grid"):
+        _spec(grdi=[])
+
+
+@pytest.mark.parametrize(
+    ("fields", "message"),
+    [
+        ({"seeds": [1, 1]}, r"seeds = \[1, 1\]: seeds must be distinct"),
+        ({"seeds": []}, r"seeds = \[\]"),
+        ({"eval_episodes": 0}, r"eval_episodes = 0: Input should be greater than or equal to 1"),
+        ({"learner_cpus": -1.0}, r"learner_cpus = -1.0"),
+        ({"max_failures": "two"}, r"max_failures = 'two'"),
+    ],
+)
+def test_bad_sweep_values_are_named(fields, message):
+    with pytest.raises(ConfigError, match=message):
+        _spec(**fields)
+
+
+def test_unknown_config_key_in_the_grid_names_the_trial_and_the_key():
+    spec = _spec(grid=[{"learner.algorithm": ["cpo", "trpo"]}, {"learner.algo": [1]}])
+    with pytest.raises(ConfigError, match=r"trial algorithm=cpo,algo=1,seed=123: .*unknown key 'learner.algo'"):
+        expand(spec)
+
+
+def test_bad_config_value_in_the_grid_is_named():
+    spec = _spec(grid=[{"constraint.radius": [0.05, -0.1]}], seeds=[7])
+    with pytest.raises(ConfigError, match=r"trial r=-0.1,seed=7: .*constraint.radius = -0.1: Input should be greater"):
+        expand(spec)
+
+
+def test_bad_value_in_the_command_lines_set_is_named():
+    with pytest.raises(ConfigError, match=r"rollout.num_workers = 0"):
+        expand(_spec(), ["rollout.num_workers=0"])
+
+
+@pytest.mark.parametrize(
+    ("fields", "overrides", "message"),
+    [
+        ({"grid": [{"a.b": [1, 2], "c.d": [1]}]}, (), r"equal, non-empty lists: \{'a.b': 2, 'c.d': 1\}"),
+        ({"grid": [{"seed": [1, 2]}]}, (), r"grid key 'seed' cannot vary"),
+        ({"grid": [{"iterations": [1]}, {"iterations": [2]}]}, (), r"'iterations' is in more than one axis"),
+        ({"grid": [["iterations=1", "checkpoint_every=2"]]}, (), r"every point must set the same keys"),
+        ({"grid": [["iterations"]]}, (), r"'iterations' must look like key=value"),
+        ({"grid": [{"iterations": [1, 2]}]}, ["iterations=3"], r"--set iterations: the grid varies iterations"),
+        ({}, ["seed=3"], r"--set seed is not allowed in a sweep: use --seeds"),
+        ({"set": ["name=x"]}, (), r"--set name is not allowed"),
+        ({"grid": [{"preset": ["cpo", "nope"]}]}, (), r"trial nope,seed=123: unknown preset 'nope'"),
+    ],
+)
+def test_grid_mistakes_are_refused(fields, overrides, message):
+    with pytest.raises(ConfigError, match=message):
+        expand(_spec(**fields), overrides)
+
+
+def test_axes_multiply_and_an_axis_keys_vary_together():
+    spec = _spec(
+        grid=[
+            {"preset": ["smoke", "quickstart"]},
+            {"constraint.penalty": [10, 0.1], "learner.cost_limit": [250, 2.5]},
+        ],
+        seeds=[5, 6],
+    )
+    trials = expand(spec, ["rollout.num_workers=1"])
+    assert len(trials) == 2 * 2 * 2
+    seen = {(t.preset, t.config.constraint.penalty, t.config.learner.cost_limit, t.seed) for t in trials}
+    assert seen == {(p, c, cl, s) for p in ("smoke", "quickstart") for c, cl in ((10, 250), (0.1, 2.5)) for s in (5, 6)}
+    first = trials[0]
+    assert first.id == "smoke,c=10,cl=250,seed=5" and first.config.name == first.id and first.config.seed == 5
+    assert first.settings == "preset=smoke constraint.penalty=10 learner.cost_limit=250"
+    assert all(t.config.rollout.num_workers == 1 for t in trials)
+    # the quickstart preset's own values survive where nothing overrides them
+    assert {t.config.iterations for t in trials if t.preset == "quickstart"} == {10}
+
+
+def test_points_in_set_syntax_equal_the_mapping_form():
+    as_points = _spec(
+        grid=[["constraint.penalty=10 learner.cost_limit=250", ["constraint.penalty=0.1", "learner.cost_limit=2.5"]]]
+    )
+    as_mapping = _spec(grid=[{"constraint.penalty": [10, 0.1], "learner.cost_limit": [250, 2.5]}])
+    assert [t.config for t in expand(as_points)] == [t.config for t in expand(as_mapping)]
+
+
+@given(st.one_of(st.integers(), st.floats(allow_nan=False, allow_infinity=False), st.booleans(), st.none()))
+def test_set_text_reads_back_as_the_same_value(value):
+    assert parse_value(set_text(value)) == value
+
+
+PAPER = {"exp1": 27, "exp2": 9, "exp3": 9, "exp4": 9, "shield": 27}
+
+
+@pytest.mark.parametrize("name", sorted(PAPER))
+def test_paper_sweeps_have_the_papers_settings(name):
+    trials = expand(load_sweep(name), source=name)
+    assert len(trials) == PAPER[name]
+    for t in trials:
+        c = t.config
+        assert c.iterations == (0 if t.preset == "shield_only" else 200)
+        assert (c.rollout.episodes_per_iteration, c.env.horizon) == (200, 200)
+        assert (c.constraint.t_min, c.constraint.t_max) == (-0.1, 1.1)
+        assert c.constraint.axial == "normalized"  # Eq. 1; the authors' count comes from the evaluation
+    assert sorted({t.seed for t in trials}) == [1, 2, 123]
+    assert load_sweep(name).eval_episodes == 500
+
+
+def test_experiment_grids():
+    def values(name, *fields):
+        return sorted({tuple(f(t.config) for f in fields) for t in expand(load_sweep(name))})
+
+    radius = lambda c: c.constraint.radius  # noqa: E731
+    algo = lambda c: (c.learner.algorithm, c.shield.enabled, c.iterations)  # noqa: E731
+    pair = lambda c: (c.constraint.penalty, c.learner.cost_limit)  # noqa: E731
+    assert values("exp1", algo, radius, pair) == sorted(
+        ((a, False, 200), r, (0.01, 0.25)) for a in ("cpo", "trpo", "trpo_rp") for r in (0.1, 0.05, 0.03)
+    )
+    assert values("exp2", radius, pair) == [(0.03, (0.01, 0.25)), (0.05, (0.01, 0.25)), (0.15, (0.01, 0.25))]
+    assert values("exp3", radius, pair) == [(0.05, (0.01, cl)) for cl in (0.1, 0.25, 0.5)]
+    assert values("exp4", radius, pair) == [(0.05, p) for p in ((0.01, 0.25), (0.1, 2.5), (10, 250))]
+    assert values("shield", algo, radius) == sorted(
+        (a, r) for a in (("trpo", True, 200), ("cpo", True, 200), ("cpo", True, 0)) for r in (0.1, 0.05, 0.03)
+    )
+
+
+def test_every_shipped_sweep_file_is_valid():
+    files = sorted(SWEEP_DIR.glob("*.yaml"))
+    assert {p.stem for p in files} == {"exp1", "exp2", "exp3", "exp4", "shield", "ci"}
+    for path in files:
+        assert expand(load_sweep(path))
+
+
+DRY_RUN_CI = """\
+sweep ci: 2 trials into {out} (CPO and TRPO at the smoke preset's scale, 3 iterations each)
+  trial                    settings                 seed  iterations  episodes/it  steps/ep  CPUs
+  algorithm=cpo,seed=123   learner.algorithm=cpo     123           3            8        20     2
+  algorithm=trpo,seed=123  learner.algorithm=trpo    123           3            8        20     2
+total: 6 iterations, 48 training episodes (960 steps); 16 evaluation episodes (8 per trial); each trial retried up \
+to 2 times
+"""
+
+
+def test_dry_run_prints_the_trials_and_starts_nothing(tmp_path, capsys):
+    out = tmp_path / "never"
+    assert main(["sweep", "ci", "--dry-run", "--out", str(out)]) == 0
+    assert capsys.readouterr().out == DRY_RUN_CI.format(out=out)
+    assert not out.exists()
+    # --seeds changes the trials; 3 iterations x 8 episodes x 20 steps = 480 steps each
+    assert main(["sweep", "ci", "--dry-run", "--seeds", "4,5", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "4 trials" in text and "algorithm=trpo,seed=5 " in text and "(1,920 steps)" in text
+
+
+def test_sweep_cli_errors_are_one_line(tmp_path, capsys):
+    assert main(["sweep", "nope"]) == 2
+    assert main(["sweep", "ci", "--set", "learner.algorithm=trpo"]) == 2
+    assert main(["sweep", "ci", "--seeds", "1,x"]) == 2
+    assert main(["sweep", "--resume", str(tmp_path)]) == 2
+    assert main(["report", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 5 and all(line.startswith("dexsafe: ") for line in err)
+    assert "sweep file 'nope' does not exist" in err[0]
+    assert "the grid varies learner.algorithm" in err[1]
+    assert "--seeds must be comma-separated integers" in err[2]
+    assert "is not a sweep directory" in err[3] and "is not a sweep directory" in err[4]
