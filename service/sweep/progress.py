@@ -108,8 +108,8 @@ class SweepProgress(Callback):
         s.status = RETRYING
         s.failures += 1
         self._line(
-            f"trial {s.trial.id} failed (failure {s.failures} of {self.max_failures + 1} allowed): "
-            f"{_error(trial)}; retrying from its last checkpoint"
+            f"trial {s.trial.id} failed (retry {s.failures} of {self.max_failures}): {_error(trial)}; "
+            "retrying from its last checkpoint"
         )
         self._update()
 
@@ -131,4 +131,4 @@ def _error(trial: Any) -> str:
     except OSError:
         text = ""
     lines = [line.strip() for line in text.strip().splitlines() if line.strip()]
-    return lines[-1][:300] if lines else "unknown error (see the trial's log)"
+    return lines[-1][:200] if lines else "unknown error (see the trial's log)"

@@ -10,15 +10,13 @@ import contextlib
 import math
 import os
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
 
 from service import runs
 from service.config import build_config
 from service.sweep.evaluate import EVALUATION_FILE, CountingRunner, evaluate_run, one_line, read_evaluation
-
-#: Keys of the trial's payload in Tune's param space (`{"trial": payload}`).
-PAYLOAD_KEYS = ("id", "run_dir", "log", "config", "eval_episodes", "threads", "demo_cache")
 
 
 class RunState(NamedTuple):
@@ -56,10 +54,16 @@ def final_result(evaluation: dict[str, Any]) -> dict[str, float]:
 
 
 def run_trial(param: dict[str, Any]) -> None:
-    """Tune's function trainable: `param["trial"]` is the payload `service.sweep.tune` builds for each trial."""
+    """Tune's function trainable: `param["trial"]` is the payload `service.sweep.tune.payload` builds."""
     from ray import tune
 
-    payload = param["trial"]
+    execute_trial(param["trial"], tune.report)
+
+
+def execute_trial(payload: dict[str, Any], report: Callable[[dict[str, float]], None]) -> dict[str, Any]:
+    """Train (or resume, or skip if finished) and evaluate one trial in its run directory, on the Ray instance
+    this process is connected to; `report` gets each iteration's numbers, then the final ones. Returns the
+    evaluation."""
     run_dir, log_path = Path(payload["run_dir"]), Path(payload["log"])
     config = build_config(payload["config"])
     os.environ["DEXSAFE_CACHE"] = payload["demo_cache"]  # the driver generated the demonstrations there
@@ -68,14 +72,14 @@ def run_trial(param: dict[str, Any]) -> None:
     if state.finished:
         evaluation = read_evaluation(run_dir)
         assert evaluation is not None
-        tune.report(final_result(evaluation))
-        return
+        report(final_result(evaluation))
+        return evaluation
     if run_dir.exists() and not state.has_checkpoint:
         # Stopped before its first checkpoint (behaviour cloning's): nothing to keep, start it afresh.
         shutil.rmtree(run_dir)
 
-    def report(i: int, row: dict[str, Any]) -> None:
-        tune.report({**_numbers(row), "sweep/iterations_done": float(i + 1), "sweep/finished": 0.0})
+    def on_iteration(i: int, row: dict[str, Any]) -> None:
+        report({**_numbers(row), "sweep/iterations_done": float(i + 1), "sweep/finished": 0.0})
 
     log_path.parent.mkdir(parents=True, exist_ok=True)
     import torch
@@ -92,9 +96,10 @@ def run_trial(param: dict[str, Any]) -> None:
         # take seconds to start (imports, environments).
         pool = RolloutPool(config, runner=CountingRunner)
         try:
-            train(config, run_dir, resume=state.has_checkpoint, progress=False, on_iteration=report, pool=pool)
+            train(config, run_dir, resume=state.has_checkpoint, progress=False, on_iteration=on_iteration, pool=pool)
             evaluation = evaluate_run(config, run_dir, payload["eval_episodes"], pool)
         finally:
             pool.shutdown()
         print(f"dexsafe: {one_line(evaluation)}", flush=True)
-    tune.report(final_result(evaluation))
+    report(final_result(evaluation))
+    return evaluation

@@ -87,7 +87,8 @@ def _prepare_demos(trials: Sequence[Trial]) -> None:
             resolve_demos(c)
 
 
-def _payload(trial: Trial, sweep_dir: Path, spec: SweepSpec) -> dict[str, Any]:
+def payload(trial: Trial, sweep_dir: Path, spec: SweepSpec) -> dict[str, Any]:
+    """What a trial's process needs (Tune's param space holds it): paths, the resolved config, settings."""
     from service.train import cache_dir
 
     return {
@@ -139,7 +140,7 @@ def run_sweep(
     view = SweepProgress(spec.name, statuses, sweep_dir / INDEX_FILE, spec.max_failures, bar=progress)
     tuner = tune.Tuner(
         tune.with_resources(run_trial, resources),
-        param_space={"trial": tune.grid_search([_payload(t, sweep_dir, spec) for t in pending])},
+        param_space={"trial": tune.grid_search([payload(t, sweep_dir, spec) for t in pending])},
         tune_config=tune.TuneConfig(
             max_concurrent_trials=spec.max_concurrent_trials or None,
             trial_name_creator=lambda t: t.config["trial"]["id"],

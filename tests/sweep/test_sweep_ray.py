@@ -1,5 +1,6 @@
-"""The `ci` sweep end to end on Ray Tune, each run as its own `dexsafe sweep` process with an embedded 2-CPU Ray:
-uninterrupted, and killed (SIGKILL of the driver and its Ray) mid-sweep then resumed with `--resume`."""
+"""The `ci` sweep end to end on Ray Tune, as `dexsafe sweep` processes with an embedded 2-CPU Ray: a trial's
+process killed (Tune retries it), then the driver and its Ray killed mid-sweep, then `--resume`; the result
+against the same trials run straight through, in this process."""
 
 import csv
 import json
@@ -12,8 +13,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from service import runs
+from service.sweep.spec import expand, load_sweep
+from service.sweep.trial import execute_trial
+from service.sweep.tune import payload
 
 pytestmark = [pytest.mark.ray, pytest.mark.mujoco, pytest.mark.slow]
 
@@ -39,42 +44,19 @@ def _sweep(*args):
 
 
 @pytest.fixture(scope="module")
-def straight(tmp_path_factory):
-    out = tmp_path_factory.mktemp("sweeps") / "straight"
-    return out, _sweep("ci", "--out", str(out))
-
-
-def _comparable(run_dir):
-    rows = runs.read_metrics(run_dir)
-    return [{k: v for k, v in r.items() if not k.startswith(TIMING)} for r in rows]
-
-
-def test_ci_sweep_end_to_end(straight):
-    out, stdout = straight
-    with (out / "trials.csv").open(newline="") as f:
-        index = list(csv.DictReader(f))
-    assert [r["trial"] for r in index] == list(TRIALS)
-    assert [r["learner.algorithm"] for r in index] == ["cpo", "trpo"]
-    assert all(r["status"] == "finished" and r["iterations_done"] == "3" for r in index)
-    for trial, row in zip(TRIALS, index, strict=True):
-        run_dir = out / "trials" / trial
-        assert len(runs.read_metrics(run_dir)) == 3
-        assert (run_dir / "policy.safetensors").is_file() and (run_dir / "tb").is_dir()
-        assert runs.read_config(run_dir).name == trial
-        evaluation = json.loads((run_dir / "evaluation.json").read_text())["evaluations"]["as_trained"]
-        assert evaluation["episodes"] == 8 and len(evaluation["per_episode"]["authors"]) == 8
-        # the index shows the evaluation's numbers, and both counts are there
-        assert float(row["eval_violations_eq1"]) == pytest.approx(evaluation["violations"]["eq1"]["per_episode"])
-        assert float(row["eval_violations_authors"]) == pytest.approx(
-            evaluation["violations"]["authors"]["per_episode"]
-        )
-        assert f"trial {trial} started from the start" in stdout and f"trial {trial} finished" in stdout
-    assert "6/6 iterations (100 %)" in stdout and "2/2 trials finished" in stdout
-    assert (out / "tune" / "run-1").is_dir()  # Tune's storage is inside the sweep directory
-    assert (out / "logs" / f"{TRIALS[0]}.log").read_text().count("iteration 3/3") == 1
-    # a second start of a finished sweep runs nothing
-    again = _sweep("--resume", str(out))
-    assert "started" not in again and "2/2 trials finished" in again
+def reference(ray_cluster, tmp_path_factory):
+    """The ci sweep's trials run straight through by the trial code itself, without Tune, in this process."""
+    out = tmp_path_factory.mktemp("reference")
+    spec = load_sweep("ci")
+    threads = torch.get_num_threads()
+    reports = []
+    try:
+        for trial in expand(spec):
+            execute_trial(payload(trial, out, spec), reports.append)
+    finally:
+        torch.set_num_threads(threads)
+    assert [r["sweep/iterations_done"] for r in reports if not r["sweep/finished"]] == [1, 2, 3, 1, 2, 3]
+    return out
 
 
 def _rows(path):
@@ -84,17 +66,27 @@ def _rows(path):
         return 0
 
 
-def _session_processes(sid):
-    """Processes still in the session the killed sweep ran in (only processes this test started)."""
-    left = []
+def _session_processes(sid, cmdline=""):
+    """Processes in the session the sweep runs in (only processes this test started), their command line
+    starting with `cmdline`."""
+    found = []
     for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
             fields = stat.read_text().rsplit(")", 1)[1].split()
+            command = (stat.parent / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
         except OSError:
             continue
-        if int(fields[3]) == sid:  # after the command: state, ppid, pgrp, session
-            left.append(int(stat.parent.name))
-    return left
+        if int(fields[3]) == sid and command.startswith(cmdline):  # after the command: state, ppid, pgrp, session
+            found.append(int(stat.parent.name))
+    return found
+
+
+def _wait_for(proc, log, condition, what):
+    deadline = time.monotonic() + LIMIT_S
+    while not condition():
+        assert proc.poll() is None, f"the sweep ended before {what}: {log.read_text()}"
+        assert time.monotonic() < deadline, f"the sweep did not get to {what} in time"
+        time.sleep(0.02)
 
 
 def _kill_session(proc):
@@ -107,38 +99,82 @@ def _kill_session(proc):
         os.kill(pid, signal.SIGKILL)
 
 
-def test_killed_sweep_resumes_to_the_same_metrics_bit_for_bit(straight, tmp_path):
-    reference, _ = straight
-    out = tmp_path / "cut"
+@pytest.fixture(scope="module")
+def interrupted(tmp_path_factory):
+    """The first trial's process killed after its first iteration (Tune retries it), then the driver killed while
+    a trial is mid-way, then `--resume`. Returns the sweep directory, both drivers' output and what was kept."""
+    tmp = tmp_path_factory.mktemp("interrupted")
+    out = tmp / "cut"
     dirs = [out / "trials" / t for t in TRIALS]
-    log = (tmp_path / "driver.log").open("w")
+    log_path = tmp / "driver.log"
+    log = log_path.open("w")
     proc = subprocess.Popen(
         _command("ci", "--out", str(out)), env=_env(), stdout=log, stderr=subprocess.STDOUT, start_new_session=True
     )
+
+    def started():
+        return any(_rows(d / "metrics.csv") >= 1 for d in dirs)
+
+    def midway():
+        finished = [d for d in dirs if (d / "evaluation.json").is_file()]
+        going = [d for d in dirs if _rows(d / "metrics.csv") >= 1 and not (d / "evaluation.json").is_file()]
+        return (finished, going) if finished and going else None
+
     try:
-        deadline = time.monotonic() + LIMIT_S
-        while True:
-            finished = [d for d in dirs if (d / "evaluation.json").is_file()]
-            midway = [d for d in dirs if _rows(d / "metrics.csv") >= 1 and not (d / "evaluation.json").is_file()]
-            if finished and midway:
-                break
-            assert proc.poll() is None, (
-                f"the sweep ended before it was interrupted: {(tmp_path / 'driver.log').read_text()}"
-            )
-            assert time.monotonic() < deadline, "the sweep did not get to mid-way in time"
-            time.sleep(0.05)
+        _wait_for(proc, log_path, started, "its first iteration")
+        trainables = _session_processes(proc.pid, "ray::ImplicitFunc")  # the trial's process (Tune's trainable)
+        assert len(trainables) == 1, trainables
+        os.kill(trainables[0], signal.SIGKILL)
+        _wait_for(proc, log_path, lambda: "retrying from its last checkpoint" in log_path.read_text(), "a retry")
+        _wait_for(proc, log_path, midway, "mid-way through a trial")
+        (done,), (cut,) = midway()
     finally:
         _kill_session(proc)
         log.close()
-    (done,), (cut,) = finished, midway
     assert not (cut / "evaluation.json").is_file(), "interrupted too late: the second trial had finished"
     kept = {
         p: p.stat().st_mtime_ns for p in (done / "metrics.csv", done / "evaluation.json", done / "policy.safetensors")
     }
+    resumed = _sweep("--resume", str(out))
+    return out, log_path.read_text(), resumed, done.name, cut.name, kept
 
-    stdout = _sweep("--resume", str(out))
-    assert f"trial {cut.name} started from" in stdout and f"trial {done.name} started" not in stdout
+
+def test_ci_sweep_end_to_end_through_a_crash_and_a_resume(interrupted):
+    out, crashed, resumed, done, cut, kept = interrupted
+    assert f"trial {TRIALS[0]} failed (retry 1 of 2): " in crashed
+    assert f"trial {cut} started from" in resumed and f"trial {done} started" not in resumed
+    assert "6/6 iterations (100 %)" in resumed and "2/2 trials finished" in resumed
     assert {p: p.stat().st_mtime_ns for p in kept} == kept  # the finished trial was kept, not run again
+    with (out / "trials.csv").open(newline="") as f:
+        index = list(csv.DictReader(f))
+    assert [r["trial"] for r in index] == list(TRIALS)
+    assert [r["learner.algorithm"] for r in index] == ["cpo", "trpo"]
+    assert all(r["status"] == "finished" and r["iterations_done"] == "3" for r in index)
+    for trial, row in zip(TRIALS, index, strict=True):
+        run_dir = out / "trials" / trial
+        assert len(runs.read_metrics(run_dir)) == 3  # cut back to the checkpoint on resume: no row twice
+        assert (run_dir / "policy.safetensors").is_file() and (run_dir / "tb").is_dir()
+        assert runs.read_config(run_dir).name == trial
+        evaluation = json.loads((run_dir / "evaluation.json").read_text())["evaluations"]["as_trained"]
+        assert evaluation["episodes"] == 8 and len(evaluation["per_episode"]["authors"]) == 8
+        # the index shows the evaluation's numbers, both counts
+        assert float(row["eval_violations_eq1"]) == pytest.approx(evaluation["violations"]["eq1"]["per_episode"])
+        assert float(row["eval_violations_authors"]) == pytest.approx(
+            evaluation["violations"]["authors"]["per_episode"]
+        )
+    assert (out / "tune" / "run-1").is_dir() and (out / "tune" / "run-2").is_dir()  # Tune's storage: in here
+    # a finished sweep started again runs nothing
+    again = _sweep("--resume", str(out))
+    assert "started" not in again and "2/2 trials finished" in again
+
+
+def _comparable(run_dir):
+    rows = runs.read_metrics(run_dir)
+    return [{k: v for k, v in r.items() if not k.startswith(TIMING)} for r in rows]
+
+
+def test_crashed_and_resumed_trials_end_as_if_run_straight_through(interrupted, reference):
+    out = interrupted[0]
     for trial in TRIALS:
         a, b = reference / "trials" / trial, out / "trials" / trial
         assert _comparable(a) == _comparable(b), trial
@@ -149,5 +185,3 @@ def test_killed_sweep_resumes_to_the_same_metrics_bit_for_bit(straight, tmp_path
         pb, _ = runs.load_final_policy(b)
         for key in pa:
             np.testing.assert_array_equal(pa[key], pb[key])
-    with (out / "trials.csv").open(newline="") as f:
-        assert [r["status"] for r in csv.DictReader(f)] == ["finished", "finished"]
