@@ -154,10 +154,14 @@ def summarise(episodes: Sequence[CountedEpisode]) -> dict[str, Any]:
 def evaluate_run(config: RunConfig, run_dir: Path, episodes: int, pool: RolloutPool | None = None) -> dict[str, Any]:
     """Evaluate the run's final policy (and, if it trained with the shield, also with the shield off); write
     RUN_DIR/evaluation.json (atomically: it marks the trial finished) and return what it holds.
-    `pool`: running `CountingRunner` workers of `config` (see `evaluate_policy`)."""
+
+    `pool`: running `CountingRunner` workers of `config` (see `evaluate_policy`). With the shield, it is shut down
+    after the first evaluation: its workers hold the trial's CPUs, which the unshielded workers need."""
     params, _ = runs.load_final_policy(run_dir)
     evaluations = {"as_trained": evaluate_policy(config, params, episodes, pool)}
     if config.shield.enabled:
+        if pool is not None:
+            pool.shutdown()
         evaluations["shield_off"] = evaluate_policy(override_config(config, ["shield.enabled=false"]), params, episodes)
     out = {"episodes": episodes, "seed": config.seed, "evaluations": evaluations}
     path = run_dir / EVALUATION_FILE

@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from service import runs
-from service.sweep.spec import expand, load_sweep
+from service.sweep.spec import expand, load_sweep, parse_sweep
 from service.sweep.trial import execute_trial
 from service.sweep.tune import payload
 
@@ -185,3 +185,30 @@ def test_crashed_and_resumed_trials_end_as_if_run_straight_through(interrupted, 
         pb, _ = runs.load_final_policy(b)
         for key in pa:
             np.testing.assert_array_equal(pa[key], pb[key])
+
+
+def test_shield_only_trial_is_evaluated_with_the_shield_on_and_off(ray_cluster, tmp_path):
+    """The BC policy under the shield alone (no iteration): both evaluations from the same resets, the second
+    on new workers in the CPUs the first ones gave back (the embedded Ray has 2, both workers need 1)."""
+    spec = parse_sweep(
+        {
+            "name": "sh",
+            "base": "shield_only",
+            "set": ["env.horizon=30", "rollout.envs_per_worker=4", "demos.episodes=2"],
+            "seeds": [5],
+            "eval_episodes": 8,
+        }
+    )
+    (trial,) = expand(spec)
+    threads = torch.get_num_threads()
+    try:
+        evaluation = execute_trial(payload(trial, tmp_path, spec), lambda result: None)
+    finally:
+        torch.set_num_threads(threads)
+    on, off = evaluation["evaluations"]["as_trained"], evaluation["evaluations"]["shield_off"]
+    assert (on["shield"], off["shield"]) == (True, False)
+    assert on["episodes"] == off["episodes"] == 8
+    assert on["shield_metrics"] is not None and off["shield_metrics"] is None
+    # the BC policy leaves the 5 cm cylinder without the shield; with it, (almost) never
+    assert off["violations"]["eq1"]["per_episode"] > 5 * on["violations"]["eq1"]["per_episode"]
+    assert not (tmp_path / "trials" / trial.id / "metrics.csv").exists()  # no iteration: no metrics row
