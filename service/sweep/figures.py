@@ -115,7 +115,7 @@ def _bars(ax, groups: Sequence[Group], count: str, with_paper: bool, colours: di
                 yerr=half if np.isfinite(half) else None,
                 capsize=3,
                 color=colours[label],
-                label=label if gi == 0 or label not in ax.get_legend_handles_labels()[1] else None,
+                label=None if label in ax.get_legend_handles_labels()[1] else label,
             )
             ax.plot([x] * len(seeds), seeds, "k.", ms=4)
             bar = paper.paper_bar(g.config)
