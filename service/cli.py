@@ -12,6 +12,8 @@
     dexsafe stream  RUN_DIR --robot NAME [--follow]   publish the run's policies to a robot bridge (Zenoh)
     dexsafe bridge  --robot NAME --key FILE [--sim]   the robot-side bridge: policy + shield, ROS 2 messages
     dexsafe robot-sim --robot NAME                    the simulated robot (MuJoCo hand) the bridge drives
+    dexsafe sweep   FILE [--dry-run] | --resume DIR   a sweep file's trainings on Ray Tune, each evaluated
+    dexsafe report  SWEEP_DIR... [--paper-logs DIR]   the paper's figures and a table from sweeps
 
 With no CONFIG, `dexsafe train` runs the `quickstart` preset (a few minutes on 2 cores).
 
@@ -111,6 +113,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(p)
     p.add_argument("--list", action="store_true", help="list the presets, each with what it is for")
     bridge_commands.add_parsers(sub)
+
+    from service.sweep.cli import add_parsers
+
+    add_parsers(sub)
     return parser
 
 
@@ -322,6 +328,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_plot(args)
         if args.command in bridge_commands.COMMANDS:
             return bridge_commands.run(args)
+        if args.command in ("sweep", "report"):
+            from service.sweep import cli as sweep_cli
+
+            return sweep_cli.run(args)
         if args.command == "config" and args.list:
             print(_presets_help(indent=""))
             return 0

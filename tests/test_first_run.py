@@ -1,4 +1,4 @@
-"""What a new user sees on a first run: no Ray token chatter (the shield's one-time compile notice is tested in tests/shield/test_compile_notice.py)."""
+"""A new user's first run: no Ray token chatter (the compile notice: tests/shield/test_compile_notice.py)."""
 
 import os
 import subprocess
