@@ -5,7 +5,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from service.cli import main
-from service.config import ConfigError, parse_value
+from service.config import ConfigError, load_config, parse_value
 from service.sweep.spec import SWEEP_DIR, expand, load_sweep, parse_sweep, set_text
 
 
@@ -86,7 +86,7 @@ def test_axes_multiply_and_an_axis_keys_vary_together():
     assert first.settings == "preset=smoke constraint.penalty=10 learner.cost_limit=250"
     assert all(t.config.rollout.num_workers == 1 for t in trials)
     # the quickstart preset's own values survive where nothing overrides them
-    assert {t.config.iterations for t in trials if t.preset == "quickstart"} == {10}
+    assert {t.config.iterations for t in trials if t.preset == "quickstart"} == {load_config("quickstart").iterations}
 
 
 def test_points_in_set_syntax_equal_the_mapping_form():
