@@ -131,10 +131,21 @@ def test_train_help_lists_the_presets_and_the_default(capsys):
         assert f"  {name} " in out
 
 
-def test_sub_folders_of_configs_are_package_data():
-    """pyproject's package-data takes configs/**/*.yaml, so a sweeps/ folder would ship in the wheel too."""
+def test_every_package_ships_and_presets_in_sub_folders_too():
+    """pyproject's package search finds every package under the four top folders (a sub-package left out of a
+    wheel is noticed only after an install), and its package-data takes configs/**/*.yaml, so sweeps/ ships."""
     import tomllib
 
-    pyproject = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
-    assert "configs" in pyproject["tool"]["setuptools"]["packages"]
+    from setuptools import find_packages
+
+    root = Path(__file__).parents[1]
+    pyproject = tomllib.loads((root / "pyproject.toml").read_text())
+    found = set(find_packages(str(root), include=pyproject["tool"]["setuptools"]["packages"]["find"]["include"]))
+    on_disk = {
+        ".".join(init.parent.relative_to(root).parts)
+        for top in ("service", "learner", "shield", "configs")
+        for init in (root / top).rglob("__init__.py")
+    }
+    assert on_disk <= found
+    assert {"service.bridge", "service.sweep", "learner.algorithms", "configs"} <= found
     assert "**/*.yaml" in pyproject["tool"]["setuptools"]["package-data"]["configs"]
