@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from service import runs
 from service.config import RunConfig, override_config
 from service.pool import RolloutPool
-from service.rollout import EVAL_STREAM, EpisodeRecord, RolloutRunner, TaskResult
+from service.rollout import EVAL_STREAM, EpisodeRecord, RolloutRunner
 from service.sweep.counting import COUNTS, Tally, count_constraints
 from service.task import TaskBatch
 from shield.geometry import CylinderGeometry
@@ -96,21 +96,10 @@ class CountingRunner(RolloutRunner):
         env.reset = reset_and_start  # type: ignore[method-assign]
         env.step = step_and_count  # type: ignore[method-assign]
 
-    def run(
-        self,
-        params: Mapping[str, NDArray[np.floating]],
-        iteration: int,
-        indices: Sequence[int],
-        deterministic: bool = False,
-        version: object = None,
-    ) -> TaskResult:
-        self._counting = deterministic
-        return super().run(params, iteration, indices, deterministic, version)
-
     def _run_task(  # type: ignore[override]
         self, iteration: int, indices: list[int], deterministic: bool
     ) -> tuple[list[CountedEpisode] | list[EpisodeRecord], int]:
-        self._next_pos, self._done = 0, {}
+        self._counting, self._next_pos, self._done = deterministic, 0, {}
         records, steps = super()._run_task(iteration, indices, deterministic)
         if not self._counting:
             return records, steps
