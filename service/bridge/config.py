@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import Annotated
 
-from pydantic import Field, field_validator
+from pydantic import AfterValidator, Field, field_validator
 
 from shield.config import ConstraintConfig, Frozen, ShieldConfig
 
@@ -27,6 +28,10 @@ def check_robot_name(name: str) -> str:
     if not _ROBOT_NAME.match(name):
         raise ValueError(f"robot name {name!r}: use letters, digits, '_' and '-' only (it becomes a key chunk)")
     return name
+
+
+#: A robot name, checked by `check_robot_name`.
+RobotName = Annotated[str, AfterValidator(check_robot_name)]
 
 
 class ZenohSettings(Frozen):
@@ -54,7 +59,7 @@ class ZenohSettings(Frozen):
 class StreamConfig(Frozen):
     """`dexsafe stream`: the publisher of one robot's policies."""
 
-    robot: str = Field(description="robot name: policies go to dexsafe/ROBOT/policy")
+    robot: RobotName = Field(description="robot name: policies go to dexsafe/ROBOT/policy")
     zenoh: ZenohSettings = Field(
         default_factory=lambda: ZenohSettings(connect=(DEFAULT_ENDPOINT,)),  # type: ignore[call-arg]
         description="the publisher connects to the bridge by default",
@@ -69,16 +74,11 @@ class StreamConfig(Frozen):
         3.0, ge=0, description="before the first put, wait this long for the bridge's subscription, seconds"
     )
 
-    @field_validator("robot")
-    @classmethod
-    def _robot(cls, value: str) -> str:
-        return check_robot_name(value)
-
 
 class BridgeConfig(Frozen):
     """`dexsafe bridge`: the robot-side process that runs the policy and the shield at the control rate."""
 
-    robot: str = Field(description="robot name: the bridge's keys are dexsafe/ROBOT/...")
+    robot: RobotName = Field(description="robot name: the bridge's keys are dexsafe/ROBOT/...")
     zenoh: ZenohSettings = Field(
         default_factory=lambda: ZenohSettings(listen=(DEFAULT_ENDPOINT,)),  # type: ignore[call-arg]
         description="the bridge listens by default; publisher and robot connect to it",
@@ -103,16 +103,11 @@ class BridgeConfig(Frozen):
         0.5, gt=0, description="until a policy arrives, ask dexsafe/ROBOT/policy/latest this often, seconds"
     )
 
-    @field_validator("robot")
-    @classmethod
-    def _robot(cls, value: str) -> str:
-        return check_robot_name(value)
-
 
 class RobotSimConfig(Frozen):
     """`dexsafe robot-sim`: the MuJoCo relocate hand standing in for the robot."""
 
-    robot: str = Field(description="robot name: joint states go to dexsafe/ROBOT/joint_states")
+    robot: RobotName = Field(description="robot name: joint states go to dexsafe/ROBOT/joint_states")
     zenoh: ZenohSettings = Field(
         default_factory=lambda: ZenohSettings(connect=(DEFAULT_ENDPOINT,)),  # type: ignore[call-arg]
         description="the robot connects to the bridge by default",
@@ -135,8 +130,3 @@ class RobotSimConfig(Frozen):
         True, description="start the first episode only once the bridge reports a running policy"
     )
     start_timeout_s: float = Field(120.0, gt=0, description="longest wait for the bridge's first policy, seconds")
-
-    @field_validator("robot")
-    @classmethod
-    def _robot(cls, value: str) -> str:
-        return check_robot_name(value)
