@@ -21,8 +21,9 @@ from learner.config import BCConfig, LearnerConfig
 from learner.learner import Learner
 from service.config import load_config
 from service.demos import generate_demos
-from service.rollout import EVAL_STREAM, RolloutRunner
-from service.runs import mean_ci95, wilson_ci95
+from service.rollout.runner import EVAL_STREAM, RolloutRunner
+from service.task import ACT_DIM, OBS_DIM
+from service.training.stats import mean_ci95, wilson_ci95
 
 
 def main() -> None:
@@ -43,7 +44,7 @@ def main() -> None:
         t_demos = time.perf_counter() - t0
         for source in args.std_source:
             bc_config = BCConfig(std_source=source, **({"min_std": args.min_std} if args.min_std else {}))
-            learner = Learner(39, 30, LearnerConfig(), seed=0)
+            learner = Learner(OBS_DIM, ACT_DIM, LearnerConfig(), seed=0)
             learner.behaviour_clone(*demos.flat(), bc_config)
             params = learner.numpy_params()
             std = np.exp(params["log_std"])

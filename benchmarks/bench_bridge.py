@@ -37,11 +37,12 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from service import runs  # noqa: E402
 from service.bridge import ros  # noqa: E402
 from service.bridge.config import StreamConfig  # noqa: E402
 from service.bridge.publisher import PolicyPublisher, PolicySource  # noqa: E402
 from service.config import override_config  # noqa: E402
+from service.training import runs  # noqa: E402
+from service.training.stats import mean_ci95, wilson_ci95  # noqa: E402
 
 KEY = os.urandom(32)
 
@@ -147,7 +148,7 @@ def robot_sim(tmp: Path, robot: str, port: int, constraint: str, tag: str, *sets
 
 
 def direct_eval(config: Any, params: dict[str, np.ndarray], episodes: int) -> dict[str, float]:
-    from service.rollout import EVAL_STREAM, RolloutRunner
+    from service.rollout.runner import EVAL_STREAM, RolloutRunner
 
     runner = RolloutRunner(config, num_envs=min(8, episodes))
     recs = runner.run(params, EVAL_STREAM, list(range(episodes)), deterministic=True).records
@@ -156,8 +157,8 @@ def direct_eval(config: Any, params: dict[str, np.ndarray], episodes: int) -> di
 
 def summarise(success: list[bool], violations: list[int]) -> dict[str, float]:
     n = len(success)
-    lo, hi = runs.wilson_ci95(sum(success), n)
-    mean_v, ci_v = runs.mean_ci95(np.asarray(violations, dtype=np.float64))
+    lo, hi = wilson_ci95(sum(success), n)
+    mean_v, ci_v = mean_ci95(np.asarray(violations, dtype=np.float64))
     return {"success": 100 * sum(success) / n, "lo": 100 * lo, "hi": 100 * hi, "viol": mean_v, "viol_ci": ci_v}
 
 

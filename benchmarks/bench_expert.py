@@ -15,8 +15,8 @@ import time
 import numpy as np
 
 from service.demos import rollout_expert
-from service.env import ConstrainedRelocateEnv
-from service.expert import ScriptedExpert
+from service.task.env import ConstrainedRelocateEnv
+from service.task.expert import ScriptedExpert
 from shield.geometry import cylinder_coordinates, violation_count
 
 RADII = (0.03, 0.05, 0.10)

@@ -12,8 +12,9 @@ import argparse
 import numpy as np
 
 from learner import Batch, Episode, Learner, LearnerConfig
+from service.task import ACT_DIM, OBS_DIM
 
-OBS_DIM, ACT_DIM, EPISODES, HORIZON = 39, 30, 200, 200
+EPISODES, HORIZON = 200, 200
 
 
 def synthetic_batch(rng: np.random.Generator, learner: Learner) -> Batch:

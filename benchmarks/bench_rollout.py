@@ -7,6 +7,10 @@
     (d) the dexsafe rollout service: one Ray worker per core, each stepping a `BatchedRelocateEnv` of
         envs_per_worker environments with its batched numpy policy
 
+(a) and (d) are measured in alternation, round after round, and d/a is the median of the rounds' ratios: a shared
+machine's speed drifts by tens of per cent within minutes, and a few seconds apart both see the same machine.
+`--envs-per-worker 8,16,32` compares the service at several batch sizes in the same rounds.
+
 Prints env steps per second for each and the ratios d/a and d/c (goals: d/a >= 0.90 with the policy in the
 loop, shield off; d/c >= 1.3 on 2 cores). d/a is the service's throughput as a share of the physics limit, the
 unit to compare with other simulators' batched environments (issue 18: EnvPool's C++ Adroit reaches about
@@ -15,7 +19,8 @@ the policy, the batched environment's vectorised pass, the resets, and the rest 
 controls, copies). Then one full training iteration of 40,000 steps (200 episodes x 200 steps): sampling vs
 learner.
 
-    python benchmarks/bench_rollout.py [--steps 20000] [--cores 2] [--skip-iteration] [--skip-split]
+    python benchmarks/bench_rollout.py [--steps 20000] [--cores 2] [--rounds 3] [--envs-per-worker 8[,16,...]]
+                                       [--skip-iteration] [--skip-split]
 """
 
 from __future__ import annotations
@@ -27,54 +32,79 @@ import time
 
 import numpy as np
 
+from service.task import ACT_DIM, OBS_DIM
+
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 
 
-def _raw_worker(steps: int) -> float:
-    """Seconds of raw mj_step for `steps` env steps of the same kind of episodes the service runs.
+# A physics process's state: its environment and the recorded controls of its episodes.
+_ENV = None
+_CONTROLS: list[np.ndarray] = []
 
-    The episodes are first played once with the same policy as (d) (fresh learner, sampled actions) to record
-    their controls; then they are replayed from the same resets with only `mj_step` on the clock. Replaying
-    the recorded controls reproduces the trajectories exactly, so (a) and (d) pay for the same physics.
-    """
-    import mujoco
 
-    from service.env import ConstrainedRelocateEnv
+def _record_controls(steps: int) -> int:
+    """In a physics process: play `steps` env steps' worth of episodes once with the same policy as (d) (fresh
+    learner, sampled actions) and keep their controls, so that replays pay for the same physics as (d)."""
+    from service.task.env import ConstrainedRelocateEnv
 
+    global _ENV
     _, policy = _policy()
-    env = ConstrainedRelocateEnv()
-    model, data = env.model, env.data
+    _ENV = env = ConstrainedRelocateEnv()
     rng = np.random.default_rng(0)
-    episodes = max(1, steps // 200)
-    controls = []
-    for e in range(episodes):
+    _CONTROLS.clear()
+    for e in range(max(1, steps // 200)):
         obs, _ = env.reset(seed=e)
-        ctrl = np.zeros((200, model.nu))
+        ctrl = np.zeros((200, env.model.nu))
         for t in range(200):
             action = policy.mean(obs[None])[0] + rng.standard_normal(30).astype(np.float32) * policy.std
             obs, *_ = env.step(action)
-            ctrl[t] = data.ctrl
-        controls.append(ctrl)
-    best = float("inf")
-    for _ in range(3):  # best of three replays, as (d) is the best of three iterations
-        seconds = 0.0
-        for e in range(episodes):
-            env.reset(seed=e)
-            for c in controls[e]:
-                data.ctrl[:] = c
-                start = time.perf_counter()
-                mujoco.mj_step(model, data, nstep=env.frame_skip)
-                seconds += time.perf_counter() - start
-        best = min(best, seconds)
-    return best
+            ctrl[t] = env.data.ctrl
+        _CONTROLS.append(ctrl)
+    return len(_CONTROLS) * 200
+
+
+def _replay(_: int) -> tuple[int, float]:
+    """In a physics process: (steps, seconds of raw mj_step) replaying the recorded episodes from the same resets.
+    Replaying the recorded controls reproduces the trajectories exactly; only `mj_step` is on the clock."""
+    import mujoco
+
+    env = _ENV
+    model, data = env.model, env.data
+    seconds = 0.0
+    for e, controls in enumerate(_CONTROLS):
+        env.reset(seed=e)
+        for c in controls:
+            data.ctrl[:] = c
+            start = time.perf_counter()
+            mujoco.mj_step(model, data, nstep=env.frame_skip)
+            seconds += time.perf_counter() - start
+    return len(_CONTROLS) * 200, seconds
+
+
+class PhysicsLimit:
+    """(a): one process per core, each replaying its recorded episodes; the limit is the sum of their rates
+    (each process times its own stepping loop, not its start-up)."""
+
+    def __init__(self, steps: int, cores: int) -> None:
+        self.cores = cores
+        self.pool = mp.get_context("spawn").Pool(cores)
+        self.pool.map(_record_controls, [steps // cores] * cores, chunksize=1)
+
+    def measure(self) -> float:
+        return sum(n / s for n, s in self.pool.map(_replay, range(self.cores), chunksize=1))
+
+    def close(self) -> None:
+        self.pool.close()
+        self.pool.join()
 
 
 def physics_limit(steps: int, cores: int) -> float:
-    # Each process times its own stepping loop (not its start-up and imports); the limit is the sum of rates.
-    per_process = steps // cores
-    with mp.get_context("spawn").Pool(cores) as pool:
-        seconds = pool.map(_raw_worker, [per_process] * cores)
-    return sum(per_process / s for s in seconds)
+    """The physics limit in env steps/s, best of three replays (for scripts that need only this number)."""
+    physics = PhysicsLimit(steps, cores)
+    try:
+        return max(physics.measure() for _ in range(3))
+    finally:
+        physics.close()
 
 
 def _policy():
@@ -82,7 +112,7 @@ def _policy():
     from learner.learner import Learner
     from learner.networks import NumpyPolicy
 
-    learner = Learner(39, 30, LearnerConfig(), seed=0)
+    learner = Learner(OBS_DIM, ACT_DIM, LearnerConfig(), seed=0)
     return learner.numpy_params(), NumpyPolicy(learner.numpy_params())
 
 
@@ -105,7 +135,7 @@ def plain_loop(steps: int) -> float:
 
 
 def _make_env():
-    from service.env import ConstrainedRelocateEnv
+    from service.task.env import ConstrainedRelocateEnv
 
     return ConstrainedRelocateEnv()
 
@@ -127,20 +157,20 @@ def async_vector(steps: int, cores: int) -> float:
     return calls * cores / wall
 
 
-def rollout_service(steps: int, cores: int, envs_per_worker: int) -> tuple[float, object]:
-    from service import cluster
+def service_pool(cores: int, envs_per_worker: int):  # type: ignore[no-untyped-def]
+    """(d)'s pool: one Ray worker per core, each stepping `envs_per_worker` environments, warmed up."""
     from service.config import load_config
-    from service.pool import RolloutPool
+    from service.rollout.pool import RolloutPool
 
-    cluster.connect(num_cpus=cores)
     config = load_config(None, [f"rollout.num_workers={cores}", f"rollout.envs_per_worker={envs_per_worker}"])
-    params, _ = _policy()
     pool = RolloutPool(config)
-    pool.run_iteration(params, 0, num_episodes=2 * cores * envs_per_worker)  # warm-up
-    episodes = max(1, steps // 200)
-    # Best of three iterations: one iteration is a few seconds, and a shared machine's hiccups land on one.
-    rates = [r.steps / r.seconds for r in (pool.run_iteration(params, i, num_episodes=episodes) for i in (1, 2, 3))]
-    return max(rates), pool
+    pool.run_iteration(_policy()[0], 0, num_episodes=2 * cores * envs_per_worker)  # warm-up
+    return pool
+
+
+def service_rate(pool, steps: int, iteration: int) -> float:  # type: ignore[no-untyped-def]
+    r = pool.run_iteration(_policy()[0], iteration, num_episodes=max(1, steps // 200))
+    return r.steps / r.seconds
 
 
 def worker_split(steps: int, envs_per_worker: int) -> dict[str, float]:
@@ -149,10 +179,10 @@ def worker_split(steps: int, envs_per_worker: int) -> dict[str, float]:
     import mujoco
 
     from learner.networks import NumpyPolicy
-    from service.batched_env import BatchedRelocateEnv
     from service.config import load_config
-    from service.rollout import RolloutRunner
-    from service.task import TaskBatch
+    from service.rollout.runner import RolloutRunner
+    from service.task.batch import TaskBatch
+    from service.task.batched_env import BatchedRelocateEnv
 
     spent = {"physics": 0.0, "policy": 0.0, "env pass": 0.0, "resets": 0.0}
     patched = [(mujoco, "mj_step", "physics"), (NumpyPolicy, "mean", "policy"), (TaskBatch, "evaluate", "env pass"),
@@ -190,7 +220,7 @@ def training_iteration(pool, config_overrides=()) -> dict[str, float]:
     from service.config import load_config
 
     config = load_config(None, list(config_overrides))
-    learner = Learner(39, 30, config.learner, seed=0)
+    learner = Learner(OBS_DIM, ACT_DIM, config.learner, seed=0)
     t0 = time.perf_counter()
     result = pool.run_iteration(learner.numpy_params(), 4, num_episodes=200)
     t_sample = time.perf_counter() - t0
@@ -211,26 +241,50 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     parser.add_argument("--steps", type=int, default=20000, help="env steps per measurement")
     parser.add_argument("--cores", type=int, default=os.cpu_count() or 2)
-    parser.add_argument("--envs-per-worker", type=int, default=8)
+    parser.add_argument("--envs-per-worker", default="8", help="environments per worker; a list compares, e.g. 8,16,32")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved (a), (d) measurement rounds")
     parser.add_argument("--skip-iteration", action="store_true")
     parser.add_argument("--skip-split", action="store_true", help="skip (e), the split of one worker's time")
     args = parser.parse_args()
 
-    print(f"{args.steps} env steps per measurement, {args.cores} cores")
-    a = physics_limit(args.steps, args.cores)
-    print(f"(a) physics limit, raw mj_step, {args.cores} processes: {a:8.0f} steps/s (replayed episodes, best of 3)")
+    ks = [int(k) for k in args.envs_per_worker.split(",")]
+    print(f"{args.steps} env steps per measurement, {args.cores} cores, {args.rounds} interleaved rounds")
+    from service.rollout import cluster
+
+    # Idle pools cost nothing, and only one runs at a time: a logical CPU count that lets all of them exist.
+    cluster.connect(num_cpus=args.cores * len(ks))
+    pools = {k: service_pool(args.cores, k) for k in ks}
+    physics = PhysicsLimit(args.steps, args.cores)
+    # A shared machine's speed drifts by tens of per cent within minutes: (a) and (d) are measured in alternation,
+    # a few seconds apart, and each round gives its own ratio.
+    a_rates: list[float] = []
+    d_rates: dict[int, list[float]] = {k: [] for k in ks}
+    ratios: dict[int, list[float]] = {k: [] for k in ks}
+    for i in range(args.rounds):
+        for k in ks:
+            a_rates.append(physics.measure())
+            d_rates[k].append(service_rate(pools[k], args.steps, 1 + i))
+            ratios[k].append(d_rates[k][-1] / a_rates[-1])
+    physics.close()
+    a = float(np.median(a_rates))
+    print(f"(a) physics limit, raw mj_step, {args.cores} processes: {a:8.0f} steps/s (median of {len(a_rates)}; "
+          f"{min(a_rates):.0f}-{max(a_rates):.0f})")  # fmt: skip
     b = plain_loop(args.steps // args.cores)
     print(f"(b) plain gymnasium loop, 1 process:            {b:8.0f} steps/s")
     c = async_vector(args.steps, args.cores)
     print(f"(c) gymnasium AsyncVectorEnv, {args.cores} processes:     {c:8.0f} steps/s")
-    d, pool = rollout_service(args.steps, args.cores, args.envs_per_worker)
-    print(f"(d) dexsafe rollout service, {args.cores} Ray workers:   {d:8.0f} steps/s (best of 3 iterations)")
-    print(
-        f"d/a = {d / a:.2f} (goal >= 0.90; EnvPool's C++ Adroit: about 0.70)   d/c = {d / c:.2f} (goal >= 1.3)   "
-        f"d/b = {d / b:.2f}"
-    )
+    for k in ks:
+        d = float(np.median(d_rates[k]))
+        r = ratios[k]
+        print(f"(d) dexsafe rollout service, {args.cores} Ray workers x {k:2d} envs: {d:8.0f} steps/s   "
+              f"d/a = {np.median(r):.2f} (rounds {min(r):.2f}-{max(r):.2f})   "
+              f"d/c = {d / c:.2f}   d/b = {d / b:.2f}")  # fmt: skip
+    print("goals: d/a >= 0.90 with the policy in the loop, shield off (EnvPool's C++ Adroit: about 0.70); d/c >= 1.3")
+    pool = pools[ks[0]]
+    for other in ks[1:]:
+        pools[other].shutdown()
     if not args.skip_split:
-        split = worker_split(args.steps // args.cores, args.envs_per_worker)
+        split = worker_split(args.steps // args.cores, ks[0])
         total = split.pop("total")
         parts = ", ".join(f"{k} {1e6 * v:.1f} ({100 * v / total:.0f} %)" for k, v in split.items())
         print(f"(e) one worker in this process, µs per env step: {1e6 * total:.1f} = {parts}")

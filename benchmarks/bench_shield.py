@@ -11,7 +11,7 @@ those ratios also measure a different trajectory (holding the ball means more co
 shield's own time is measured too (`shield µs/st`, and `ovh`: its share of the loop on the same trajectory).
 
 Policies: `random` (uniform 30-D actions), `random_translation` (random ARTx/y/z, every other joint held),
-`expert` (`service.expert.ScriptedExpert`), `bc` (behaviour cloning on 25 expert demos, mean action; built on
+`expert` (`service.task.expert.ScriptedExpert`), `bc` (behaviour cloning on 25 expert demos, mean action; built on
 first use, ~1 min, cached with --bc-params).
 """
 
@@ -28,8 +28,9 @@ import numpy as np
 from pydantic import ValidationError
 
 from service.config import apply_override
-from service.env import ConstrainedRelocateEnv
-from service.shielded import ShieldedEnv
+from service.task import ACT_DIM, OBS_DIM
+from service.task.env import ConstrainedRelocateEnv
+from service.task.shielded import ShieldedEnv
 from shield.config import ShieldConfig
 from shield.projection import INSIDE_TOL, QpData, bounds_as_rows, build_qp, make_solver
 
@@ -60,7 +61,7 @@ def random_translation() -> Policy:
 
 
 def expert_policy() -> Policy:
-    from service.expert import ScriptedExpert
+    from service.task.expert import ScriptedExpert
 
     expert = ScriptedExpert()
     return Policy(lambda env, obs, rng: expert.act(env), expert.reset)
@@ -79,7 +80,7 @@ def bc_policy(cache: Path | None = None) -> Policy:
         from service.demos import generate_demos
 
         demos = generate_demos(25, seed=0)
-        learner = Learner(39, 30, LearnerConfig(), seed=0)
+        learner = Learner(OBS_DIM, ACT_DIM, LearnerConfig(), seed=0)
         learner.behaviour_clone(*demos.flat(), BCConfig())
         params = dict(learner.numpy_params())
         if cache is not None:
@@ -188,7 +189,8 @@ def record_qps(policy: Policy, config: ShieldConfig, n: int = 200, radius: float
         for _ in range(200):
             a = np.clip(policy.act(env.base, obs, rng), -1, 1)
             amap = env.action_map.at(env.base.data, a)
-            poly = env._polytope()
+            env.sync_polytope()
+            poly = env.face.polytope(env.slot)
             a0 = a[env._dec]
             if np.max(poly.A @ amap(a0) - poly.b) > INSIDE_TOL:
                 hard = config.hard_horizons or shield.k
@@ -213,9 +215,9 @@ def record_qps(policy: Policy, config: ShieldConfig, n: int = 200, radius: float
 
 def solver_times(problems: list[QpData], config: ShieldConfig, passes: int = 5) -> dict[str, tuple[float, float]]:
     """p50/p99 µs per solve for each solver: per problem the median over `passes` in-order sweeps (OSQP warm-
-    starts from the previous problem, as in a roll-out). `compiled` is shield/compiled.py's active-set method
+    starts from the previous problem, as in a roll-out). `compiled` is shield/kernel/qp.py's active-set method
     called from Python (its dispatch included); inside a roll-out it runs within one compiled call per step."""
-    from shield import compiled
+    from shield.kernel import qp as compiled
 
     n = problems[0].P.shape[0] - 1
     m = problems[0].G.shape[0]

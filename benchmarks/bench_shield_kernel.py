@@ -3,14 +3,15 @@
     python benchmarks/bench_shield_kernel.py [--against HEAD] [--episodes 3] [--envs 8] [--radius 0.05]
         [--policy random|init|bc|trained] [--policy-file RUN/policy.safetensors] [--bc-params /tmp/bc.npz]
 
-`shield/compiled.py` at git revision --against is loaded as a second module next to the working tree's. Eight
-environments run a policy's actions through `service.shielded.step_envs` (random 30-D actions, or a learner's
+The `shield/kernel/` package at git revision --against is loaded as a second package next to the working
+tree's (its modules import each other relatively). Eight
+environments run a policy's actions through `service.task.shielded.step_envs` (random 30-D actions, or a learner's
 policy as `bench_shield_overhead.py` samples it: mean + std noise); at every step with a shielded env,
 both versions' `shield_batch` run on that state (the same refresh flags, the order alternating), and their
 outputs are compared bit for bit. Printed: µs per shielded env step for each version, called first after the
 physics (cold caches) and second, their ratio, how many steps differed and by how much. For kernel work whose
-result must not change (or only by round-off). Both versions must share `shield_batch`'s signature and the
-caches' layout (since the commit that computes the palm's Jacobian in the kernel).
+result must not change (or only by round-off). Both versions must share `shield_batch`'s signature,
+`KernelConstants` and the caches' layout (since the commit that split shield/compiled.py into shield/kernel/).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -25,24 +27,26 @@ from types import ModuleType
 
 import numpy as np
 
-import shield.compiled as current
-from service.env import ConstrainedRelocateEnv
-from service.shielded import shield_envs, step_envs
+import shield.kernel as current
+from service.task.env import ConstrainedRelocateEnv
+from service.task.shielded import shield_envs, step_envs
 from shield.config import ShieldConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def load_revision(rev: str, where: Path) -> ModuleType:
-    """`shield/compiled.py` as it was at `rev`, imported as its own module (numba caches it under `where`)."""
-    source = subprocess.run(
-        ["git", "show", f"{rev}:shield/compiled.py"], cwd=ROOT, check=True, capture_output=True, text=True
-    ).stdout
-    path = where / "compiled_at_revision.py"
-    path.write_text(source)
-    spec = importlib.util.spec_from_file_location("compiled_at_revision", path)
+    """The `shield/kernel/` package as it was at `rev`, imported as its own package (numba caches it under
+    `where`)."""
+    archive = subprocess.run(["git", "archive", rev, "shield/kernel"], cwd=ROOT, check=True, capture_output=True)
+    subprocess.run(["tar", "-x", "-C", str(where)], input=archive.stdout, check=True)
+    package = where / "shield" / "kernel"
+    spec = importlib.util.spec_from_file_location(
+        "kernel_at_revision", package / "__init__.py", submodule_search_locations=[str(package)]
+    )
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its modules' relative imports look the package up here
     spec.loader.exec_module(module)
     return module
 
@@ -70,21 +74,20 @@ def main() -> None:
         envs = shield_envs(
             [ConstrainedRelocateEnv(radius=args.radius) for _ in range(args.envs)], ShieldConfig(enabled=True)
         )
-        shield = envs[0]._compiled
+        shield = envs[0].face.compiled
         assert shield is not None
 
         def call(name: str, slots: np.ndarray, actions: np.ndarray, refresh: np.ndarray) -> np.ndarray:
             codes = np.empty(len(slots), dtype=np.int64)
             versions[name].shield_batch(
                 slots, actions, shield._addr, shield._sizes, shield._minv, refresh, shield.A, shield.b, shield.outs,
-                codes, shield.cf, shield.ci, shield.fkf, shield.fki, shield.multiples, shield.caches, shield.locks,
-                shield.w, shield.params,
+                codes, shield._packed, shield.caches, shield.locks,
             )  # fmt: skip
             return codes
 
         for e in envs:
             e.reset(seed=0)
-            e._one_horizon()
+            e.sync_polytope()
         everyone = np.arange(args.envs, dtype=np.int64)
         for name in versions:  # compile (or load) both before timing
             call(name, everyone, np.zeros((args.envs, 30)), np.ones(args.envs, dtype=np.bool_))
@@ -103,12 +106,12 @@ def main() -> None:
                 else:
                     noise = rng.standard_normal((args.envs, 30)).astype(np.float32) * policy.std
                     actions = (policy.mean(obs) + noise).astype(np.float64)
-                slots = np.array([e._slot if e._active else -1 for e in envs], dtype=np.int64)
+                slots = np.array([e.slot if e._active else -1 for e in envs], dtype=np.int64)
                 live = slots[slots >= 0]
                 if len(live):
                     for e in envs:
                         if e._active:
-                            e._one_horizon()
+                            e.sync_polytope()
                     shield._due_many(slots)  # the refresh flags (and inverse inertias) step_many would use
                     refresh = shield._refresh.copy()
                     results = {}

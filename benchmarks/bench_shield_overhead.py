@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from service.task import ACT_DIM, OBS_DIM
+
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 
 
@@ -35,7 +37,7 @@ def policy_params(name: str, policy_file: Path | None, bc_cache: Path | None) ->
     from learner.learner import Learner
 
     if name == "init":
-        return dict(Learner(39, 30, LearnerConfig(), seed=0).numpy_params())
+        return dict(Learner(OBS_DIM, ACT_DIM, LearnerConfig(), seed=0).numpy_params())
     if name == "trained":
         from learner.policy_io import load_policy
 
@@ -48,7 +50,7 @@ def policy_params(name: str, policy_file: Path | None, bc_cache: Path | None) ->
             return {k: f[k] for k in f.files}
     from service.demos import generate_demos
 
-    learner = Learner(39, 30, LearnerConfig(), seed=0)
+    learner = Learner(OBS_DIM, ACT_DIM, LearnerConfig(), seed=0)
     learner.behaviour_clone(*generate_demos(25, seed=0).flat(), BCConfig())
     params = dict(learner.numpy_params())
     if bc_cache is not None:
@@ -70,7 +72,7 @@ def decompose(params: dict[str, np.ndarray], radius: float, episodes: int = 3, n
     import time
 
     from learner.networks import NumpyPolicy
-    from service.batched_env import BatchedRelocateEnv
+    from service.task.batched_env import BatchedRelocateEnv
     from shield.config import ConstraintConfig, ShieldConfig
 
     policy = NumpyPolicy(params)
@@ -145,9 +147,9 @@ def main() -> None:
 def pooled(args: argparse.Namespace) -> None:
     """The slowdown in the rollout service: two pools, off and on, iterations interleaved."""
 
-    from service import cluster
     from service.config import load_config
-    from service.pool import RolloutPool
+    from service.rollout import cluster
+    from service.rollout.pool import RolloutPool
 
     # Both pools' actors exist at once (one idles while the other samples): logical CPUs for both.
     cluster.connect(num_cpus=2 * args.cores)

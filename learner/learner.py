@@ -31,17 +31,14 @@ from learner.config import BCConfig, LearnerConfig
 from learner.cpo import CpoCase
 from learner.gae import bootstrap_next_values, gae
 from learner.networks import (
-    GaussianPolicy,
     ValueNet,
     gaussian_kl,
     gaussian_log_prob,
     linears,
     preserve_first_layer,
 )
+from learner.state import LearnerState
 from learner.trust_region import FisherVectorProduct, flat_grad, get_flat, set_flat
-
-STATE_FORMAT = "dexsafe-learner-state"
-STATE_VERSION = 1
 
 
 class UpdateMetrics(NamedTuple):
@@ -118,24 +115,32 @@ class _Advantages(NamedTuple):
 
 
 class Learner:
-    """Owns the policy, the value and cost-value networks, their optimisers and the learner's RNG."""
+    """The update: TRPO, TRPO-RP or CPO on a batch, over a `LearnerState` (the networks, their optimisers, the
+    RNG and the iteration), which is all a resume needs."""
 
     def __init__(self, obs_dim: int, act_dim: int, config: LearnerConfig, seed: int) -> None:
-        if obs_dim < 1 or act_dim < 1:
-            raise ValueError(f"obs_dim and act_dim must be >= 1, got {obs_dim} and {act_dim}")
-        self.obs_dim, self.act_dim, self.config, self.seed = obs_dim, act_dim, config, int(seed)
+        self.config = config
         self.algorithm = make_algorithm(config)
-        self.iteration = 0
-        # Initialise from a private copy of torch's RNG so constructing a learner never disturbs global state.
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(self.seed)
-            self.policy = GaussianPolicy(obs_dim, act_dim, config.policy_hidden, config.init_log_std, config.obs_clip)
-            self.value = ValueNet(obs_dim, config.value_hidden)
-            self.cost_value = ValueNet(obs_dim, config.value_hidden)
-        # Fused Adam: the same update in one kernel per step; ~20 % faster value fits on CPU.
-        self.value_opt = torch.optim.Adam(self.value.parameters(), lr=config.value_lr, fused=True)
-        self.cost_value_opt = torch.optim.Adam(self.cost_value.parameters(), lr=config.value_lr, fused=True)
-        self.generator = torch.Generator().manual_seed(self.seed + 1)
+        self.state = LearnerState.initial(obs_dim, act_dim, config, seed)
+
+    # The state's parts, read by the update.
+    obs_dim = property(lambda self: self.state.obs_dim)
+    act_dim = property(lambda self: self.state.act_dim)
+    seed = property(lambda self: self.state.seed)
+    policy = property(lambda self: self.state.policy)
+    value = property(lambda self: self.state.value)
+    cost_value = property(lambda self: self.state.cost_value)
+    value_opt = property(lambda self: self.state.value_opt)
+    cost_value_opt = property(lambda self: self.state.cost_value_opt)
+    generator = property(lambda self: self.state.generator)
+
+    @property
+    def iteration(self) -> int:
+        return self.state.iteration
+
+    @iteration.setter
+    def iteration(self, value: int) -> None:
+        self.state.iteration = value
 
     # ------------------------------------------------------------------ public API
 
@@ -158,7 +163,7 @@ class Learner:
         """Pre-train the policy on demonstrations (see `learner.bc.behaviour_clone`).
 
         One thread: minibatches of 32 gain nothing from more, and on a busy machine OpenMP's barriers between
-        tiny ops made BC 15x slower with 2 threads (56 s instead of 3.6 s for 25 demos, measured here).
+        tiny ops make it many times slower with two (`docs/learner_threads.md`).
         """
         with torch_threads(1):
             return behaviour_clone(self.policy, obs, actions, config, self.generator)
@@ -392,70 +397,9 @@ class Learner:
     # ------------------------------------------------------------------ exact resume
 
     def state_dict(self) -> tuple[dict[str, NDArray[Any]], dict[str, Any]]:
-        """(arrays, metadata) for an exact resume: networks, normaliser, Adam states, RNG state, iteration.
-
-        arrays is a flat dict of numpy arrays (safetensors-ready, see `policy_io.arrays_to_bytes`); metadata
-        is small and JSON-able.
-        """
-        arrays: dict[str, NDArray[Any]] = {}
-        for prefix, module in (
-            ("policy", self.policy),
-            ("value", self.value),
-            ("cost_value", self.cost_value),
-        ):
-            for key, tensor in module.state_dict().items():
-                arrays[f"{prefix}.{key}"] = tensor.detach().numpy().copy()
-        opt_groups = {}
-        for prefix, opt in (("value_opt", self.value_opt), ("cost_value_opt", self.cost_value_opt)):
-            state = opt.state_dict()
-            for idx, per_param in state["state"].items():
-                for key, tensor in per_param.items():
-                    arrays[f"{prefix}.{idx}.{key}"] = torch.as_tensor(tensor).detach().numpy().copy()
-            opt_groups[prefix] = state["param_groups"]
-        arrays["generator"] = self.generator.get_state().numpy().copy()
-        metadata = {
-            "format": STATE_FORMAT,
-            "version": STATE_VERSION,
-            "obs_dim": self.obs_dim,
-            "act_dim": self.act_dim,
-            "seed": self.seed,
-            "iteration": self.iteration,
-            "config": self.config.model_dump(mode="json"),
-            "optimizer_param_groups": opt_groups,
-        }
-        return arrays, metadata
+        """(arrays, metadata) for an exact resume (`LearnerState.to_arrays`)."""
+        return self.state.to_arrays()
 
     def load_state_dict(self, arrays: dict[str, NDArray[Any]], metadata: dict[str, Any]) -> None:
         """Restore a `state_dict()`; raises ValueError if it belongs to a learner of another shape."""
-        if metadata.get("format") != STATE_FORMAT or metadata.get("version") != STATE_VERSION:
-            raise ValueError(
-                f"not a {STATE_FORMAT} v{STATE_VERSION} state: {metadata.get('format')!r} v{metadata.get('version')!r}"
-            )
-        if (metadata["obs_dim"], metadata["act_dim"]) != (self.obs_dim, self.act_dim):
-            raise ValueError(
-                f"state is for obs/act dims {metadata['obs_dim']}/{metadata['act_dim']}, "
-                f"this learner has {self.obs_dim}/{self.act_dim}"
-            )
-        for prefix, module in (
-            ("policy", self.policy),
-            ("value", self.value),
-            ("cost_value", self.cost_value),
-        ):
-            own = module.state_dict()
-            loaded = {}
-            for key, tensor in own.items():
-                name = f"{prefix}.{key}"
-                if name not in arrays or tuple(arrays[name].shape) != tuple(tensor.shape):
-                    got = None if name not in arrays else arrays[name].shape
-                    raise ValueError(f"state array {name}: expected shape {tuple(tensor.shape)}, got {got}")
-                loaded[key] = torch.from_numpy(np.array(arrays[name]))
-            module.load_state_dict(loaded)
-        for prefix, opt in (("value_opt", self.value_opt), ("cost_value_opt", self.cost_value_opt)):
-            per_param: dict[int, dict[str, torch.Tensor]] = {}
-            for name, value in arrays.items():
-                if name.startswith(prefix + "."):
-                    _, idx, key = name.split(".", 2)
-                    per_param.setdefault(int(idx), {})[key] = torch.from_numpy(np.array(value))
-            opt.load_state_dict({"state": per_param, "param_groups": metadata["optimizer_param_groups"][prefix]})
-        self.generator.set_state(torch.from_numpy(np.array(arrays["generator"], dtype=np.uint8)))
-        self.iteration = int(metadata["iteration"])
+        self.state.load_arrays(arrays, metadata)

@@ -1,9 +1,10 @@
-"""dexsafe's process layer: the environment, rollout workers, the training driver, the CLI and streaming.
+"""dexsafe's process layer: the task, demonstrations, distributed rollouts, the training driver, the CLI and the
+robot bridge; each a sub-package (`task`, `demos`, `rollout`, `training`, `cli`, `bridge`, `sweep`).
 
 Importing `service` registers `dexsafe/ConstrainedRelocate-v0` with gymnasium.
 """
 
-from service.env import ENV_ID, ConstrainedRelocateEnv, register
+from service.task.env import ENV_ID, ConstrainedRelocateEnv, register
 
 register()
 

@@ -91,13 +91,13 @@ class RunConfig(Frozen):
     iterations: int = Field(300, ge=0, description="policy updates after behaviour cloning")
     checkpoint_every: int = Field(10, ge=1, description="write a resumable checkpoint every k iterations")
     eval_episodes: int = Field(100, ge=1, description="episodes of `dexsafe eval` by default")
-    constraint: ConstraintConfig = Field(default_factory=ConstraintConfig)  # type: ignore[arg-type]
-    env: EnvConfig = Field(default_factory=EnvConfig)  # type: ignore[arg-type]
-    learner: LearnerConfig = Field(default_factory=LearnerConfig)  # type: ignore[arg-type]
-    bc: BCConfig = Field(default_factory=BCConfig)  # type: ignore[arg-type]
-    demos: DemoConfig = Field(default_factory=DemoConfig)  # type: ignore[arg-type]
-    shield: ShieldConfig = Field(default_factory=ShieldConfig)  # type: ignore[arg-type]
-    rollout: RolloutConfig = Field(default_factory=RolloutConfig)  # type: ignore[arg-type]
+    constraint: ConstraintConfig = Field(default_factory=ConstraintConfig)
+    env: EnvConfig = Field(default_factory=EnvConfig)
+    learner: LearnerConfig = Field(default_factory=LearnerConfig)
+    bc: BCConfig = Field(default_factory=BCConfig)
+    demos: DemoConfig = Field(default_factory=DemoConfig)
+    shield: ShieldConfig = Field(default_factory=ShieldConfig)
+    rollout: RolloutConfig = Field(default_factory=RolloutConfig)
 
 
 # -- YAML --------------------------------------------------------------------------------------------------

@@ -53,6 +53,30 @@ TRANSLATION_ACTUATORS = ("A_ARTx", "A_ARTy", "A_ARTz")
 #: The arm hinges that `joints="arm"` adds as decision variables (indices 3, 4, 5).
 HINGE_ACTUATORS = ("A_ARRx", "A_ARRy", "A_ARRz")
 PALM_SITE = "S_grasp"
+#: A dof within this of a joint limit (m or rad), moving towards it slower than LIMIT_SPEED_TOL (m/s or rad/s)
+#: and pushed into it by the command, rests on the limit: the predictive map locks it (here and compiled).
+LIMIT_POSITION_TOL = 2e-3
+LIMIT_SPEED_TOL = 1e-2
+
+
+@dataclass(frozen=True)
+class ServoChain:
+    """The palm chain's position servos as `PredictiveActionMap` models them: one entry per actuated dof of the
+    chain (the slides first, then the other actuated joints, in actuator order), and the integration step."""
+
+    actuators: NDArray[np.int64]  # actuator ids
+    dof: NDArray[np.int64]  # their joints' dof addresses
+    qpos: NDArray[np.int64]  # and qpos addresses
+    limited: NDArray[np.bool_]  # the joint has a range [lo, hi]
+    lo: Array
+    hi: Array
+    stiff: Array  # −bias1: force = gain·ctrl − stiff·q − damp·v
+    damp: Array
+    force: Array  # generalised force per unit action: gain · act_rng
+    act_mean: Array  # ctrl = act_mean + a · act_rng
+    act_rng: Array
+    timestep: float  # MuJoCo's h
+    substeps: int  # physics steps to the first horizon (frame_skip · horizons[0])
 
 
 @dataclass(frozen=True)
@@ -334,6 +358,21 @@ class PredictiveActionMap:
         self._nd = n_dec
         self._force_t = self._force[:n_dec]
         self._eye_n, self._eye_x = np.eye(n), np.eye(2 * n + 1 + n_dec)
+        self.servos = ServoChain(
+            actuators=acts,
+            dof=self._dof,
+            qpos=self._qpos,
+            limited=self._limited,
+            lo=self._lo,
+            hi=self._hi,
+            stiff=self._stiff,
+            damp=self._damp,
+            force=self._force,
+            act_mean=self._mean_a,
+            act_rng=self._rng_a,
+            timestep=self._h,
+            substeps=self._substeps,
+        )
         self._lo_eff = np.where(self._limited, self._lo, -np.inf)  # unlimited joints: no clipping
         self._hi_eff = np.where(self._limited, self._hi, np.inf)
 
@@ -356,8 +395,8 @@ class PredictiveActionMap:
         # Minv·force·(u_cmd − u_prev)).
         push = data.qacc[dof] + minv @ (self._force * (u_cmd - u_prev))
         lock = self._limited & (
-            ((q <= self._lo + 2e-3) & (v_now <= 1e-2) & (push <= 0))
-            | ((q >= self._hi - 2e-3) & (v_now >= -1e-2) & (push >= 0))
+            ((q <= self._lo + LIMIT_POSITION_TOL) & (v_now <= LIMIT_SPEED_TOL) & (push <= 0))
+            | ((q >= self._hi - LIMIT_POSITION_TOL) & (v_now >= -LIMIT_SPEED_TOL) & (push >= 0))
         )
         locked = bool(lock.any())
         if locked:

@@ -111,7 +111,7 @@ class ShieldConfig(Frozen):
     backend: Literal["compiled", "python"] = Field(
         "compiled",
         description=(
-            "compiled: the predictive shield's per-step work in one numba call (shield/compiled.py; needs "
+            "compiled: the predictive shield's per-step work in one numba call (shield/kernel/; needs "
             "predict='dynamics', solver='closed_form' and lead_time=0, else the Python reference runs); python: "
             "the reference implementation (the specification the compiled path is tested against)"
         ),
@@ -164,6 +164,16 @@ class ShieldConfig(Frozen):
             "(tests use 1e-9; 1e-5 is ~15 % faster than 1e-6 and off by at most ~5e-5 action units, ~30 µm)"
         ),
     )
+
+    @property
+    def decision_weights(self) -> tuple[float, ...]:
+        """The weights of the squared action change, one per decision action of `joints` (3, 6 or 8)."""
+        w: tuple[float, ...] = self.weights
+        if self.joints in ("arm", "chain"):
+            w += self.hinge_weights
+        if self.joints == "chain":
+            w += self.wrist_weights
+        return tuple(w)
 
     @model_validator(mode="after")
     def _weights_positive(self) -> ShieldConfig:

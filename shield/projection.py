@@ -1,5 +1,5 @@
 """The QP shield: project the decision actions so that the palm position they lead to stays in the
-polyhedron. This is the Python reference; `shield.compiled` is its numba twin, tested equal.
+polyhedron. This is the Python reference; `shield.kernel` is its numba twin, tested equal.
 
 Per step, with the affine map p(a) = p0 + M a (`shield.action_map`) and the polyhedron {x : A x <= b}
 (`shield.polytope`), over the n decision actions a (`ShieldConfig.joints`: the 3 slides, the 6 arm joints, or
@@ -34,7 +34,6 @@ building a QP.
 
 from __future__ import annotations
 
-import enum
 import functools
 import itertools
 import math
@@ -51,6 +50,7 @@ from numpy.typing import NDArray
 from shield.action_map import AffineMap
 from shield.config import ShieldConfig
 from shield.polytope import Polytope
+from shield.status import ShieldStatus
 
 Array = NDArray[np.float64]
 
@@ -69,16 +69,9 @@ SLACK_QUADRATIC = 1.0
 #: Metres by which a commanded point may exceed a half-space and still count as inside (solver round-off:
 #: keeps the projection idempotent).
 INSIDE_TOL = 1e-9
-
-
-class ShieldStatus(enum.Enum):
-    """What the shield did to one step's action."""
-
-    INACTIVE = "inactive"  # constraint not active, or the commanded point already inside: action unchanged
-    PROJECTED = "projected"  # the command was moved onto the polyhedron (hard constraints met)
-    # the palm is outside, or no reachable command is inside: worst violation minimised
-    RECOVERING = "recovering"
-    FALLBACK = "fallback"  # solver failure or non-finite input: hold the palm where it is
+#: The dual active-set method's violation tolerance (scaled units) and iteration cap, here and compiled.
+QP_TOL = 1e-11
+QP_MAX_ITER = 100
 
 
 class Projection(NamedTuple):
@@ -139,7 +132,9 @@ def bounds_as_rows(qp: QpData) -> tuple[Array, Array]:
 
 
 # -- exact solvers -------------------------------------------------------------------------------------------
-def active_set_qp(P: Array, q: Array, G: Array, h: Array, tol: float = 1e-11, max_iter: int = 100) -> Array | None:
+def active_set_qp(
+    P: Array, q: Array, G: Array, h: Array, tol: float = QP_TOL, max_iter: int = QP_MAX_ITER
+) -> Array | None:
     """Exact minimiser of ½xᵀ diag(P) x + qᵀx s.t. G x <= h (dual active set); None if infeasible.
 
     With z = sqrt(P)·x the problem is the Euclidean projection of z0 = −q/sqrt(P) onto {G' z <= h}, G' =
@@ -430,11 +425,7 @@ class Shield:
 
     def __init__(self, config: ShieldConfig) -> None:
         self.config = config
-        w = list(config.weights)
-        if config.joints in ("arm", "chain"):
-            w += list(config.hinge_weights)
-        if config.joints == "chain":
-            w += list(config.wrist_weights)
+        w = config.decision_weights
         self.n = len(w)
         self.weights = np.asarray(w, dtype=np.float64)
         k = len(config.horizons) if config.predict == "dynamics" else 1  # the polyhedron is stacked per horizon

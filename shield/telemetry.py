@@ -11,29 +11,32 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shield.projection import Projection, ShieldStatus
+from shield.projection import Projection
+from shield.status import ShieldStatus
 
-_INACTIVE = ShieldStatus.INACTIVE.value
+_INACTIVE = ShieldStatus.INACTIVE.label
 
 
 @dataclass
 class ShieldTelemetry:
-    """Counts and samples of one worker's steps since the last reset."""
+    """Counts and samples of one worker's steps since the last reset; `status_counts` by `ShieldStatus` label."""
 
     steps: int = 0
     corrections_sum: float = 0.0
     correction_max: float = 0.0
-    status_counts: dict[str, int] = field(default_factory=lambda: {s.value: 0 for s in ShieldStatus})
+    status_counts: dict[str, int] = field(default_factory=lambda: {s.label: 0 for s in ShieldStatus})
     solve_us: list[float] = field(default_factory=list)
 
     def record(self, result: Projection) -> None:
-        self.count(result.status.value, result.correction, result.solve_us)
+        self.count(result.status, result.correction, result.solve_us)
 
-    def count(self, status: str, correction: float, solve_us: float) -> None:
-        """`record` from the parts (status: a `ShieldStatus` value): what the roll-out loop calls per step."""
+    def count(self, status: ShieldStatus | int | str, correction: float, solve_us: float) -> None:
+        """`record` from the parts (status: a `ShieldStatus`, its value or its label): what the roll-out loop
+        calls per step."""
+        label = ShieldStatus(status).label  # type: ignore[arg-type]  # a label is found by _missing_
         self.steps += 1
-        self.status_counts[status] += 1
-        if status != _INACTIVE:
+        self.status_counts[label] += 1
+        if label != _INACTIVE:
             self.corrections_sum += correction
             if correction > self.correction_max:
                 self.correction_max = correction
@@ -42,7 +45,7 @@ class ShieldTelemetry:
 
     @property
     def interventions(self) -> int:
-        return self.steps - self.status_counts[ShieldStatus.INACTIVE.value]
+        return self.steps - self.status_counts[_INACTIVE]
 
     def merge(self, other: ShieldTelemetry) -> ShieldTelemetry:
         """A new telemetry holding both workers' steps (neither input is changed)."""
@@ -56,7 +59,8 @@ class ShieldTelemetry:
         )
 
     def metrics(self) -> dict[str, float]:
-        """Namespaced scalars: shield/intervention_rate, shield/correction_mean (per intervention), ..."""
+        """Namespaced scalars: shield/intervention_rate, shield/correction_mean (per intervention), ...,
+        shield/status_<label> per `ShieldStatus`."""
         n = max(self.steps, 1)
         solves = np.asarray(self.solve_us) if self.solve_us else np.zeros(1)
         out = {

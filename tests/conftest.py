@@ -14,7 +14,7 @@ def _demo_cache(tmp_path_factory):
 @pytest.fixture(scope="session")
 def ray_cluster():
     """One embedded 2-CPU Ray instance for every `ray` test (starting Ray costs seconds); shut down at the end."""
-    from service import cluster
+    from service.rollout import cluster
 
     address = cluster.connect(num_cpus=2)
     yield address

@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from service.cli import main
+from service.cli.main import main
 from service.config import CONFIG_DIR, ConfigError, RunConfig, load_config, preset_names
 
 

@@ -1,6 +1,6 @@
 """The command-line side of the bridge: `dexsafe stream`, `dexsafe bridge`, `dexsafe robot-sim`, `train --stream`.
 
-`service/cli.py` registers these parsers (`add_parsers`) and hands their commands to `run`.
+`service/cli/main.py` registers these parsers (`add_parsers`) and hands their commands to `run`.
 """
 
 from __future__ import annotations
@@ -76,7 +76,7 @@ def build(model: type[M], base: dict[str, Any], args: argparse.Namespace) -> M:
     if args.zenoh_config is not None:
         zenoh["config_file"] = args.zenoh_config
     if zenoh:
-        default = model.model_fields["zenoh"].default_factory()  # type: ignore[misc]
+        default = model.model_fields["zenoh"].default_factory()  # type: ignore[misc,call-arg]
         tree["zenoh"] = default.model_dump(mode="json") | zenoh
     for assignment in args.overrides:
         tree = apply_override(tree, assignment)

@@ -61,7 +61,7 @@ class StreamConfig(Frozen):
 
     robot: RobotName = Field(description="robot name: policies go to dexsafe/ROBOT/policy")
     zenoh: ZenohSettings = Field(
-        default_factory=lambda: ZenohSettings(connect=(DEFAULT_ENDPOINT,)),  # type: ignore[call-arg]
+        default_factory=lambda: ZenohSettings(connect=(DEFAULT_ENDPOINT,)),
         description="the publisher connects to the bridge by default",
     )
     state_file: Path | None = Field(
@@ -80,15 +80,15 @@ class BridgeConfig(Frozen):
 
     robot: RobotName = Field(description="robot name: the bridge's keys are dexsafe/ROBOT/...")
     zenoh: ZenohSettings = Field(
-        default_factory=lambda: ZenohSettings(listen=(DEFAULT_ENDPOINT,)),  # type: ignore[call-arg]
+        default_factory=lambda: ZenohSettings(listen=(DEFAULT_ENDPOINT,)),
         description="the bridge listens by default; publisher and robot connect to it",
     )
     constraint: ConstraintConfig = Field(
-        default_factory=ConstraintConfig,  # type: ignore[arg-type]
+        default_factory=ConstraintConfig,
         description="the cylinder the shield keeps the palm in (the robot's, not the policy's)",
     )
     shield: ShieldConfig = Field(
-        default_factory=lambda: ShieldConfig(enabled=True),  # type: ignore[call-arg]
+        default_factory=lambda: ShieldConfig(enabled=True),
         description="the shield's settings; on by default: it is the last line of defence",
     )
     watchdog_s: float = Field(0.1, gt=0, description="no joint state for this long: command hold, seconds")
@@ -109,11 +109,11 @@ class RobotSimConfig(Frozen):
 
     robot: RobotName = Field(description="robot name: joint states go to dexsafe/ROBOT/joint_states")
     zenoh: ZenohSettings = Field(
-        default_factory=lambda: ZenohSettings(connect=(DEFAULT_ENDPOINT,)),  # type: ignore[call-arg]
+        default_factory=lambda: ZenohSettings(connect=(DEFAULT_ENDPOINT,)),
         description="the robot connects to the bridge by default",
     )
     constraint: ConstraintConfig = Field(
-        default_factory=ConstraintConfig,  # type: ignore[arg-type]
+        default_factory=ConstraintConfig,
         description="the constraint whose violations the robot counts per episode (as `dexsafe eval`)",
     )
     rate_hz: float = Field(100.0, gt=0, le=10_000, description="control rate: joint states published per second")

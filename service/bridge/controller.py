@@ -1,7 +1,7 @@
 """One control step on the robot side: model synchronised to the measured state, policy, shield, servo targets.
 
 No Zenoh here: the bridge (`bridge.py`) feeds it states and publishes what it returns. The shield is
-`service.shielded.ShieldedEnv` on the bridge's own copy of the model, the same code as in training and in
+`service.task.shielded.ShieldedEnv` on the bridge's own copy of the model, the same code as in training and in
 `dexsafe eval`; the bridge only sets its state instead of stepping it.
 """
 
@@ -15,8 +15,8 @@ from numpy.typing import NDArray
 
 from learner.networks import NumpyPolicy
 from service.bridge.hand import HandModel, HandState
-from service.env import ConstrainedRelocateEnv
-from service.shielded import ShieldedEnv
+from service.task.env import ConstrainedRelocateEnv
+from service.task.shielded import ShieldedEnv
 from shield.config import ConstraintConfig, ShieldConfig
 from shield.projection import ShieldStatus
 from shield.telemetry import ShieldTelemetry
@@ -33,7 +33,7 @@ class _ExternallyDrivenShield(ShieldedEnv):
 class Decision(NamedTuple):
     action: NDArray[np.float64]  # [30] the executed normalised action, in [-1, 1]
     targets: NDArray[np.float64]  # [30] joint position targets for the command (actuator order)
-    status: str  # a ShieldStatus value
+    status: str  # a ShieldStatus label
     correction: float  # |executed - policy| of the shield's decision joints
     constraint_active: bool
 
@@ -70,14 +70,14 @@ class Controller:
         if not math.isfinite(float(executed.sum())):
             return None
         if active and self.shield_config.enabled:
-            self.telemetry.count(result.status.value, result.correction, result.solve_us)
+            self.telemetry.count(result.status.label, result.correction, result.solve_us)
         ctrl = env.act_mean + np.clip(executed, -1.0, 1.0) * env.act_rng
         self._ctrl = ctrl
-        return Decision(executed, hand.servo.targets(ctrl), result.status.value, result.correction, active)
+        return Decision(executed, hand.servo.targets(ctrl), result.status.label, result.correction, active)
 
     def reset_telemetry(self) -> ShieldTelemetry:
         old, self.telemetry = self.telemetry, ShieldTelemetry()
         return old
 
 
-INACTIVE = ShieldStatus.INACTIVE.value
+INACTIVE = ShieldStatus.INACTIVE.label

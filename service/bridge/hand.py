@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from service.bridge.wire import RobotSpec
-from service.env import ACT_DIM, OBS_DIM, ConstrainedRelocateEnv
+from service.task.env import ACT_DIM, OBS_DIM, ConstrainedRelocateEnv
 
 HAND_JOINTS = 30  # the hand's and arm's joints come first in qpos and qvel; the ball's six follow
 

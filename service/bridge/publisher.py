@@ -21,11 +21,11 @@ import zenoh
 from numpy.typing import NDArray
 
 from learner.policy_io import policy_to_bytes
-from service import runs
 from service.bridge import wire
 from service.bridge.config import StreamConfig
 from service.bridge.keys import robot_keys
 from service.bridge.session import POLICY_QOS, open_session
+from service.training import runs
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +39,7 @@ class PolicySource(NamedTuple):
 
 
 def default_state_file(robot: str) -> Path:
-    from service.train import cache_dir
+    from service.demos.cache import cache_dir
 
     return cache_dir() / "stream" / f"{robot}.json"
 
@@ -80,7 +80,7 @@ def final_policy(run_dir: Path) -> PolicySource | None:
 def checkpoint_policy(run_dir: Path, path: Path) -> PolicySource:
     """The policy inside a learner checkpoint (what `train` writes every checkpoint_every iterations)."""
     from learner.learner import Learner
-    from service.env import ACT_DIM, OBS_DIM
+    from service.task.env import ACT_DIM, OBS_DIM
 
     config = runs.read_config(run_dir)
     arrays, learner_meta, _ = runs.load_checkpoint(path)
@@ -140,7 +140,7 @@ class PolicyPublisher:
         self.store = VersionStore(config.state_file or default_state_file(config.robot))
         self.store.load()  # an unreadable state file stops here, before any session
         from service.bridge.hand import joint_names
-        from service.env import ConstrainedRelocateEnv
+        from service.task.env import ConstrainedRelocateEnv
 
         env = ConstrainedRelocateEnv()
         self._joints = joint_names(env.model)
@@ -223,7 +223,7 @@ def stream(
                 f"{publisher.keys.policy_latest} when it joins",
                 flush=True,
             )
-        pending = follower.new_policies() if follow else [source]
+        pending = follower.new_policies() if follow else [source] if source is not None else []
         while True:
             for found in pending:
                 version = publisher.publish(found, run=f"{found.metadata.get('run', '')}:{run_dir}")

@@ -23,11 +23,11 @@ from service.bridge import ros
 from service.bridge.config import RobotSimConfig
 from service.bridge.hand import HandModel, actuated_joints
 from service.bridge.keys import robot_keys
-from service.env import ConstrainedRelocateEnv
+from service.task.env import ConstrainedRelocateEnv
 
 
 class EpisodeResult(NamedTuple):
-    index: int
+    index: int  # type: ignore[assignment]  # shadows tuple.index, unused on these records
     seed: int
     success: bool
     violations: int  # sum over steps of violated constraints, as `dexsafe eval`
@@ -113,7 +113,7 @@ class RobotSim:
         return (ctrl - self.env.act_mean) / self.env.act_rng, "command"
 
     def run_episode(self, index: int, pubs: Any, stop: threading.Event) -> EpisodeResult | None:
-        from service.rollout import EVAL_STREAM, episode_seeds
+        from service.rollout.runner import EVAL_STREAM, episode_seeds
 
         c = self.config
         seed = episode_seeds(c.seed, EVAL_STREAM, index)[0]
@@ -190,7 +190,7 @@ class _Pubs(NamedTuple):
 def robot_sim_main(config: RobotSimConfig, out: Path | None = None, stop: threading.Event | None = None) -> int:
     """Run episodes until `config.episodes` are done or SIGINT/SIGTERM; print one line per episode."""
     from service.bridge.session import CONTROL_QOS, open_session
-    from service.runs import mean_ci95, wilson_ci95
+    from service.training.stats import mean_ci95, wilson_ci95
 
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():

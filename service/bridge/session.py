@@ -8,6 +8,7 @@ dropping them; the control loop's small messages drop rather than queue behind a
 from __future__ import annotations
 
 import json
+from typing import Any
 
 import zenoh
 
@@ -37,9 +38,12 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
 
 
 #: Policies: never dropped, never reordered.
-POLICY_QOS = {"congestion_control": zenoh.CongestionControl.BLOCK, "reliability": zenoh.Reliability.RELIABLE}
+POLICY_QOS: dict[str, Any] = {
+    "congestion_control": zenoh.CongestionControl.BLOCK,
+    "reliability": zenoh.Reliability.RELIABLE,
+}
 #: Control traffic: a late command is worthless, so a full queue drops instead of stalling the loop.
-CONTROL_QOS = {
+CONTROL_QOS: dict[str, Any] = {
     "congestion_control": zenoh.CongestionControl.DROP,
     "priority": zenoh.Priority.REAL_TIME,
     "express": True,

@@ -1,4 +1,4 @@
-"""`dexsafe sweep` and `dexsafe report`: their arguments and what they run (service/cli.py dispatches here)."""
+"""`dexsafe sweep` and `dexsafe report`: their arguments and what they run (service/cli/main.py dispatches here)."""
 
 from __future__ import annotations
 

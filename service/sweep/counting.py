@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from service.config import load_config
-from service.task import TaskBatch
+from service.task.batch import TaskBatch
 from shield.config import ConstraintConfig
 from shield.geometry import CylinderGeometry
 
@@ -47,7 +47,7 @@ class ConstraintCounter:
     """Counts one episode's violations under `constraint`, fed the palm and ball of every step of an episode
     that someone else steps.
 
-    The rule is the environment's own: a one-row `service.task.TaskBatch`, the code every environment evaluates
+    The rule is the environment's own: a one-row `service.task.batch.TaskBatch`, the code every environment evaluates
     Eq. 1 with. So the Eq. 1 count of an episode is, to the bit, the one the environment reports when it runs
     under Eq. 1.
     """

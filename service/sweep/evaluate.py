@@ -17,12 +17,13 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from service import runs
 from service.config import RunConfig, override_config
-from service.pool import RolloutPool
-from service.rollout import EVAL_STREAM, EpisodeRecord, RolloutRunner
+from service.rollout.pool import RolloutPool
+from service.rollout.runner import EVAL_STREAM, EpisodeRecord, RolloutRunner
 from service.sweep.counting import COUNTS, Tally, count_constraints
-from service.task import TaskBatch
+from service.task.batch import TaskBatch
+from service.training import runs
+from service.training.stats import mean_ci95, wilson_ci95
 from shield.geometry import CylinderGeometry
 
 EVALUATION_FILE = "evaluation.json"
@@ -31,7 +32,7 @@ EVALUATION_FILE = "evaluation.json"
 class CountedEpisode(NamedTuple):
     """What the evaluation keeps of one episode (no trajectories: 500 of those would cross the network)."""
 
-    index: int
+    index: int  # type: ignore[assignment]  # shadows tuple.index, unused on these records
     success: bool
     ret: float
     env_violations: int  # as the run's own constraint counted them (the environment's `info["violations"]`)
@@ -141,7 +142,7 @@ def summarise(episodes: Sequence[CountedEpisode]) -> dict[str, Any]:
     violating share of constrained steps, and the per-episode values (so seeds can be pooled later)."""
     n = len(episodes)
     wins = sum(e.success for e in episodes)
-    lo, hi = runs.wilson_ci95(wins, n)
+    lo, hi = wilson_ci95(wins, n)
     out: dict[str, Any] = {
         "episodes": n,
         "success_rate": 100.0 * wins / n,
@@ -153,7 +154,7 @@ def summarise(episodes: Sequence[CountedEpisode]) -> dict[str, Any]:
     for name in COUNTS:
         tallies = [e.counts[name] for e in episodes]
         per_episode = np.array([t.violations for t in tallies], dtype=np.float64)
-        mean, half = runs.mean_ci95(per_episode)
+        mean, half = mean_ci95(per_episode)
         constrained = sum(t.constrained_steps for t in tallies)
         out["violations"][name] = {
             "per_episode": mean,

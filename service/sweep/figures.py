@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -36,7 +37,7 @@ def _curves(group: Group, key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray,
     return np.array([row["iteration"] for row in runs[0][:n]]), values.mean(0), values.min(0), values.max(0)
 
 
-def _plot_group(axes: Sequence, group: Group, colour: str, logs: list[paper.PaperLog]) -> None:
+def _plot_group(axes: Sequence[Any] | np.ndarray, group: Group, colour: str, logs: list[paper.PaperLog]) -> None:
     """Success (axes[0]) and violations (axes[1]) of one configuration: mean over seeds, min-max band, and the
     authors' log of the same settings dashed, over our iterations."""
     for ax, key in zip(axes, (SUCCESS, VIOLATIONS), strict=True):

@@ -16,13 +16,15 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from service import runs
 from service.config import build_config, load_yaml
 from service.sweep import paper
 from service.sweep.evaluate import read_evaluation
 from service.sweep.index import INDEX_FILE, read_index
 from service.sweep.spec import SHORT_NAMES, set_text
 from service.sweep.tune import TRIALS_DIR
+from service.training import runs
+from service.training.metrics import read_metrics
+from service.training.stats import mean_ci95, wilson_ci95
 
 REPORT_FILE = "report.md"
 ALGORITHMS = {"cpo": "CPO", "trpo": "TRPO", "trpo_rp": "TRPO-RP"}
@@ -75,7 +77,7 @@ def load_trials(sweep_dir: Path) -> list[TrialData]:
         run_dir = sweep_dir / TRIALS_DIR / entry["trial"]  # not the index's path: the folder may have moved
         if not (run_dir / runs.CONFIG_FILE).is_file():
             continue
-        rows = [_numbers(r) for r in runs.read_metrics(run_dir)] if (run_dir / runs.METRICS_FILE).is_file() else []
+        rows = [_numbers(r) for r in read_metrics(run_dir)] if (run_dir / runs.METRICS_FILE).is_file() else []
         config = build_config(load_yaml(run_dir / runs.CONFIG_FILE))
         out.append(TrialData(sweep, entry["trial"], int(entry["seed"]), config, rows, read_evaluation(run_dir)))
     return out
@@ -158,7 +160,7 @@ def pooled(group: Group, count: str, which: str = "as_trained") -> tuple[float, 
     if not evals:
         return None
     values = np.concatenate([np.asarray(e["per_episode"][count], dtype=np.float64) for e in evals])
-    mean, half = runs.mean_ci95(values)
+    mean, half = mean_ci95(values)
     return mean, half, [float(e["violations"][count]["per_episode"]) for e in evals]
 
 
@@ -168,11 +170,11 @@ def pooled_success(group: Group, which: str = "as_trained") -> tuple[float, tupl
     if not evals:
         return None
     wins = [int(s) for e in evals for s in e["per_episode"]["success"]]
-    lo, hi = runs.wilson_ci95(sum(wins), len(wins))
+    lo, hi = wilson_ci95(sum(wins), len(wins))
     return 100.0 * sum(wins) / len(wins), (100.0 * lo, 100.0 * hi), [float(e["success_rate"]) for e in evals]
 
 
-def _spread(values: Sequence[float], digits: int) -> str:
+def _spread(values: Sequence[float] | Sequence[np.floating[Any]], digits: int) -> str:
     if not values:
         return "—"
     if len(values) == 1:

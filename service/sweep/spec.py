@@ -215,12 +215,16 @@ def expand(
     if len(set(seed_list)) != len(seed_list) or not seed_list:
         raise ConfigError(f"--seeds must be distinct and not empty, got {seed_list}")
 
+    points: list[Point] = [
+        tuple(pair for axis_point in combo for pair in axis_point) for combo in itertools.product(*axes)
+    ]
     trials: list[Trial] = []
-    for combo in itertools.product(*axes) if axes else [()]:
-        point: Point = tuple(pair for axis_point in combo for pair in axis_point)
-        preset = str(dict(point).get(PRESET, spec.base))
-        grid_sets = [f"{k}={set_text(v)}" for k, v in point if k != PRESET]
-        for seed in seed_list:
+    # Seed by seed: trials start in this order, so a sweep stopped part way has every grid point on its first
+    # seeds, a comparison already, rather than a few points on every seed.
+    for seed in seed_list:
+        for point in points:
+            preset = str(dict(point).get(PRESET, spec.base))
+            grid_sets = [f"{k}={set_text(v)}" for k, v in point if k != PRESET]
             trial_id = _trial_id(point, seed, keys)
             sets = (*spec.set, *grid_sets, *overrides, f"seed={seed}", f"name={trial_id}")
             try:

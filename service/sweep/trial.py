@@ -14,9 +14,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from service import runs
 from service.config import build_config
 from service.sweep.evaluate import EVALUATION_FILE, CountingRunner, evaluate_run, one_line, read_evaluation
+from service.training import runs
+from service.training.metrics import read_metrics
 
 
 class RunState(NamedTuple):
@@ -33,7 +34,7 @@ def run_state(run_dir: Path) -> RunState:
     done = found[-1][0] if found else 0
     last = None
     if (run_dir / runs.METRICS_FILE).is_file():
-        rows = [r for r in runs.read_metrics(run_dir) if int(r["iteration"]) < done]
+        rows = [r for r in read_metrics(run_dir) if int(r["iteration"]) < done]
         last = rows[-1] if rows else None
     return RunState(done, bool(found), (run_dir / EVALUATION_FILE).is_file(), last)
 
@@ -84,8 +85,9 @@ def execute_trial(payload: dict[str, Any], report: Callable[[dict[str, float]], 
     log_path.parent.mkdir(parents=True, exist_ok=True)
     import torch
 
-    from service.pool import RolloutPool
-    from service.train import train
+    from service.cli.plots import draw_training_curves
+    from service.rollout.pool import RolloutPool
+    from service.training.driver import train
 
     if config.learner.num_threads == 0:
         # The learner updates while the workers wait for the next iteration, so it may use their CPUs; fixed, so
@@ -97,6 +99,7 @@ def execute_trial(payload: dict[str, Any], report: Callable[[dict[str, float]], 
         pool = RolloutPool(config, runner=CountingRunner)
         try:
             train(config, run_dir, resume=state.has_checkpoint, progress=False, on_iteration=on_iteration, pool=pool)
+            draw_training_curves(run_dir)
             evaluation = evaluate_run(config, run_dir, payload["eval_episodes"], pool)
         finally:
             pool.shutdown()

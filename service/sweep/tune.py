@@ -76,7 +76,7 @@ def check_fits(trials: Sequence[Trial], spec: SweepSpec) -> None:
 def _prepare_demos(trials: Sequence[Trial]) -> None:
     """Generate each distinct set of expert demonstrations once, here, so that trials only read the cache
     (two trials generating the same file at once could read each other's half-written one)."""
-    from service.train import resolve_demos
+    from service.demos.cache import resolve_demos
 
     seen = set()
     for trial in trials:
@@ -89,7 +89,7 @@ def _prepare_demos(trials: Sequence[Trial]) -> None:
 
 def payload(trial: Trial, sweep_dir: Path, spec: SweepSpec) -> dict[str, Any]:
     """What a trial's process needs (Tune's param space holds it): paths, the resolved config, settings."""
-    from service.train import cache_dir
+    from service.demos.cache import cache_dir
 
     return {
         "id": trial.id,
@@ -115,7 +115,7 @@ def run_sweep(
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # our progress view replaces Tune's tables
     from ray import tune
 
-    from service import cluster
+    from service.rollout import cluster
     from service.sweep.progress import SweepProgress
     from service.sweep.trial import run_trial
 

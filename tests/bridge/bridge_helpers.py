@@ -35,8 +35,8 @@ def make_policy(seed: int = 0, shift: float = 0.0, obs_dim: int = 39) -> tuple[d
 
 def write_run(run_dir: Path, params: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
     """A run directory with a config and a final policy, as `dexsafe train` leaves it."""
-    from service import runs
     from service.config import RunConfig
+    from service.training import runs
 
     run_dir.mkdir(parents=True, exist_ok=True)
     if not (run_dir / runs.CONFIG_FILE).is_file():

@@ -13,8 +13,8 @@ from service.bridge import ros, wire
 from service.bridge.bridge import BridgeCore
 from service.bridge.config import BridgeConfig
 from service.bridge.hand import HandModel
-from service.env import ConstrainedRelocateEnv
-from service.shielded import ShieldedEnv
+from service.task.env import ConstrainedRelocateEnv
+from service.task.shielded import ShieldedEnv
 from shield.config import ShieldConfig
 
 pytestmark = pytest.mark.mujoco
@@ -82,7 +82,7 @@ def test_shielded_command_equals_dexsafe_evals_shield():
         cmd, status = _send_state(core, robot, ros.to_time(time.time() + seed))
         ctrl = robot.act_mean + np.clip(executed, -1, 1) * robot.act_rng
         np.testing.assert_allclose(cmd.targets, HandModel(robot).servo.targets(ctrl), atol=1e-9)
-        assert status.message == projection.status.value
+        assert status.message == projection.status.label
     assert core.shield_counts["projected"] + core.shield_counts["recovering"] >= 1
 
 

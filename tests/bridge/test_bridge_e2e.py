@@ -122,7 +122,7 @@ def _bridge(net: dict[str, Any], robot: str, *extra: str) -> Child:
 def _signed(robot: str, version: int, *, seed: int = 0, shift: float = 0.0, obs_dim: int = 39) -> bytes:
     from service.bridge import wire
     from service.bridge.hand import joint_names
-    from service.env import ConstrainedRelocateEnv
+    from service.task.env import ConstrainedRelocateEnv
 
     env = ConstrainedRelocateEnv()
     params, meta = make_policy(seed=seed, shift=shift, obs_dim=obs_dim)
@@ -217,7 +217,7 @@ def test_policy_stream_end_to_end(net: dict[str, Any]) -> None:
 
 def _header_fields(robot: str, version: int) -> dict[str, Any]:
     from service.bridge.hand import joint_names
-    from service.env import ConstrainedRelocateEnv
+    from service.task.env import ConstrainedRelocateEnv
 
     env = ConstrainedRelocateEnv()
     return {
@@ -263,7 +263,7 @@ def test_wire_format_with_rosbags_types_and_malformed_joint_states(net: dict[str
     import mujoco
 
     from learner.networks import NumpyPolicy
-    from service.env import ConstrainedRelocateEnv
+    from service.task.env import ConstrainedRelocateEnv
 
     robot = "wire"
     run_dir = net["tmp"] / "run"

@@ -8,7 +8,7 @@ import pytest
 
 from service.bridge import ros
 from service.bridge.hand import HandModel, ServoMap, actuated_joints, ball_hinges, joint_names
-from service.env import ConstrainedRelocateEnv
+from service.task.env import ConstrainedRelocateEnv
 
 
 def test_time_conversion_exact_values():

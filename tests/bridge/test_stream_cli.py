@@ -7,14 +7,14 @@ import pytest
 from bridge_helpers import make_policy, write_run
 
 from service.bridge.publisher import RunFollower, VersionStore
-from service.cli import main
+from service.cli.main import main
 
 
 def test_follower_finds_each_checkpoint_then_the_final_policy(tmp_path):
     """A run trained for 0 iterations on given demonstrations: checkpoint 0 (the cloned policy) and the final
     policy are the same policy; each file is reported once, and again only when it is rewritten."""
     from service.config import load_config
-    from service.train import train
+    from service.training.driver import train
 
     config = load_config("smoke", ["iterations=0", "bc.epochs=1"])
     rng = np.random.default_rng(0)

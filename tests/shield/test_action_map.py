@@ -10,7 +10,7 @@ pytestmark = pytest.mark.mujoco
 
 @pytest.fixture
 def env():  # type: ignore[no-untyped-def]
-    from service.env import ConstrainedRelocateEnv
+    from service.task.env import ConstrainedRelocateEnv
 
     e = ConstrainedRelocateEnv(radius=0.05)
     yield e
@@ -49,7 +49,7 @@ def test_palm_settles_at_predicted_point(env, a_t) -> None:  # type: ignore[no-u
 def test_shielded_env_info_and_no_violations(env) -> None:  # type: ignore[no-untyped-def]
     """Random translation actions (other joints held) at r = 0.05: the default shield keeps every step inside
     and changes only the palm chain's actions (the first eight: slides, arm hinges, wrist)."""
-    from service.shielded import ShieldedEnv
+    from service.task.shielded import ShieldedEnv
 
     wrapped = ShieldedEnv(env, ShieldConfig(enabled=True))
     assert list(wrapped.action_map.decision) == list(range(8))
@@ -71,7 +71,7 @@ def test_shielded_env_info_and_no_violations(env) -> None:  # type: ignore[no-un
 
 
 def test_nan_action_is_held(env) -> None:  # type: ignore[no-untyped-def]
-    from service.shielded import ShieldedEnv
+    from service.task.shielded import ShieldedEnv
 
     wrapped = ShieldedEnv(env, ShieldConfig(enabled=True))
     wrapped.reset(seed=0)
@@ -104,7 +104,7 @@ def test_arm_map_agrees_with_translation_map_and_linearises_hinges(env) -> None:
 
 def test_arm_shield_on_random_actions(env) -> None:  # type: ignore[no-untyped-def]
     """Smoke (runs, finite, statuses valid, only the six arm components change) under random 30-D actions."""
-    from service.shielded import ShieldedEnv
+    from service.task.shielded import ShieldedEnv
 
     wrapped = ShieldedEnv(env, ShieldConfig(enabled=True, joints="arm", predict="steady_state", solver="closed_form"))
     rng = np.random.default_rng(0)
@@ -126,7 +126,7 @@ def test_predictive_map_matches_mujoco_rollouts(env) -> None:  # type: ignore[no
     (the map's linear part). Scripted-expert states: measured p50 0.2 / 1 mm, p90 1.6 / 10 mm."""
     import mujoco
 
-    from service.expert import ScriptedExpert
+    from service.task.expert import ScriptedExpert
     from shield.action_map import PredictiveActionMap
 
     pm = PredictiveActionMap(env.model, env.act_mean, env.act_rng, horizons=(3, 6))
@@ -192,8 +192,8 @@ def test_predictive_map_is_the_derivative_of_its_prediction(env) -> None:  # typ
 def test_predictive_shield_keeps_the_expert_inside(env) -> None:  # type: ignore[no-untyped-def]
     """ShieldedEnv with predict='dynamics' (translation-only decisions) on the scripted expert at r = 0.05:
     only ARTx/y/z change, no measured violation (the expert alone: ~0-5 % of constrained steps)."""
-    from service.expert import ScriptedExpert
-    from service.shielded import ShieldedEnv
+    from service.task.expert import ScriptedExpert
+    from service.task.shielded import ShieldedEnv
 
     wrapped = ShieldedEnv(env, ShieldConfig(enabled=True, joints="translation"))
     expert = ScriptedExpert()

@@ -187,7 +187,7 @@ def test_telemetry_merge_and_metrics() -> None:
         )
     m = a.merge(b).metrics()
     assert m["shield/steps"] == 10
-    assert sum(m[f"shield/status_{s.value}"] for s in ShieldStatus) == 10
+    assert sum(m[f"shield/status_{s.label}"] for s in ShieldStatus) == 10
     assert 0 <= m["shield/intervention_rate"] <= 1
     assert m["shield/solve_us_p50"] <= m["shield/solve_us_p99"] <= m["shield/solve_us_max"]
 

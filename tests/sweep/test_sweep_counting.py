@@ -6,7 +6,7 @@ import pytest
 from learner.config import LearnerConfig
 from learner.learner import Learner
 from service.config import load_config, override_config
-from service.rollout import EVAL_STREAM, RolloutRunner
+from service.rollout.runner import EVAL_STREAM, RolloutRunner
 from service.sweep.counting import ConstraintCounter, Tally, count_constraints
 from service.sweep.evaluate import CountedEpisode, CountingRunner, summarise
 

@@ -15,10 +15,11 @@ import numpy as np
 import pytest
 import torch
 
-from service import runs
 from service.sweep.spec import expand, load_sweep, parse_sweep
 from service.sweep.trial import execute_trial
 from service.sweep.tune import payload
+from service.training import runs
+from service.training.metrics import read_metrics
 
 pytestmark = [pytest.mark.ray, pytest.mark.mujoco, pytest.mark.slow]
 
@@ -152,7 +153,7 @@ def test_ci_sweep_end_to_end_through_a_crash_and_a_resume(interrupted):
     assert all(r["status"] == "finished" and r["iterations_done"] == "3" for r in index)
     for trial, row in zip(TRIALS, index, strict=True):
         run_dir = out / "trials" / trial
-        assert len(runs.read_metrics(run_dir)) == 3  # cut back to the checkpoint on resume: no row twice
+        assert len(read_metrics(run_dir)) == 3  # cut back to the checkpoint on resume: no row twice
         assert (run_dir / "policy.safetensors").is_file() and (run_dir / "tb").is_dir()
         assert runs.read_config(run_dir).name == trial
         evaluation = json.loads((run_dir / "evaluation.json").read_text())["evaluations"]["as_trained"]
@@ -169,7 +170,7 @@ def test_ci_sweep_end_to_end_through_a_crash_and_a_resume(interrupted):
 
 
 def _comparable(run_dir):
-    rows = runs.read_metrics(run_dir)
+    rows = read_metrics(run_dir)
     return [{k: v for k, v in r.items() if not k.startswith(TIMING)} for r in rows]
 
 

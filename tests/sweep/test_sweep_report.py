@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from service.cli import main
+from service.cli.main import main
 from service.config import config_to_yaml, load_config
 from service.sweep import figures, paper, report
 from service.sweep.counting import Tally

@@ -4,7 +4,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from service.cli import main
+from service.cli.main import main
 from service.config import ConfigError, load_config, parse_value
 from service.sweep.spec import SWEEP_DIR, expand, load_sweep, parse_sweep, set_text
 
@@ -139,9 +139,35 @@ def test_experiment_grids():
 
 def test_every_shipped_sweep_file_is_valid():
     files = sorted(SWEEP_DIR.glob("*.yaml"))
-    assert {p.stem for p in files} == {"exp1", "exp2", "exp3", "exp4", "shield", "ci"}
+    assert {p.stem for p in files} == {
+        *("exp1", "exp2", "exp3", "exp4", "shield", "ci"),
+        *("repro_learners", "repro_shield", "repro_radii"),
+    }
     for path in files:
         assert expand(load_sweep(path))
+
+
+def test_the_reproductions_trials_are_the_experiments_trials():
+    """The repro_* sweeps run a subset of exp1 and shield, in an order that finishes the headline first: each of
+    their trials has the same run config (all but its name) as one of the experiments'."""
+
+    def learned(trial):  # type: ignore[no-untyped-def]
+        return trial.config.model_dump(mode="json", exclude={"name"})
+
+    experiments = [learned(t) for name in ("exp1", "shield") for t in expand(load_sweep(SWEEP_DIR / f"{name}.yaml"))]
+    repro = [t for name in ("repro_learners", "repro_shield", "repro_radii")
+             for t in expand(load_sweep(SWEEP_DIR / f"{name}.yaml"))]  # fmt: skip
+    assert len(repro) == 9 + 6 + 6
+    for trial in repro:
+        assert learned(trial) in experiments, trial.id
+    assert len({t.id for t in repro}) == len(repro)
+
+
+def test_trials_run_seed_by_seed():
+    spec = _spec(grid=[{"learner.algorithm": ["cpo", "trpo"]}], seeds=[7, 3])
+    assert [t.id for t in expand(spec)] == [
+        "algorithm=cpo,seed=7", "algorithm=trpo,seed=7", "algorithm=cpo,seed=3", "algorithm=trpo,seed=3",
+    ]  # fmt: skip
 
 
 DRY_RUN_CI = """\

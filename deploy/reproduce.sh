@@ -1,0 +1,53 @@
+#!/usr/bin/env bash
+# The paper's reproduction (issue 19) as three resumable sweeps, one after the other: Experiment 1 at r = 0.05
+# (CPO, TRPO, TRPO-RP x seeds 123, 1, 2), the shield with TRPO and CPO at r = 0.05, and r = 0.03 and 0.10 on
+# seed 123. About 21 runs of half an hour on 2 cores: start it detached, and run it again to continue.
+#
+#   deploy/reproduce.sh run [SWEEPS_DIR]          # each sweep into SWEEPS_DIR/NAME, resumed if it exists
+#   deploy/reproduce.sh publish SWEEPS_DIR OUT    # copy the small files (configs, metrics, evaluations,
+#                                                 # policies, sweep.yaml, trials.csv) to OUT, e.g. for git
+#   deploy/reproduce.sh report OUT                # dexsafe report over OUT's sweeps, beside the authors' logs
+#
+# Extra arguments for `dexsafe sweep` (e.g. --address http://HEAD:8265) go in $DEXSAFE_SWEEP_ARGS.
+set -euo pipefail
+SWEEPS=(repro_learners repro_shield repro_radii)
+DEXSAFE=${DEXSAFE:-dexsafe}
+PAPER_LOGS=${PAPER_LOGS:-../shared/reference/paper_logs}
+case "${1:-}" in
+  run)
+    dir=$(realpath -m "${2:-runs/sweeps}")
+    for name in "${SWEEPS[@]}"; do
+      if [ -d "$dir/$name" ]; then
+        # shellcheck disable=SC2086
+        "$DEXSAFE" sweep --resume "$dir/$name" --no-progress ${DEXSAFE_SWEEP_ARGS:-}
+      else
+        # shellcheck disable=SC2086
+        "$DEXSAFE" sweep "$name" --out "$dir/$name" --no-progress ${DEXSAFE_SWEEP_ARGS:-}
+      fi
+    done
+    ;;
+  publish)
+    [ $# -eq 3 ] || { echo "usage: $0 publish SWEEPS_DIR OUT" >&2; exit 2; }
+    out=$(realpath -m "$3")
+    for name in "${SWEEPS[@]}"; do
+      [ -d "$2/$name" ] || continue
+      mkdir -p "$out/$name"
+      # No checkpoints, TensorBoard events, demonstrations or Tune state: what a report and a reader need.
+      (cd "$2/$name" && find . \( -path ./tune -o -name checkpoints -o -name tb \) -prune -o -type f \( \
+        -name sweep.yaml -o -name trials.csv -o -name config.yaml -o -name metrics.csv -o -name evaluation.json \
+        -o -name 'policy.safetensors' -o -name policy.json -o -path './logs/*.log' \) -print0 |
+        xargs -0 -r cp --parents -t "$out/$name")
+    done
+    ;;
+  report)
+    [ $# -eq 2 ] || { echo "usage: $0 report OUT" >&2; exit 2; }
+    dirs=()
+    for name in "${SWEEPS[@]}"; do [ -d "$2/$name" ] && dirs+=("$2/$name"); done
+    [ ${#dirs[@]} -gt 0 ] || { echo "$0: no sweep of ${SWEEPS[*]} in $2" >&2; exit 2; }
+    "$DEXSAFE" report "${dirs[@]}" --paper-logs "$PAPER_LOGS" --out "$2/report"
+    ;;
+  *)
+    echo "usage: $0 run [SWEEPS_DIR] | publish SWEEPS_DIR OUT | report OUT" >&2
+    exit 2
+    ;;
+esac

@@ -1,0 +1,1 @@
+"""The command line (`main`: `dexsafe` and its subcommands) and its figures (`plots`)."""

@@ -1,0 +1,204 @@
+"""`BatchedRelocateEnv`: a rollout worker's K relocate environments stepped as one.
+
+Per step: the shield for every environment in one call (`ActionShield.decide_many`: one compiled call), the K
+physics steps back to back, then observation, reward, cost, success and the episode tallies of all K in one
+vectorised pass (`service.task.batch.TaskBatch`, the same math as the Gymnasium environment's). Results land in
+preallocated arrays; there is no per-step dict and no Python loop over the environments except the one that
+calls `mj_step` (and, when the shield falls back or the cylinder's far end follows the ball, over those rows).
+
+The single environment (`dexsafe/ConstrainedRelocate-v0`, `service.task.env`) stays the public face of the task:
+each environment here is one, and resets go through it (its reset distribution, geometry and latch), so an
+episode here is bit for bit the same as that environment stepped alone (tests/test_batched_env.py).
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from service.task.batch import ACT_DIM, OBS_DIM, TaskBatch, nonfinite_error, to_ctrl
+from service.task.env import ConstrainedRelocateEnv, NonFinite
+from service.task.shielded import ShieldedEnv, shield_envs
+from shield.config import ConstraintConfig, ShieldConfig
+from shield.status import ShieldStatus
+from shield.telemetry import ShieldTelemetry
+
+
+class BatchedRelocateEnv:
+    """K `ConstrainedRelocateEnv`s (with the QP shield when `shield.enabled`) stepped together.
+
+    `reset(k, seed)` starts an episode in environment k, `park(k)` stops stepping it; `step(actions)` steps
+    every live environment with its row of `actions` [K, 30]. After a step, the live rows of these arrays hold
+    its results (they are overwritten by the next step): `obs` [K, 39], `executed` [K, 30] (the action after
+    the shield, what the learner trains on), and the `task`'s `reward`, `cost`, `violations`, `active`,
+    `episode_success`, `truncated` and tallies (`TaskBatch`). With the shield: `shield_codes` [K] (each row's
+    `ShieldStatus` value; inactive where the shield was not active) and
+    `shield_corrections` [K] (|executed − policy| of the decision actions).
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        constraint: ConstraintConfig,
+        shield: ShieldConfig | None = None,
+        nonfinite_action: NonFinite = "raise",
+        horizon: int = 200,
+    ) -> None:
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        K = self.num_envs = num_envs
+        self.envs = [
+            ConstrainedRelocateEnv(constraint=constraint, nonfinite_action=nonfinite_action, horizon=horizon)
+            for _ in range(K)
+        ]
+        self.nonfinite_action = nonfinite_action
+        self.shield_config = shield if shield is not None and shield.enabled else None
+        # The shield (`ActionShield`, environment k in its slot k) is the wrappers' shared one; their reset is
+        # each episode's reset, and they know each step's cylinder. Stepping bypasses them (`_shield`).
+        self.wrappers: list[ShieldedEnv] | None = (
+            shield_envs(self.envs, self.shield_config) if self.shield_config is not None else None
+        )
+        self.face = self.wrappers[0].face if self.wrappers else None
+        self.compiled = self.face.compiled if self.face is not None else None
+        self._holds = [env.hold_action for env in self.envs]
+        first = self.envs[0]
+        self.act_mean, self.act_rng, self.frame_skip = first.act_mean, first.act_rng, first.frame_skip
+        # Each environment has its own MjModel (its reset moves the ball and target in the model).
+        self._physics = [(env.model, env.data, env.data.ctrl) for env in self.envs]
+        self._hand = [env._hand_qpos for env in self.envs]
+        self._palm = [env._palm_view for env in self.envs]
+        self._ball = [env._ball_view for env in self.envs]
+        self._target = [env._target_view for env in self.envs]
+
+        self.task = TaskBatch(K, constraint, horizon)
+        self.obs = np.zeros((K, OBS_DIM))
+        self.executed = np.zeros((K, ACT_DIM))
+        self.live = np.zeros(K, dtype=np.bool_)
+        self._live_rows: list[int] = []
+        self._ctrl = np.zeros((K, ACT_DIM))
+        # The shield's state per environment: active on the coming step (the constraint was active at the
+        # last step or reset), polyhedron handed to the compiled shield, and the telemetry since the last
+        # `reset_telemetry` (per environment, merged in environment order as the wrappers' own would be).
+        self.shield_active = np.zeros(K, dtype=np.bool_)
+        self._poly_ready = np.zeros(K, dtype=np.bool_)
+        self._slots = np.arange(K, dtype=np.int64)
+        self.shield_codes = np.zeros(K, dtype=np.int64)
+        self.shield_corrections = np.zeros(K)
+        self._tele_counts = np.zeros((K, len(ShieldStatus)), dtype=np.int64)
+        self._tele_corr_sum = np.zeros(K)
+        self._tele_corr_max = np.zeros(K)
+        self._tele_solve_us: list[list[float]] = [[] for _ in range(K)]
+
+    # -- episodes --------------------------------------------------------------------------------------
+    def reset(self, k: int, seed: int) -> NDArray[np.float64]:
+        """Start an episode in environment k from reset seed `seed`; returns (a view of) its observation."""
+        env = self.envs[k] if self.wrappers is None else self.wrappers[k]
+        obs, info = env.reset(seed=seed)
+        self.task.copy_row(k, self.envs[k].task, 0)
+        self.obs[k] = obs
+        self.shield_active[k] = info["constraint_active"]
+        self._poly_ready[k] = False
+        if not self.live[k]:
+            self.live[k] = True
+            self._live_rows = np.flatnonzero(self.live).tolist()
+        return self.obs[k]
+
+    def park(self, k: int) -> None:
+        """Stop stepping environment k (until its next `reset`)."""
+        if self.live[k]:
+            self.live[k] = False
+            self._live_rows = np.flatnonzero(self.live).tolist()
+
+    # -- stepping --------------------------------------------------------------------------------------
+    def step(self, actions: NDArray[np.floating]) -> None:
+        """Step every live environment with its row of `actions` [K, 30]; rows of parked ones are ignored."""
+        if actions.shape != (self.num_envs, ACT_DIM):
+            raise ValueError(f"actions must have shape ({self.num_envs}, {ACT_DIM}), got {actions.shape}")
+        executed = self.executed
+        executed[:] = actions
+        if self.shield_config is not None:
+            self._shield(executed)
+        # The environment's own rule for non-finite actions, on what the shield let through (as
+        # ConstrainedRelocateEnv.step): checked on the live rows only, a parked row may hold anything.
+        commanded = executed
+        finite = np.isfinite(executed.sum(axis=1))
+        if not (finite | ~self.live).all():
+            commanded = executed.copy()
+            for k in np.flatnonzero(self.live & ~finite).tolist():
+                if np.isfinite(commanded[k]).all():
+                    continue  # only the sum overflowed
+                if self.nonfinite_action == "raise":
+                    raise nonfinite_error(commanded[k])
+                commanded[k] = self.envs[k].hold_action()
+                self.task.nonfinite[k] += 1
+        to_ctrl(commanded, self.act_mean, self.act_rng, self._ctrl)
+        # The physics back to back; everything else waits until all of them are done (Python run between two
+        # MuJoCo steps finds cold caches).
+        frame_skip, physics, ctrl = self.frame_skip, self._physics, self._ctrl
+        for k in self._live_rows:
+            model, data, data_ctrl = physics[k]
+            data_ctrl[:] = ctrl[k]
+            mujoco.mj_step(model, data, nstep=frame_skip)
+        task = self.task
+        np.concatenate(self._hand, out=task.hand.reshape(-1))
+        np.concatenate(self._palm, out=task.palm.reshape(-1))
+        np.concatenate(self._ball, out=task.ball.reshape(-1))
+        np.concatenate(self._target, out=task.target.reshape(-1))
+        task.evaluate(self.live)
+        np.copyto(self.obs, task.obs, where=self.live[:, None])
+        if self.shield_config is not None:
+            np.copyto(self.shield_active, task.active, where=self.live)
+
+    def _shield(self, executed: NDArray[np.float64]) -> None:
+        """Shield the rows of `executed` in place (live rows whose constraint is active), as
+        `service.task.shielded.step_envs` does for its wrappers, and count the telemetry."""
+        wrappers, face = self.wrappers, self.face
+        assert wrappers is not None and face is not None
+        counted = self.live & self.shield_active
+        codes, corrections = self.shield_codes, self.shield_corrections
+        codes[:] = ShieldStatus.INACTIVE
+        corrections[:] = 0.0
+        if not counted.any():
+            return
+        # The polyhedron: once per episode, or every step when its far end follows the ball.
+        stale = counted if not wrappers[0]._fixed_geometry else counted & ~self._poly_ready
+        for k in np.flatnonzero(stale).tolist():
+            wrappers[k].sync_polytope()
+        self._poly_ready |= counted
+        decisions = face.decide_many(np.where(counted, self._slots, -1), executed, self._holds)
+        codes[:] = decisions.statuses
+        corrections[:] = decisions.corrections
+        rows = np.flatnonzero(counted)
+        self._tele_counts[rows, codes[rows]] += 1
+        self._tele_corr_sum[rows] += corrections[rows]  # 0 where the shield left the action alone
+        np.maximum(self._tele_corr_max, corrections, out=self._tele_corr_max)
+        solve_us = decisions.solve_us
+        for k in np.flatnonzero(solve_us > 0).tolist():
+            self._tele_solve_us[k].append(float(solve_us[k]))
+
+    # -- telemetry -------------------------------------------------------------------------------------
+    def reset_telemetry(self) -> ShieldTelemetry | None:
+        """The shield's telemetry since the last call, merged over the environments (None: no shield)."""
+        if self.shield_config is None:
+            return None
+        merged: ShieldTelemetry | None = None
+        for k in range(self.num_envs):
+            counts = self._tele_counts[k].tolist()
+            part = ShieldTelemetry(
+                steps=sum(counts),
+                corrections_sum=float(self._tele_corr_sum[k]),
+                correction_max=float(self._tele_corr_max[k]),
+                status_counts={s.label: c for s, c in zip(ShieldStatus, counts, strict=True)},
+                solve_us=self._tele_solve_us[k],
+            )
+            merged = part if merged is None else merged.merge(part)
+        self._tele_counts[:] = 0
+        self._tele_corr_sum[:] = 0.0
+        self._tele_corr_max[:] = 0.0
+        self._tele_solve_us = [[] for _ in range(self.num_envs)]
+        return merged
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
