@@ -31,12 +31,18 @@ class RunState(NamedTuple):
 
 def run_state(run_dir: Path) -> RunState:
     found = runs.list_checkpoints(run_dir) if run_dir.is_dir() else []
+    finished = (run_dir / EVALUATION_FILE).is_file()
     done = found[-1][0] if found else 0
     last = None
     if (run_dir / runs.METRICS_FILE).is_file():
-        rows = [r for r in read_metrics(run_dir) if int(r["iteration"]) < done]
+        rows = read_metrics(run_dir)
+        if finished and not found:
+            # A finished run published without its checkpoints (deploy/reproduce.sh publish): its metrics say
+            # how far it went.
+            done = len(rows)
+        rows = [r for r in rows if int(r["iteration"]) < done]
         last = rows[-1] if rows else None
-    return RunState(done, bool(found), (run_dir / EVALUATION_FILE).is_file(), last)
+    return RunState(done, bool(found), finished, last)
 
 
 def _numbers(row: dict[str, Any]) -> dict[str, float]:
