@@ -64,6 +64,7 @@ class IterationResult(NamedTuple):
     episodes_per_node: Mapping[str, int] = MappingProxyType({})  # node name (ip/id) -> episodes it ran (kept)
     nodes_alive: int = 0  # nodes of the cluster alive when the iteration ended
     nodes_lost: tuple[str, ...] = ()  # nodes with workers of this pool found dead during the iteration
+    physics_seconds: float = 0.0  # time in MuJoCo's steps, summed over the tasks kept (CPU seconds)
 
 
 class _Task(NamedTuple):
@@ -205,6 +206,7 @@ class RolloutPool:
         in_flight: dict[Any, _Task] = {}
         done: dict[int, EpisodeRecord] = {}
         failures = rerun = steps = 0
+        physics = 0.0
         shield: Any = None
         start = time.perf_counter()
         deadline = start + cfg.timeout_s
@@ -259,6 +261,7 @@ class RolloutPool:
                         done[record.index] = record
                         per_node[name] = per_node.get(name, 0) + 1
                 steps += result.steps
+                physics += result.physics_seconds
                 if result.shield is not None:
                     shield = result.shield if shield is None else shield.merge(result.shield)
                 if on_progress is not None:
@@ -279,7 +282,7 @@ class RolloutPool:
         records = [done[k] for k in range(n)]
         seconds = time.perf_counter() - start
         alive, lost = self._check_nodes(had | {node for node in self.nodes if node is not None})
-        return IterationResult(records, steps, seconds, failures, rerun, shield, per_node, alive, lost)
+        return IterationResult(records, steps, seconds, failures, rerun, shield, per_node, alive, lost, physics)
 
     def shutdown(self) -> None:
         for w in self.workers:

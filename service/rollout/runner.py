@@ -57,6 +57,7 @@ class TaskResult(NamedTuple):
     steps: int
     seconds: float
     shield: ShieldTelemetry | None  # merged over the runner's environments; None without the shield
+    physics_seconds: float = 0.0  # of `seconds`, the time in MuJoCo's steps
 
 
 def make_envs(config: RunConfig, num_envs: int) -> list[gymnasium.Env]:
@@ -138,8 +139,10 @@ class RolloutRunner:
             time.sleep(self._hang_s)
             self._hang_s = 0.0
         start = time.perf_counter()
+        self.env.take_physics_seconds()
         records, steps = self._run_task(iteration, list(indices), deterministic)
-        return TaskResult(records, steps, time.perf_counter() - start, self.env.reset_telemetry())
+        seconds = time.perf_counter() - start
+        return TaskResult(records, steps, seconds, self.env.reset_telemetry(), self.env.take_physics_seconds())
 
     def _run_task(self, iteration: int, indices: list[int], deterministic: bool) -> tuple[list[EpisodeRecord], int]:
         policy = self._policy

@@ -13,6 +13,8 @@ episode here is bit for bit the same as that environment stepped alone (tests/te
 
 from __future__ import annotations
 
+from time import perf_counter
+
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
@@ -72,6 +74,9 @@ class BatchedRelocateEnv:
         self._target = [env._target_view for env in self.envs]
 
         self.task = TaskBatch(K, constraint, horizon)
+        #: Seconds spent in MuJoCo's steps since the last `take_physics_seconds` (two clock reads per step of
+        #: all K: what "the physics alone" costs, measured on these very episodes).
+        self.physics_seconds = 0.0
         self.obs = np.zeros((K, OBS_DIM))
         self.executed = np.zeros((K, ACT_DIM))
         self.live = np.zeros(K, dtype=np.bool_)
@@ -136,10 +141,12 @@ class BatchedRelocateEnv:
         # The physics back to back; everything else waits until all of them are done (Python run between two
         # MuJoCo steps finds cold caches).
         frame_skip, physics, ctrl = self.frame_skip, self._physics, self._ctrl
+        t0 = perf_counter()
         for k in self._live_rows:
             model, data, data_ctrl = physics[k]
             data_ctrl[:] = ctrl[k]
             mujoco.mj_step(model, data, nstep=frame_skip)
+        self.physics_seconds += perf_counter() - t0
         task = self.task
         np.concatenate(self._hand, out=task.hand.reshape(-1))
         np.concatenate(self._palm, out=task.palm.reshape(-1))
@@ -178,6 +185,11 @@ class BatchedRelocateEnv:
             self._tele_solve_us[k].append(float(solve_us[k]))
 
     # -- telemetry -------------------------------------------------------------------------------------
+    def take_physics_seconds(self) -> float:
+        """The seconds spent in MuJoCo's steps since the last call (and start counting again)."""
+        seconds, self.physics_seconds = self.physics_seconds, 0.0
+        return seconds
+
     def reset_telemetry(self) -> ShieldTelemetry | None:
         """The shield's telemetry since the last call, merged over the environments (None: no shield)."""
         if self.shield_config is None:

@@ -203,6 +203,7 @@ def run_iterations(
                 **rollout_metrics(result, config),
                 **update.to_log_dict(),
                 "time/sampling": t_sample,
+                "time/physics": result.physics_seconds,
                 "time/learner": t_learn,
                 "time/iteration": t_sample + t_learn,
             }

@@ -85,6 +85,10 @@ def test_results_do_not_depend_on_worker_count_or_batch_shape(ray_cluster):
     # And a plain in-process runner, no Ray at all, gives the same episodes.
     local = RolloutRunner(load_config(None, TINY), num_envs=5).run(params, 3, list(range(6)))
     _same(a.records, local.records)
+    # The time in MuJoCo's steps is part of each task's time: within a task, and within the iteration's wall
+    # time on each worker (2 here).
+    assert 0 < local.physics_seconds < local.seconds
+    assert 0 < b.physics_seconds < 2 * b.seconds
 
 
 def test_worker_os_exit_mid_iteration_loses_and_duplicates_nothing(ray_cluster):
