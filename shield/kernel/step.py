@@ -107,11 +107,8 @@ def shield_kernel(
     p0, M, a0, lin, u_try, JK = s.p0, s.M, s.a0, s.lin, s.u_try, s.JK
     for j in range(nd):
         a0[j] = action[kc.decision[j]]
-    worst = -math.inf  # the inside test needs only the predicted positions (p0 + M a0 is the position itself)
-    for k in range(K):
-        for f in range(A.shape[0]):
-            worst = max(worst, A[f, 0] * p0[3 * k] + A[f, 1] * p0[3 * k + 1] + A[f, 2] * p0[3 * k + 2] - b[f])
-    if worst <= kc.inside_tol and math.isfinite(p0.sum()):  # (max() skips a NaN: check it)
+    # The inside test needs only the predicted positions (p0 + M a0 is the position itself).
+    if _worst_excess(A, b, p0, K) <= kc.inside_tol and math.isfinite(p0.sum()):  # (max() skips a NaN: check it)
         out[:nd] = a0
         out[nd] = 0.0
         return INACTIVE
@@ -133,11 +130,8 @@ def shield_kernel(
         no = bool(False)  # noqa: UP018 (not a literal: one compiled relock, see project)
         relock(cv.MI, s.q, s.v, s.qacc, s.u_prev, u_try, no, kc, cv, LK, lock)
         predict_cached(s.q, s.v, s.qacc, s.u_prev, u_try, lock, kc, cv, s.fk_q, p0, free, JK, s.predict)
-        worst = -math.inf  # p0 is now the prediction for the projected action itself
-        for k in range(K):
-            for f in range(A.shape[0]):
-                worst = max(worst, A[f, 0] * p0[3 * k] + A[f, 1] * p0[3 * k + 1] + A[f, 2] * p0[3 * k + 2] - b[f])
-        if worst <= kc.inside_tol:
+        # p0 is now the prediction for the projected action itself.
+        if _worst_excess(A, b, p0, K) <= kc.inside_tol:
             break  # it is already inside at every horizon under its own map: keep it (as the reference)
         decision_columns(cv.MK, JK, free, u_try, p0, M)
         a2, status2 = _project(a0, p0, M, A, b, palm, kc, work.qp)
@@ -150,6 +144,17 @@ def shield_kernel(
         corr += (a[j] - a0[j]) ** 2
     out[nd] = math.sqrt(corr)  # the correction |a − a0|, for the telemetry
     return status
+
+
+@nb.njit(cache=True)
+def _worst_excess(A: Array, b: Array, p0: Array, K: int) -> float:
+    """max over the K predicted palm positions p0[3k:3k+3] and the faces f of A[f]·p − b[f]: how far the worst
+    prediction lies outside the polyhedron (<= 0: inside at every horizon; a NaN is skipped by max)."""
+    worst = -math.inf
+    for k in range(K):
+        for f in range(A.shape[0]):
+            worst = max(worst, A[f, 0] * p0[3 * k] + A[f, 1] * p0[3 * k + 1] + A[f, 2] * p0[3 * k + 2] - b[f])
+    return worst
 
 
 @nb.njit(cache=True)
