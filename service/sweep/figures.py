@@ -94,17 +94,34 @@ def fig3_training(groups: Sequence[Group], logs: list[paper.PaperLog]) -> Figure
     return fig
 
 
+class _Slots:
+    """Grouped bars: per x tick (a radius) `labels` side by side, each with `per_label` bars, all within 0.8."""
+
+    def __init__(self, labels: int, per_label: int) -> None:
+        self.per_label, self.total = per_label, labels * per_label
+        self.width = 0.8 / self.total
+
+    def x(self, tick: int, label: int, bar: int = 0) -> float:
+        """The centre of bar `bar` of label `label` at tick `tick`."""
+        return tick + (label * self.per_label + bar - (self.total - 1) / 2) * self.width
+
+
+def _once(ax, name: str) -> str | None:
+    """`name` as a bar's legend label the first time the axes see it, None after (one legend entry each)."""
+    return None if name in ax.get_legend_handles_labels()[1] else name
+
+
 def _bars(ax, groups: Sequence[Group], count: str, with_paper: bool, colours: dict[str, str]) -> None:
     radii = sorted({g.radius for g in groups})
     labels = list(dict.fromkeys(g.label for g in groups))
-    slots = len(labels) * (2 if with_paper else 1)
-    width = 0.8 / slots
+    slots = _Slots(len(labels), 2 if with_paper else 1)
+    width = slots.width
     for gi, radius in enumerate(radii):
         for li, label in enumerate(labels):
             g = next((g for g in groups if g.radius == radius and g.label == label), None)
             if g is None:
                 continue
-            x = gi + (li * (2 if with_paper else 1) - (slots - 1) / 2) * width
+            x = slots.x(gi, li)
             result = pooled(g, count)
             if result is None:
                 continue
@@ -116,21 +133,19 @@ def _bars(ax, groups: Sequence[Group], count: str, with_paper: bool, colours: di
                 yerr=half if np.isfinite(half) else None,
                 capsize=3,
                 color=colours[label],
-                label=None if label in ax.get_legend_handles_labels()[1] else label,
+                label=_once(ax, label),
             )
             ax.plot([x] * len(seeds), seeds, "k.", ms=4)
             bar = paper.paper_bar(g.config)
             if with_paper and bar is not None:
-                name = f"paper: {label}"
-                shown = name in ax.get_legend_handles_labels()[1]
                 ax.bar(
-                    x + width,
+                    slots.x(gi, li, 1),
                     bar,
                     width,
                     color="white",
                     edgecolor=colours[label],
                     hatch="//",
-                    label=None if shown else name,
+                    label=_once(ax, f"paper: {label}"),
                 )
     ax.set_xticks(range(len(radii)), [f"r = {r:g} m" for r in radii])
     ax.grid(axis="y", alpha=0.3)
@@ -187,8 +202,7 @@ def fig_shield(groups: Sequence[Group]) -> Figure | None:
     labels = list(dict.fromkeys(g.label for g in shielded))
     fig, (ax_v, ax_s) = plt.subplots(1, 2, figsize=(12, 4.5))
     variants = (("as_trained", "shield on", 1.0, None), ("shield_off", "shield off", 0.45, "//"))
-    slots = len(labels) * 3
-    width = 0.8 / slots
+    slots = _Slots(len(labels), 3)
     for ri, radius in enumerate(radii):
         for li, label in enumerate(labels):
             g = next((g for g in shielded if g.radius == radius and g.label == label), None)
@@ -206,7 +220,6 @@ def fig_shield(groups: Sequence[Group]) -> Figure | None:
                 ),
                 None,
             )
-            base = ri + (3 * li - (slots - 1) / 2) * width
             bars = [(g, which, name, alpha, hatch) for which, name, alpha, hatch in variants]
             if unshielded is not None and g.config.iterations > 0:
                 bars.append((unshielded, "as_trained", "trained without shield", 0.25, ".."))
@@ -216,17 +229,16 @@ def fig_shield(groups: Sequence[Group]) -> Figure | None:
                     continue
                 tag = f"{label}: {name}"
                 for ax, value, err in ((ax_v, v[0], v[1]), (ax_s, s[0], None)):
-                    shown = tag in ax.get_legend_handles_labels()[1]
                     ax.bar(
-                        base + k * width,
+                        slots.x(ri, li, k),
                         value,
-                        width,
+                        slots.width,
                         yerr=err if err is not None and np.isfinite(err) else None,
                         capsize=3,
                         color=f"C{li}",
                         alpha=alpha,
                         hatch=hatch,
-                        label=None if shown else tag,
+                        label=_once(ax, tag),
                     )
     for ax, title in ((ax_v, "evaluation violations per episode (Eq. 1)"), (ax_s, "evaluation success (%)")):
         ax.set_xticks(range(len(radii)), [f"r = {r:g} m" for r in radii])
