@@ -5,7 +5,9 @@
 #
 #   deploy/reproduce.sh run [SWEEPS_DIR]          # each sweep into SWEEPS_DIR/NAME, resumed if it exists
 #   deploy/reproduce.sh publish SWEEPS_DIR OUT    # copy the small files (configs, metrics, evaluations,
-#                                                 # policies, sweep.yaml, trials.csv) to OUT, e.g. for git
+#                                                 # policies, sweep.yaml, trials.csv) to OUT, e.g. for git,
+#                                                 # and each unfinished trial's last checkpoint (its resume
+#                                                 # point: `cp -r OUT/NAME SWEEPS_DIR/` elsewhere, then `run`)
 #   deploy/reproduce.sh report OUT                # dexsafe report over OUT's sweeps, beside the authors' logs
 #
 # Extra arguments for `dexsafe sweep` (e.g. --address http://HEAD:8265) go in $DEXSAFE_SWEEP_ARGS.
@@ -37,6 +39,20 @@ case "${1:-}" in
         -name sweep.yaml -o -name trials.csv -o -name config.yaml -o -name metrics.csv -o -name evaluation.json \
         -o -name 'policy.safetensors' -o -name policy.json -o -path './logs/*.log' \) -print0 |
         xargs -0 -r cp --parents -t "$out/$name")
+      # An unfinished trial's resume point: its newest checkpoint only (older ones in OUT go).
+      for trial in "$2/$name"/trials/*/; do
+        [ -d "$trial/checkpoints" ] && [ ! -f "$trial/evaluation.json" ] || continue
+        last=$(find "$trial/checkpoints" -name 'ckpt_*.safetensors' | sort | tail -n 1)
+        [ -n "$last" ] || continue
+        dest="$out/$name/trials/$(basename "$trial")/checkpoints"
+        mkdir -p "$dest"
+        find "$dest" -name 'ckpt_*.safetensors' ! -name "$(basename "$last")" -delete
+        cp "$last" "$dest/"
+      done
+      # A trial finished since: its resume point is no longer needed.
+      for trial in "$out/$name"/trials/*/; do
+        if [ -f "$trial/evaluation.json" ]; then rm -rf "$trial/checkpoints"; fi
+      done
     done
     ;;
   report)

@@ -1,4 +1,5 @@
-"""deploy/reproduce.sh: `publish` copies what a report and a reader need, and nothing heavy."""
+"""deploy/reproduce.sh: `publish` copies what a report and a reader need, nothing heavy but an unfinished trial's
+resume point."""
 
 import subprocess
 from pathlib import Path
@@ -38,9 +39,30 @@ def test_publish_copies_results_and_leaves_state_behind(tmp_path):
     _touch(sweeps, *kept, *left)
     # Paths relative to the caller's directory, as a user types them.
     subprocess.run(["bash", str(SCRIPT), "publish", "sweeps", "out"], check=True, timeout=60, cwd=tmp_path)
-    copied = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
-    assert copied == sorted(kept)
+    assert _files(out) == sorted(kept)
     assert all((out / rel).read_text() == rel for rel in kept)
+
+
+def _files(root: Path) -> list[str]:
+    return sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file())
+
+
+def test_publish_keeps_only_the_newest_checkpoint_of_an_unfinished_trial_until_it_finishes(tmp_path):
+    sweeps, out = tmp_path / "sweeps", tmp_path / "out"
+    trial = "repro_learners/trials/trpo,seed=123"
+    _touch(sweeps, f"{trial}/metrics.csv", f"{trial}/checkpoints/ckpt_000010.safetensors",
+           f"{trial}/checkpoints/ckpt_000020.safetensors")  # fmt: skip
+    publish = ["bash", str(SCRIPT), "publish", str(sweeps), str(out)]
+    subprocess.run(publish, check=True, timeout=60)
+    assert _files(out) == [f"{trial}/checkpoints/ckpt_000020.safetensors", f"{trial}/metrics.csv"]
+    # Later: a newer checkpoint replaces the older one in OUT.
+    _touch(sweeps, f"{trial}/checkpoints/ckpt_000030.safetensors")
+    subprocess.run(publish, check=True, timeout=60)
+    assert _files(out) == [f"{trial}/checkpoints/ckpt_000030.safetensors", f"{trial}/metrics.csv"]
+    # Finished: the resume point goes, the results stay.
+    _touch(sweeps, f"{trial}/evaluation.json", f"{trial}/policy.safetensors")
+    subprocess.run(publish, check=True, timeout=60)
+    assert _files(out) == [f"{trial}/{f}" for f in ("evaluation.json", "metrics.csv", "policy.safetensors")]
 
 
 @pytest.mark.parametrize("args", [[], ["publish", "only-one"], ["report"], ["nonsense"]])
