@@ -1,7 +1,10 @@
 """The rollout service and the training driver on a 2-CPU embedded Ray: counts, seeding, faults, resume."""
 
+import shutil
+import subprocess
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,6 +20,8 @@ from service.training import runs
 from service.training.driver import train
 from service.training.metrics import read_metrics
 from service.training.stats import mean_ci95, wilson_ci95
+
+REPO = Path(__file__).resolve().parents[2]
 
 pytestmark = [pytest.mark.ray, pytest.mark.mujoco]
 
@@ -201,11 +206,22 @@ def test_resume_equals_uninterrupted(ray_cluster, tmp_path):
         train(config, tmp_path / "cut", progress=False, on_iteration=interrupt)
     assert len(read_metrics(tmp_path / "cut")) == 3  # one row more than the last checkpoint holds
     assert [n for n, _ in runs.list_checkpoints(tmp_path / "cut")] == [0, 2]
+    # The same interrupted run as `deploy/reproduce.sh publish` keeps it (config, metrics and only the newest
+    # checkpoint; no TensorBoard events, no demonstrations), copied before the original resumes.
+    sweep = tmp_path / "sweeps" / "repro_learners"
+    (sweep / "trials").mkdir(parents=True)
+    shutil.copytree(tmp_path / "cut", sweep / "trials" / "t")
+    subprocess.run(["bash", str(REPO / "deploy" / "reproduce.sh"), "publish", str(tmp_path / "sweeps"),
+                    str(tmp_path / "published")], check=True, timeout=60)  # fmt: skip
+    published = tmp_path / "published" / "repro_learners" / "trials" / "t"
+    assert sorted(p.name for p in published.rglob("*") if p.is_file()) == [
+        "ckpt_000002.safetensors", "config.yaml", "metrics.csv"]  # fmt: skip
     train(config, tmp_path / "cut", resume=True, progress=False)
+    train(config, published, resume=True, progress=False)
 
     a, b = read_metrics(tmp_path / "straight"), read_metrics(tmp_path / "cut")
     assert [r["iteration"] for r in b] == ["0", "1", "2", "3"]
-    assert _comparable(a) == _comparable(b)
+    assert _comparable(a) == _comparable(b) == _comparable(read_metrics(published))
     for tag in ("rollout/return", "rollout/violations_per_episode", "learner/kl"):
         tb_a, tb_b = _tb_scalars(tmp_path / "straight", tag), _tb_scalars(tmp_path / "cut", tag)
         assert [step for step, _ in tb_b] == [0, 1, 2, 3]  # step 2 once: the interrupted run's was purged
