@@ -20,7 +20,7 @@ controls, copies). Then one full training iteration of 40,000 steps (200 episode
 learner.
 
     python benchmarks/bench_rollout.py [--steps 20000] [--cores 2] [--rounds 3] [--envs-per-worker 8[,16,...]]
-                                       [--skip-iteration] [--skip-split]
+                                       [--skip-iteration] [--skip-split] [--policy-file RUN/policy.safetensors]
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ import argparse
 import multiprocessing as mp
 import os
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -43,8 +44,8 @@ _CONTROLS: list[np.ndarray] = []
 
 
 def _record_controls(steps: int) -> int:
-    """In a physics process: play `steps` env steps' worth of episodes once with the same policy as (d) (fresh
-    learner, sampled actions) and keep their controls, so that replays pay for the same physics as (d)."""
+    """In a physics process: play `steps` env steps' worth of episodes once with the same policy as (d) (sampled
+    actions) and keep their controls, so that replays pay for the same physics as (d)."""
     from service.task.env import ConstrainedRelocateEnv
 
     global _ENV
@@ -107,13 +108,24 @@ def physics_limit(steps: int, cores: int) -> float:
         physics.close()
 
 
+#: With --policy-file, every measurement's policy (read from the environment, so the physics processes see it).
+_POLICY_ENV = "DEXSAFE_BENCH_POLICY"
+
+
 def _policy():
+    """The policy of every measurement: a fresh learner's, or the one --policy-file names (a trained policy's
+    episodes grasp and carry the ball: more contacts, dearer physics)."""
     from learner.config import LearnerConfig
     from learner.learner import Learner
     from learner.networks import NumpyPolicy
 
-    learner = Learner(OBS_DIM, ACT_DIM, LearnerConfig(), seed=0)
-    return learner.numpy_params(), NumpyPolicy(learner.numpy_params())
+    if os.environ.get(_POLICY_ENV):
+        from learner.policy_io import load_policy
+
+        params, _ = load_policy(Path(os.environ[_POLICY_ENV]))
+    else:
+        params = Learner(OBS_DIM, ACT_DIM, LearnerConfig(), seed=0).numpy_params()
+    return params, NumpyPolicy(params)
 
 
 def plain_loop(steps: int) -> float:
@@ -245,7 +257,16 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3, help="interleaved (a), (d) measurement rounds")
     parser.add_argument("--skip-iteration", action="store_true")
     parser.add_argument("--skip-split", action="store_true", help="skip (e), the split of one worker's time")
+    parser.add_argument(
+        "--policy-file",
+        type=Path,
+        help="measure (a)-(e) with this policy (RUN/policy.safetensors) instead of a fresh learner's; the "
+        "iteration keeps a fresh learner",
+    )
     args = parser.parse_args()
+    if args.policy_file is not None:
+        os.environ[_POLICY_ENV] = str(args.policy_file.resolve())
+        _policy()  # a bad file fails here, before any process starts
 
     ks = [int(k) for k in args.envs_per_worker.split(",")]
     print(f"{args.steps} env steps per measurement, {args.cores} cores, {args.rounds} interleaved rounds")
