@@ -8,7 +8,7 @@ calls `mj_step` (and, when the shield falls back or the cylinder's far end follo
 
 The single environment (`dexsafe/ConstrainedRelocate-v0`, `service.task.env`) stays the public face of the task:
 each environment here is one, and resets go through it (its reset distribution, geometry and latch), so an
-episode here is bit for bit the same as that environment stepped alone (tests/test_batched_env.py).
+episode here is bit for bit the same as that environment stepped alone (tests/task/test_batched_env.py).
 """
 
 from __future__ import annotations
