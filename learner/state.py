@@ -2,7 +2,8 @@
 observation normaliser), the value fits' Adam states, the learner's RNG and the iteration count.
 
 The update (`learner.learner.Learner`) reads and changes this state; this module builds it from a seed and
-turns it into flat numpy arrays plus JSON-able metadata and back (a checkpoint, see `service/training/runs.py`), exactly.
+turns it into flat numpy arrays plus JSON-able metadata and back, exactly (a checkpoint: see
+`service/training/runs.py`).
 """
 
 from __future__ import annotations
