@@ -64,7 +64,7 @@ class IterationResult(NamedTuple):
     episodes_per_node: Mapping[str, int] = MappingProxyType({})  # node name (ip/id) -> episodes it ran (kept)
     nodes_alive: int = 0  # nodes of the cluster alive when the iteration ended
     nodes_lost: tuple[str, ...] = ()  # nodes with workers of this pool found dead during the iteration
-    physics_seconds: float = 0.0  # time in MuJoCo's steps, summed over the tasks kept (CPU seconds)
+    physics_seconds: float = 0.0  # wall time inside mj_step, summed over the tasks kept (s)
 
 
 class _Task(NamedTuple):

@@ -76,7 +76,7 @@ class BatchedRelocateEnv:
         self.task = TaskBatch(K, constraint, horizon)
         #: Seconds spent in MuJoCo's steps since the last `take_physics_seconds` (two clock reads per step of
         #: all K: what "the physics alone" costs, measured on these very episodes).
-        self.physics_seconds = 0.0
+        self._physics_seconds = 0.0
         self.obs = np.zeros((K, OBS_DIM))
         self.executed = np.zeros((K, ACT_DIM))
         self.live = np.zeros(K, dtype=np.bool_)
@@ -146,7 +146,7 @@ class BatchedRelocateEnv:
             model, data, data_ctrl = physics[k]
             data_ctrl[:] = ctrl[k]
             mujoco.mj_step(model, data, nstep=frame_skip)
-        self.physics_seconds += perf_counter() - t0
+        self._physics_seconds += perf_counter() - t0
         task = self.task
         np.concatenate(self._hand, out=task.hand.reshape(-1))
         np.concatenate(self._palm, out=task.palm.reshape(-1))
@@ -187,7 +187,7 @@ class BatchedRelocateEnv:
     # -- telemetry -------------------------------------------------------------------------------------
     def take_physics_seconds(self) -> float:
         """The seconds spent in MuJoCo's steps since the last call (and start counting again)."""
-        seconds, self.physics_seconds = self.physics_seconds, 0.0
+        seconds, self._physics_seconds = self._physics_seconds, 0.0
         return seconds
 
     def reset_telemetry(self) -> ShieldTelemetry | None:

@@ -77,7 +77,7 @@ _LEARNER = {
 }
 _TIME = {
     "time/sampling": "wall time of the iteration's rollouts (s)",
-    "time/physics": "time in MuJoCo's steps during the iteration's rollouts, summed over the workers (CPU s): "
+    "time/physics": "wall time inside mj_step during the iteration's rollouts, summed over the workers (s): "
     "the physics alone of these episodes; time/physics / workers / time/sampling is the fraction of the physics "
     "limit reached",
     "time/learner": "wall time of the learner's part of the iteration (s)",
