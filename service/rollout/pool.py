@@ -67,6 +67,30 @@ class IterationResult(NamedTuple):
     physics_seconds: float = 0.0  # wall time inside mj_step, summed over the tasks kept (s)
 
 
+class NodeWatch:
+    """Which of the nodes this pool's workers ran on are dead, each counted once.
+
+    A worker's loss is seen at once, its node's only when the GCS's health checks give up on it, which can be
+    iterations later, when the worker's replacement no longer records where the lost worker ran. So a node whose
+    worker was lost is watched until it is found dead (or stays watched, harmlessly, if it lives on)."""
+
+    def __init__(self) -> None:
+        self.lost: set[str] = set()
+        self._watched: set[str] = set()
+
+    def worker_lost(self, node: str | None) -> None:
+        if node is not None and node not in self.lost:
+            self._watched.add(node)
+
+    def newly_dead(self, used: set[str], alive: set[str]) -> list[str]:
+        """The nodes among `used` (where workers run now) and the watched ones not in `alive`, not counted
+        before; from now on counted."""
+        dead = sorted((used | self._watched) - alive - self.lost)
+        self.lost.update(dead)
+        self._watched.difference_update(dead)
+        return dead
+
+
 class _Task(NamedTuple):
     indices: tuple[int, ...]
     worker: int
@@ -102,7 +126,7 @@ class RolloutPool:
         self.nodes: list[str | None] = [None] * self.num_workers  # each worker's node id, once it runs
         self._starting: dict[int, Any] = {}  # worker -> its node_id() call, for replacements not yet running
         self._names: dict[str, str] = {}  # node id -> "ip/id" as logged
-        self.lost_nodes: set[str] = set()  # nodes this pool had workers on, found dead
+        self._node_watch = NodeWatch()  # the nodes this pool had workers on, found dead
         self.total_failures = 0
         self._version = 0
         # Wait for every actor to have built its environments, so timeouts below measure rollouts only.
@@ -132,6 +156,7 @@ class RolloutPool:
             ray.kill(dead, no_restart=True)
         except RayError:
             pass
+        self._node_watch.worker_lost(node)
         self.workers[worker] = self._spawn()
         self.nodes[worker] = None
         self._starting[worker] = self.workers[worker].node_id.remote()
@@ -172,11 +197,11 @@ class RolloutPool:
         return alive
 
     def _check_nodes(self, had: set[str]) -> tuple[int, tuple[str, ...]]:
-        """(nodes alive, the nodes newly found dead among `had`: those this pool's workers were on)."""
+        """(nodes alive, the nodes newly found dead: among `had`, where workers ran this iteration, and those
+        whose workers were lost before)."""
         alive = self._refresh_nodes()
-        lost = sorted(n for n in had - alive if n not in self.lost_nodes)
+        lost = self._node_watch.newly_dead(had, alive)
         for node in lost:
-            self.lost_nodes.add(node)
             log.warning("node %s lost: its rollout workers are replaced on the nodes alive", self.node_name(node))
         return len(alive), tuple(self.node_name(n) for n in lost)
 

@@ -374,6 +374,23 @@ def test_split_tasks_worked_by_hand():
     assert [len(t) for t in split_tasks(40, 2, 5)] == [5, 5, 5, 5, 5, 4, 3, 2, 2, 1, 1, 1, 1]
 
 
+def test_a_node_declared_dead_iterations_after_its_worker_was_lost_is_counted_once():
+    """The GCS can declare a node dead iterations after its worker's loss was seen, when no worker of the pool
+    runs there any more: it is still counted, once; a node whose worker crashed but which lives on is not."""
+    from service.rollout.pool import NodeWatch
+
+    watch = NodeWatch()
+    assert watch.newly_dead({"a", "b"}, alive={"a", "b"}) == []
+    watch.worker_lost("b")  # its replacement waits for a node: workers run on "a" only now
+    watch.worker_lost(None)  # a replacement lost before it ran: where is unknown, nothing to watch
+    assert watch.newly_dead({"a"}, alive={"a", "b"}) == []  # the GCS has not given up on "b" yet
+    assert watch.newly_dead({"a"}, alive={"a"}) == ["b"]
+    assert watch.newly_dead({"a"}, alive={"a"}) == []  # counted once
+    watch.worker_lost("a")  # a crash; "a" lives on
+    assert watch.newly_dead({"c"}, alive={"a", "c"}) == []
+    assert watch.newly_dead({"c"}, alive={"c"}) == ["a"] and watch.lost == {"a", "b"}
+
+
 def test_hung_worker_is_killed_and_its_episodes_rerun(ray_cluster):
     """8 episodes in tasks [0 1] [2 3] [4] [5] [6] [7]; worker 1 holds [4] and [5] when it hangs for 600 s. Its
     task times out after 3 s: it is killed (one failure) and replaced, and exactly its two queued episodes are
