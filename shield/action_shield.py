@@ -24,16 +24,18 @@ from shield.action_map import ArmActionMap, PredictiveActionMap
 from shield.config import ShieldConfig
 from shield.geometry import CylinderGeometry
 from shield.kernel import CompiledPredictiveShield
+from shield.kernel.batch import settle_batch
 from shield.polytope import Polytope, inscribed_prism
 from shield.projection import INSIDE_TOL, Projection, Shield
 from shield.status import ShieldStatus
+from shield.telemetry import BatchTally
 
 Array = NDArray[np.float64]
 #: The whole hold action [nu] of a slot's environment: evaluated only when the shield falls back.
 Hold = Callable[[], Array]
 
-_INACTIVE, _PROJECTED = int(ShieldStatus.INACTIVE), int(ShieldStatus.PROJECTED)
-_RECOVERING, _FALLBACK = int(ShieldStatus.RECOVERING), int(ShieldStatus.FALLBACK)
+_INACTIVE = int(ShieldStatus.INACTIVE)
+_FALLBACK = int(ShieldStatus.FALLBACK)
 
 
 def uses_compiled_kernel(config: ShieldConfig) -> bool:
@@ -231,28 +233,34 @@ class ActionShield:
         executed[dec] = result.action
         return executed, result
 
-    def decide_many(self, slots: NDArray[np.int64], actions: Array, holds: Sequence[Hold]) -> Decisions:
+    def decide_many(
+        self, slots: NDArray[np.int64], actions: Array, holds: Sequence[Hold], tally: BatchTally | None = None
+    ) -> Decisions:
         """`decide` for row r of `actions` [k, nu] (float64, C order) in slot slots[r] (-1: leave the row alone,
-        INACTIVE), in place; holds[r]: row r's hold action. With the compiled kernel, one call for all rows."""
+        INACTIVE), in place; holds[r]: row r's hold action. With the compiled kernel, one call for all rows.
+        `tally`: count each shielded row's decision in its row (one compiled call, not a Python loop)."""
         k = len(slots)
         statuses = np.full(k, _INACTIVE, dtype=np.int64)
         corrections, solve_us = np.zeros(k), np.zeros(k)
-        shielded = np.flatnonzero(slots >= 0)
-        if not len(shielded):
-            return Decisions(statuses, corrections, solve_us)
         compiled = self.compiled
         if compiled is None:  # the Python reference, one row at a time
-            for r in shielded.tolist():
+            for r in np.flatnonzero(slots >= 0).tolist():
                 actions[r], result = self.decide(int(slots[r]), np.array(actions[r], dtype=np.float64), holds[r])
                 statuses[r], corrections[r], solve_us[r] = result.status, result.correction, result.solve_us
+            if tally is not None:
+                tally.add(slots, statuses, corrections, solve_us)
+            return Decisions(statuses, corrections, solve_us)
+        shielded = int(np.count_nonzero(slots >= 0))
+        if not shielded:
             return Decisions(statuses, corrections, solve_us)
         start = time.perf_counter()
         statuses[:] = compiled.step_many(slots, actions)
-        share = (time.perf_counter() - start) * 1e6 / len(shielded)
-        moved = (statuses == _PROJECTED) | (statuses == _RECOVERING)
-        np.copyto(corrections, compiled.outs[slots, -1], where=moved)
+        share = (time.perf_counter() - start) * 1e6 / shielded
+        if settle_batch(slots, statuses, compiled.outs, corrections):  # rows that fell back: hold their palms
+            for r in np.flatnonzero(statuses == _FALLBACK).tolist():
+                actions[r], result = self.fallback(int(slots[r]), actions[r], holds[r], share)
+                corrections[r] = result.correction
         solve_us[statuses != _INACTIVE] = share
-        for r in np.flatnonzero(statuses == _FALLBACK).tolist():
-            actions[r], result = self.fallback(int(slots[r]), actions[r], holds[r], share)
-            corrections[r] = result.correction
+        if tally is not None:
+            tally.add(slots, statuses, corrections, share)
         return Decisions(statuses, corrections, solve_us)

@@ -9,12 +9,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba as nb
 import numpy as np
+from numpy.typing import NDArray
 
 from shield.projection import Projection
 from shield.status import ShieldStatus
 
 _INACTIVE = ShieldStatus.INACTIVE.label
+_INACTIVE_CODE = int(ShieldStatus.INACTIVE)
 
 
 @dataclass
@@ -75,3 +78,77 @@ class ShieldTelemetry:
         for status, count in self.status_counts.items():
             out[f"shield/status_{status}"] = float(count)
         return out
+
+
+@nb.njit(cache=True)
+def tally_rows(
+    slots: NDArray[np.int64],
+    codes: NDArray[np.int64],
+    corrections: NDArray[np.float64],
+    counts: NDArray[np.int64],
+    corrections_sum: NDArray[np.float64],
+    correction_max: NDArray[np.float64],
+) -> int:
+    """Count each shielded row's decision (slots[r] >= 0) in its row of the telemetry arrays: counts [k, statuses]
+    by status, corrections_sum [k] and correction_max [k]. Returns how many were not INACTIVE (each has a solve
+    time). One compiled call per step, in place of a handful of fancy-indexed numpy updates."""
+    solved = 0
+    for r in range(slots.shape[0]):
+        if slots[r] < 0:
+            continue
+        code = codes[r]
+        counts[r, code] += 1
+        corrections_sum[r] += corrections[r]  # 0 where the shield left the action alone
+        if corrections[r] > correction_max[r]:
+            correction_max[r] = corrections[r]
+        solved += code != _INACTIVE_CODE
+    return solved
+
+
+class BatchTally:
+    """The telemetry of `rows` environments' shield decisions, one row each, kept in arrays that one compiled call
+    per step updates (`add`); `take` gives a `ShieldTelemetry`, the rows' merged in row order, as the rows' own
+    telemetries merged would be."""
+
+    def __init__(self, rows: int) -> None:
+        self.rows = rows
+        self.counts = np.zeros((rows, len(ShieldStatus)), dtype=np.int64)
+        self.corrections_sum = np.zeros(rows)
+        self.correction_max = np.zeros(rows)
+        self._solves: list[tuple[float, int]] = []  # per step: (each solve's time in µs, how many rows solved)
+
+    def add(
+        self,
+        slots: NDArray[np.int64],
+        statuses: NDArray[np.int64],
+        corrections: NDArray[np.float64],
+        solve_us: float | NDArray[np.float64],
+    ) -> None:
+        """One step's decisions: row r was shielded when slots[r] >= 0, with statuses[r] (`ShieldStatus` values)
+        and corrections[r]. solve_us: each row's solve time (µs; 0: none), or one time that each row not INACTIVE
+        took (a compiled batch's, shared)."""
+        solved = tally_rows(slots, statuses, corrections, self.counts, self.corrections_sum, self.correction_max)
+        if isinstance(solve_us, np.ndarray):
+            self._solves.extend((float(us), 1) for us in solve_us[solve_us > 0])
+        elif solved and solve_us > 0:
+            self._solves.append((solve_us, solved))
+
+    def take(self) -> ShieldTelemetry:
+        """The telemetry since the last call (and start counting again)."""
+        merged: ShieldTelemetry | None = None
+        for r in range(self.rows):
+            counts = self.counts[r].tolist()
+            part = ShieldTelemetry(
+                steps=sum(counts),
+                corrections_sum=float(self.corrections_sum[r]),
+                correction_max=float(self.correction_max[r]),
+                status_counts={s.label: c for s, c in zip(ShieldStatus, counts, strict=True)},
+            )
+            merged = part if merged is None else merged.merge(part)
+        assert merged is not None
+        merged.solve_us = [us for us, n in self._solves for _ in range(n)]
+        self.counts[:] = 0
+        self.corrections_sum[:] = 0.0
+        self.correction_max[:] = 0.0
+        self._solves = []
+        return merged

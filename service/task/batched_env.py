@@ -24,7 +24,7 @@ from service.task.env import ConstrainedRelocateEnv, NonFinite
 from service.task.shielded import ShieldedEnv, shield_envs
 from shield.config import ConstraintConfig, ShieldConfig
 from shield.status import ShieldStatus
-from shield.telemetry import ShieldTelemetry
+from shield.telemetry import BatchTally, ShieldTelemetry
 
 
 class BatchedRelocateEnv:
@@ -90,10 +90,7 @@ class BatchedRelocateEnv:
         self._slots = np.arange(K, dtype=np.int64)
         self.shield_codes = np.zeros(K, dtype=np.int64)
         self.shield_corrections = np.zeros(K)
-        self._tele_counts = np.zeros((K, len(ShieldStatus)), dtype=np.int64)
-        self._tele_corr_sum = np.zeros(K)
-        self._tele_corr_max = np.zeros(K)
-        self._tele_solve_us: list[list[float]] = [[] for _ in range(K)]
+        self._tally = BatchTally(K)
 
     # -- episodes --------------------------------------------------------------------------------------
     def reset(self, k: int, seed: int) -> NDArray[np.float64]:
@@ -163,26 +160,18 @@ class BatchedRelocateEnv:
         wrappers, face = self.wrappers, self.face
         assert wrappers is not None and face is not None
         counted = self.live & self.shield_active
-        codes, corrections = self.shield_codes, self.shield_corrections
-        codes[:] = ShieldStatus.INACTIVE
-        corrections[:] = 0.0
         if not counted.any():
+            self.shield_codes[:] = ShieldStatus.INACTIVE
+            self.shield_corrections[:] = 0.0
             return
         # The polyhedron: once per episode, or every step when its far end follows the ball.
         stale = counted if not wrappers[0]._fixed_geometry else counted & ~self._poly_ready
         for k in np.flatnonzero(stale).tolist():
             wrappers[k].sync_polytope()
         self._poly_ready |= counted
-        decisions = face.decide_many(np.where(counted, self._slots, -1), executed, self._holds)
-        codes[:] = decisions.statuses
-        corrections[:] = decisions.corrections
-        rows = np.flatnonzero(counted)
-        self._tele_counts[rows, codes[rows]] += 1
-        self._tele_corr_sum[rows] += corrections[rows]  # 0 where the shield left the action alone
-        np.maximum(self._tele_corr_max, corrections, out=self._tele_corr_max)
-        solve_us = decisions.solve_us
-        for k in np.flatnonzero(solve_us > 0).tolist():
-            self._tele_solve_us[k].append(float(solve_us[k]))
+        decisions = face.decide_many(np.where(counted, self._slots, -1), executed, self._holds, self._tally)
+        self.shield_codes[:] = decisions.statuses
+        self.shield_corrections[:] = decisions.corrections
 
     # -- telemetry -------------------------------------------------------------------------------------
     def take_physics_seconds(self) -> float:
@@ -192,24 +181,7 @@ class BatchedRelocateEnv:
 
     def reset_telemetry(self) -> ShieldTelemetry | None:
         """The shield's telemetry since the last call, merged over the environments (None: no shield)."""
-        if self.shield_config is None:
-            return None
-        merged: ShieldTelemetry | None = None
-        for k in range(self.num_envs):
-            counts = self._tele_counts[k].tolist()
-            part = ShieldTelemetry(
-                steps=sum(counts),
-                corrections_sum=float(self._tele_corr_sum[k]),
-                correction_max=float(self._tele_corr_max[k]),
-                status_counts={s.label: c for s, c in zip(ShieldStatus, counts, strict=True)},
-                solve_us=self._tele_solve_us[k],
-            )
-            merged = part if merged is None else merged.merge(part)
-        self._tele_counts[:] = 0
-        self._tele_corr_sum[:] = 0.0
-        self._tele_corr_max[:] = 0.0
-        self._tele_solve_us = [[] for _ in range(self.num_envs)]
-        return merged
+        return self._tally.take() if self.shield_config is not None else None
 
     def close(self) -> None:
         for env in self.envs:

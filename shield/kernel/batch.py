@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 from .constants import KernelConstants
 from .layout import KernelWork, kernel_work
 from .pointers import floats_at, unowned
-from .qp import INACTIVE, PROJECTED, RECOVERING, QpWork
+from .qp import FALLBACK, INACTIVE, PROJECTED, RECOVERING, QpWork
 from .step import shield_kernel
 
 Array = NDArray[np.float64]
@@ -168,3 +168,17 @@ def schedule(
         else:
             age[e] += 1
     return due[:k]
+
+
+@nb.njit(cache=True)
+def settle_batch(slots: NDArray[np.int64], codes: NDArray[np.int64], out: Array, corrections: Array) -> int:
+    """After `shield_batch`: each row's correction, |executed − policy| of its decision actions (out[slot, -1] of
+    a projected or recovering row, else 0), into corrections [k]. Returns how many rows fell back (FALLBACK:
+    the caller holds their palms and sets their corrections)."""
+    fallbacks = 0
+    last = out.shape[1] - 1
+    for r in range(slots.shape[0]):
+        code = codes[r]
+        corrections[r] = out[slots[r], last] if slots[r] >= 0 and (code == PROJECTED or code == RECOVERING) else 0.0
+        fallbacks += code == FALLBACK
+    return fallbacks

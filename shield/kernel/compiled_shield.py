@@ -10,8 +10,9 @@ from numpy.typing import NDArray
 from shield.action_map import PredictiveActionMap
 from shield.config import ShieldConfig
 from shield.notice import compile_notice
+from shield.telemetry import BatchTally
 
-from .batch import schedule, shield_batch
+from .batch import schedule, settle_batch, shield_batch
 from .constants import kernel_constants
 from .dynamics import decision_columns
 from .layout import cache_size, kernel_work, scratch_size
@@ -80,7 +81,10 @@ class CompiledPredictiveShield:
         with compile_notice(getattr(getattr(shield_batch, "_cache", None), "_cache_path", "numba's cache")):
             self.step(scratch, np.zeros(m.nu), np.array([[1.0, 0.0, 0.0]]), np.array([1.0]), np.zeros(3))
             self.bind(0, scratch)
-            self.step_many(np.zeros(1, dtype=np.int64), np.zeros((1, m.nu)))
+            codes = self.step_many(np.zeros(1, dtype=np.int64), np.zeros((1, m.nu)))
+            tally = BatchTally(1)
+            settle_batch(np.zeros(1, dtype=np.int64), codes, self.outs, tally.corrections_sum.copy())
+            tally.add(np.zeros(1, dtype=np.int64), codes, np.zeros(1), 1.0)
         for s in range(S):
             self.reset(s)
             self._data[s] = None
