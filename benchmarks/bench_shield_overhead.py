@@ -10,8 +10,9 @@ Actions are sampled as in training (policy mean + its std). Reported per policy:
 the slowdown (goal <= 5 %: the median over rounds of each round's back-to-back off/on ratio, and its range),
 the measured violations (% of constrained steps with cost > 0, from the
 environment), and the shield's telemetry (intervention rate, statuses, per-call time p50/p99). Policies:
-`init` (a fresh learner's policy), `bc` (behaviour cloning on 25 scripted-expert demos, built on first use and
-cached with --bc-params), `trained` (--policy-file).
+`init` (a fresh learner's policy), `bc` (behaviour cloning on 25 scripted-expert demos, the paper's recipe, built
+on first use and cached with --bc-params), `start` (the behaviour-cloned policy a default run starts RL from: 200
+demos, std from the residuals), `trained` (--policy-file).
 
 Then, in one process, what the slowdown is made of (`decompose`, on the workers' `BatchedRelocateEnv`): the
 changed trajectory (the shielded hand stays near the ball: more contacts), which is not the shield's compute,
@@ -45,6 +46,14 @@ def policy_params(name: str, policy_file: Path | None, bc_cache: Path | None) ->
             raise SystemExit("--policies trained needs --policy-file RUN_DIR/policy.safetensors")
         params, _ = load_policy(policy_file)
         return dict(params)
+    if name == "start":  # what every default run starts RL from: its behaviour-cloned policy (the driver's way)
+        from service.config import load_config
+        from service.demos.cache import resolve_demos
+
+        config = load_config(None)
+        learner = Learner(OBS_DIM, ACT_DIM, config.learner, seed=config.seed)
+        learner.behaviour_clone(*resolve_demos(config).flat(), config.bc)
+        return dict(learner.numpy_params())
     if bc_cache is not None and bc_cache.exists():
         with np.load(bc_cache) as f:
             return {k: f[k] for k in f.files}
@@ -128,7 +137,7 @@ def violation_pct(result) -> float:  # type: ignore[no-untyped-def]
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
-    parser.add_argument("--policies", nargs="+", default=["init", "bc"], choices=["init", "bc", "trained"])
+    parser.add_argument("--policies", nargs="+", default=["init", "bc"], choices=["init", "bc", "start", "trained"])
     parser.add_argument("--policy-file", type=Path, default=None)
     parser.add_argument("--bc-params", type=Path, default=None)
     parser.add_argument("--episodes", type=int, default=64, help="episodes per measured iteration")
