@@ -180,9 +180,10 @@ def service_pool(cores: int, envs_per_worker: int):  # type: ignore[no-untyped-d
     return pool
 
 
-def service_rate(pool, steps: int, iteration: int) -> float:  # type: ignore[no-untyped-def]
+def service_rate(pool, steps: int, iteration: int) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+    """(env steps/s, the physics' share of the workers' wall time: `time/physics` over workers x wall)."""
     r = pool.run_iteration(_policy()[0], iteration, num_episodes=max(1, steps // 200))
-    return r.steps / r.seconds
+    return r.steps / r.seconds, r.physics_seconds / (pool.num_workers * r.seconds)
 
 
 def worker_split(steps: int, envs_per_worker: int) -> dict[str, float]:
@@ -281,10 +282,13 @@ def main() -> None:
     a_rates: list[float] = []
     d_rates: dict[int, list[float]] = {k: [] for k in ks}
     ratios: dict[int, list[float]] = {k: [] for k in ks}
+    shares: dict[int, list[float]] = {k: [] for k in ks}  # the physics' share of the workers' time in (d)
     for i in range(args.rounds):
         for k in ks:
             a_rates.append(physics.measure())
-            d_rates[k].append(service_rate(pools[k], args.steps, 1 + i))
+            rate, share = service_rate(pools[k], args.steps, 1 + i)
+            d_rates[k].append(rate)
+            shares[k].append(share)
             ratios[k].append(d_rates[k][-1] / a_rates[-1])
     physics.close()
     a = float(np.median(a_rates))
@@ -300,6 +304,11 @@ def main() -> None:
         print(f"(d) dexsafe rollout service, {args.cores} Ray workers x {k:2d} envs: {d:8.0f} steps/s   "
               f"d/a = {np.median(r):.2f} (rounds {min(r):.2f}-{max(r):.2f})   "
               f"d/c = {d / c:.2f}   d/b = {d / b:.2f}")  # fmt: skip
+        # Where (d)'s gap goes: the physics inside its workers per env step against (a)'s (the physics itself
+        # slower there: contention), and the physics' share of the workers' wall time (the rest: the service).
+        share = float(np.median(shares[k]))
+        print(f"    inside (d)'s workers: physics {1e6 * share * args.cores / d:.1f} µs per env step against "
+              f"(a)'s {1e6 * args.cores / a:.1f}; physics {100 * share:.0f} % of the workers' wall time")  # fmt: skip
     print("goals: d/a >= 0.90 with the policy in the loop, shield off (EnvPool's C++ Adroit: about 0.70); d/c >= 1.3")
     pool = pools[ks[0]]
     for other in ks[1:]:
