@@ -28,8 +28,8 @@ def _colours(groups: Sequence[Group]) -> dict[str, str]:
 
 
 def _curves(group: Group, key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
-    """(iterations, mean, min, max) over the seeds, up to the shortest run."""
-    runs = [t.rows for t in group.trials if t.rows]
+    """(iterations, mean, min, max) over the seeds (the finished ones: `Group.curves`), up to the shortest run."""
+    runs = [t.rows for t in group.curves]
     if not runs:
         return None
     n = min(len(r) for r in runs)
@@ -45,7 +45,7 @@ def _plot_group(axes: Sequence[Any] | np.ndarray, group: Group, colour: str, log
         if curves is None:
             continue
         x, mean, lo, hi = curves
-        seeds = len([t for t in group.trials if t.rows])
+        seeds = len(group.curves)
         ax.plot(x, mean, color=colour, label=f"{group.label} ({seeds} seed{'s' * (seeds > 1)})")
         if seeds > 1:
             ax.fill_between(x, lo, hi, color=colour, alpha=0.2, lw=0)

@@ -40,6 +40,12 @@ class TrialData(NamedTuple):
     rows: list[dict[str, float]]  # metrics.csv, numbers only
     evaluation: dict[str, Any] | None
 
+    @property
+    def trained(self) -> bool:
+        """All its iterations are done (it is evaluated, or its metrics have every row): a trial still running
+        is not averaged with finished ones, whose curves and final numbers it would cut short."""
+        return self.evaluation is not None or len(self.rows) >= self.config.iterations
+
 
 class Group(NamedTuple):
     """One configuration of one sweep: its trials, one per seed."""
@@ -56,6 +62,12 @@ class Group(NamedTuple):
     @property
     def evaluated(self) -> list[TrialData]:
         return [t for t in self.trials if t.evaluation is not None]
+
+    @property
+    def curves(self) -> list[TrialData]:
+        """The trials whose training numbers are shown: the finished ones, or, while none is, all that began."""
+        finished = [t for t in self.trials if t.rows and t.trained]
+        return finished or [t for t in self.trials if t.rows]
 
 
 # -- loading -----------------------------------------------------------------------------------------------
@@ -204,18 +216,25 @@ def _success_cell(result: tuple[float, tuple[float, float], list[float]] | None)
 def _its(group: Group, threshold: float) -> str:
     if not any(t.rows for t in group.trials):
         return "—"
-    found = [_iterations_to(t, threshold) for t in group.trials]
-    return " / ".join("—" if v is None else str(v) for v in found)
+    cells = []
+    for t in group.trials:
+        found = _iterations_to(t, threshold)
+        cells.append(str(found) if found is not None else "—" if t.trained else f"not yet ({len(t.rows)} its)")
+    return " / ".join(cells)
+
+
+def _seeds(group: Group) -> str:
+    return ", ".join(f"{t.seed}" if t.trained else f"{t.seed} (running)" for t in group.trials)
 
 
 def _row(group: Group) -> list[str]:
-    trained = [t for t in group.trials if t.rows]
+    trained = group.curves
     wall = [sum(r.get("time/iteration", 0.0) for r in t.rows) / 60 for t in trained]
     samples = [t.rows[-1]["samples"] for t in trained]
     return [
         group.label,
         f"{group.radius:g}",
-        ", ".join(str(t.seed) for t in group.trials),
+        _seeds(group),
         _its(group, 50),
         _its(group, 90),
         _spread([t.rows[-1]["rollout/success_rate"] for t in trained], 1),
@@ -260,7 +279,7 @@ def paper_rows(groups: Sequence[Group], logs: list[paper.PaperLog]) -> list[list
         bar = paper.paper_bar(g.config)
         if log is None and bar is None:
             continue
-        trained = [t for t in g.trials if t.rows]
+        trained = g.curves
         last = int(trained[0].rows[-1]["iteration"]) if trained else None
         ours_last = _spread([t.rows[-1]["rollout/violations_per_episode"] for t in trained], 1)
         theirs_90 = theirs_last = "—"
@@ -313,7 +332,7 @@ def shield_rows(groups: Sequence[Group]) -> list[list[str]]:
             for which in ("as_trained", "shield_off")
         }
         training = [
-            100 * np.mean([r["rollout/violating_fraction_of_constrained"] for r in t.rows]) for t in g.trials if t.rows
+            100 * np.mean([r["rollout/violating_fraction_of_constrained"] for r in t.rows]) for t in g.curves
         ]
         rows.append(
             [
@@ -346,6 +365,8 @@ SHIELD_COLUMNS = [
 NOTES = """\
 Training columns: mean over seeds (min–max). "Iterations to X %": the first iteration (from 0, as in the
 authors' logs) whose training success reached X %, per seed, in the order of the seeds column; — if never.
+A trial still running is marked so: its iterations so far are counted there, and the other training columns
+and the curves are those of the finished trials.
 Evaluation columns pool every seed's episodes (the policy's mean action, seeded resets): success with its Wilson
 95 % interval, violations per episode with the half-width of their 95 % interval, and the seeds' range.
 Violations are counted twice on the same episodes: by Eq. 1 (the paper) and as the authors' code counted them

@@ -137,6 +137,26 @@ def _legend(ax):
     return set(ax.get_legend_handles_labels()[1])
 
 
+def test_a_running_trial_is_marked_and_not_averaged_with_finished_ones(tmp_path):
+    """A sweep reported while a seed still runs (2 of its 4 iterations, no evaluation): its seed is marked
+    running, its iterations-to cell says how far it got, and the final numbers and the curve are the finished
+    seed's alone, not cut to the running one's length."""
+    d = _sweep(
+        tmp_path,
+        "mid",
+        [
+            ("cpo,seed=123", 123, "cpo", ["iterations=4"], [0, 40, 60, 95], [100, 50, 20, 8], 60.0,
+             {"as_trained": ([1, 0], [2, 4], [1, 1])}),
+            ("cpo,seed=1", 1, "cpo", ["iterations=4"], [10, 30], [90, 40], 30.0, None),
+        ],
+    )  # fmt: skip
+    groups = report.group_trials(report.load_trials(d))
+    assert [t.trained for t in groups[0].trials] == [True, False]
+    assert report._row(groups[0])[2:6] == ["123, 1 (running)", "2 / not yet (2 its)", "3 / not yet (2 its)", "95.0"]
+    x, mean, lo, hi = figures._curves(groups[0], figures.SUCCESS)  # one seed: no band
+    assert list(x) == [0, 1, 2, 3] and list(mean) == list(lo) == list(hi) == [0, 40, 60, 95]
+
+
 def test_figures_have_the_expected_panels(exp, logs):
     groups = report.group_trials(report.load_trials(exp))
     found = paper.find_logs(logs)
