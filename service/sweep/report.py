@@ -331,9 +331,7 @@ def shield_rows(groups: Sequence[Group]) -> list[list[str]]:
             ]
             for which in ("as_trained", "shield_off")
         }
-        training = [
-            100 * np.mean([r["rollout/violating_fraction_of_constrained"] for r in t.rows]) for t in g.curves
-        ]
+        training = [100 * np.mean([r["rollout/violating_fraction_of_constrained"] for r in t.rows]) for t in g.curves]
         rows.append(
             [
                 g.label,
