@@ -150,7 +150,7 @@ def resume_run(config: RunConfig, run_dir: Path) -> Start:
             f"{run_dir / runs.CONFIG_FILE} no longer matches the run's checkpoints (was it "
             "edited?): only iterations, checkpoint_every, eval_episodes and rollout.* may change"
         )
-    print(f"dexsafe: resuming after iteration {completed} from {ckpt.name}", flush=True)
+    print(f"dexsafe: resuming with {completed} of {config.iterations} iterations done, from {ckpt.name}", flush=True)
     return Start(learner, completed, int(trainer_state["samples"]))
 
 

@@ -204,7 +204,7 @@ def test_driver_killed_then_resumed_on_two_nodes_ends_as_uninterrupted(tmp_path)
                 ["train", "--resume", str(tmp_path / "cut"), "--address", c.address, "--no-progress"], log
             )
             assert resumed.wait(timeout=LIMIT_S) == 0, log_path.read_text()
-    assert "resuming after iteration" in log_path.read_text()
+    assert "resuming with 2 of 4 iterations done, from ckpt_000002" in log_path.read_text()
     a, b = _comparable(straight.run_dir), _comparable(tmp_path / "cut")
     assert [r["iteration"] for r in b] == ["0", "1", "2", "3"]
     assert a == b
