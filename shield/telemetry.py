@@ -2,7 +2,8 @@
 
 Mergeable across roll-out workers: each worker keeps a `ShieldTelemetry`, the driver `merge`s them and logs
 `metrics()`. Solve times are kept as raw samples (one float per solve; an iteration is ~40,000 steps, so at
-most a few hundred kB), because percentiles of merged percentiles are wrong.
+most a few hundred kB), because percentiles of merged percentiles are wrong. A worker's batched environment
+counts its rows in a `BatchTally` (arrays, one compiled update per step) and hands on its `ShieldTelemetry`.
 """
 
 from __future__ import annotations
