@@ -81,10 +81,10 @@ class CompiledPredictiveShield:
         with compile_notice(getattr(getattr(shield_batch, "_cache", None), "_cache_path", "numba's cache")):
             self.step(scratch, np.zeros(m.nu), np.array([[1.0, 0.0, 0.0]]), np.array([1.0]), np.zeros(3))
             self.bind(0, scratch)
-            codes = self.step_many(np.zeros(1, dtype=np.int64), np.zeros((1, m.nu)))
-            tally = BatchTally(1)
-            settle_batch(np.zeros(1, dtype=np.int64), codes, self.outs, tally.corrections_sum.copy())
-            tally.add(np.zeros(1, dtype=np.int64), codes, np.zeros(1), 1.0)
+            slots, corrections = np.zeros(1, dtype=np.int64), np.zeros(1)
+            codes = self.step_many(slots, np.zeros((1, m.nu)))
+            settle_batch(slots, codes, self.outs, corrections)  # and what decide_many calls after it
+            BatchTally(1).add(slots, codes, corrections, 1.0)
         for s in range(S):
             self.reset(s)
             self._data[s] = None
