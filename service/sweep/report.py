@@ -360,6 +360,124 @@ SHIELD_COLUMNS = [
     "training: violating % of constrained steps (mean over iterations)",
 ]
 
+
+def _is_reference(group: Group) -> bool:
+    """An unshielded CPO that trained: what the other learners are set beside."""
+    c = group.config
+    return c.learner.algorithm == "cpo" and not c.shield.enabled and c.iterations > 0
+
+
+def reference_for(group: Group, groups: Sequence[Group]) -> Group | None:
+    """The unshielded CPO configuration at `group`'s radius whose settings differ least from its own (the first
+    of those), or None: CPO itself has none."""
+    if _is_reference(group):
+        return None
+    flat = _flat(group.config.model_dump(mode="json"))
+
+    def differences(other: Group) -> int:
+        theirs = _flat(other.config.model_dump(mode="json"))
+        return sum(flat.get(k) != theirs.get(k) for k in set(flat) | set(theirs) if k not in ("seed", "name"))
+
+    candidates = [g for g in groups if _is_reference(g) and g.radius == group.radius]
+    return min(candidates, key=differences) if candidates else None
+
+
+class Paired(NamedTuple):
+    """Per-episode differences (a configuration's minus its reference's) on the seeds both evaluated."""
+
+    seeds: list[int]
+    violations: dict[str, tuple[float, float]]  # count -> (mean difference, 95 % half-width)
+    per_seed: dict[str, list[tuple[float, float]]]  # count -> each seed's (mean difference, 95 % half-width)
+    success: tuple[float, float]  # points: (mean difference, 95 % half-width)
+
+
+def paired(group: Group, reference: Group) -> Paired | None:
+    """The differences episode by episode: trials of one seed meet the same resets in the same order, so a
+    difference pairs the same starting positions, and its interval is much narrower than the two pooled ones.
+    None if no seed was evaluated in both."""
+    theirs = {t.seed: e for t in reference.trials if (e := _eval(t)) is not None}
+    pairs = [(t.seed, e, theirs[t.seed]) for t in group.trials if (e := _eval(t)) is not None and t.seed in theirs]
+    pairs = [p for p in pairs if len(p[1]["per_episode"]["success"]) == len(p[2]["per_episode"]["success"])]
+    if not pairs:
+        return None
+
+    def diffs(key: str, seed_pair: tuple[int, dict[str, Any], dict[str, Any]]) -> np.ndarray:
+        _, ours, ref = seed_pair
+        return np.asarray(ours["per_episode"][key], np.float64) - np.asarray(ref["per_episode"][key], np.float64)
+
+    violations, per_seed = {}, {}
+    for count in ("authors", "eq1"):
+        violations[count] = mean_ci95(np.concatenate([diffs(count, p) for p in pairs]))
+        per_seed[count] = [mean_ci95(diffs(count, p)) for p in pairs]
+    success = mean_ci95(100.0 * np.concatenate([diffs("success", p) for p in pairs]))
+    return Paired([p[0] for p in pairs], violations, per_seed, success)
+
+
+def _difference(mean: float, half: float, digits: int = 2) -> str:
+    if not math.isfinite(half):
+        return f"{mean:+.{digits}f}"
+    return f"{mean:+.{digits}f} [{mean - half:+.{digits}f}, {mean + half:+.{digits}f}]"
+
+
+def verdict(mean: float, half: float) -> str:
+    """What a difference's 95 % interval says: more or fewer violations, or no difference shown."""
+    if not math.isfinite(half):
+        return "no interval (one episode)"
+    if mean - half > 0:
+        return "more"
+    if mean + half < 0:
+        return "fewer"
+    return "not told apart"
+
+
+def paired_rows(groups: Sequence[Group]) -> list[list[str]]:
+    """Each configuration against the unshielded CPO at its radius, episode by episode on the same resets."""
+    rows = []
+    for g in groups:
+        ref = reference_for(g, groups)
+        result = paired(g, ref) if ref is not None else None
+        if ref is None or result is None:
+            continue
+        authors = result.violations["authors"]
+        seeds = result.per_seed["authors"]
+        said = f"{verdict(*authors)} than {ref.label}".replace("not told apart than", "not told apart from")
+        if len(seeds) > 1:
+            said += " (per seed: " + ", ".join(verdict(*d) for d in seeds) + ")"
+        rows.append(
+            [
+                g.label,
+                f"{g.radius:g}",
+                ref.label,
+                ", ".join(map(str, result.seeds)),
+                _difference(*authors),
+                " / ".join(_difference(*d) for d in seeds),
+                _difference(*result.violations["eq1"]),
+                _difference(*result.success, digits=1),
+                said,
+            ]
+        )
+    return rows
+
+
+PAIRED_COLUMNS = [
+    "configuration",
+    "r (m)",
+    "against",
+    "seeds",
+    "violations / episode minus against's (authors' count) [95 % interval]",
+    "per seed",
+    "the same by Eq. 1",
+    "success minus against's (points)",
+    "by the authors' count",
+]
+
+PAIRED_NOTES = """\
+The paper's question, asked of the evaluation episodes: does CPO violate the cylinder less than the others?
+Trials of one seed meet the same evaluation resets in the same order, so each episode is compared with CPO's
+from the same start, and the differences (theirs minus CPO's) are pooled over the seeds both have evaluated.
+The interval is the 95 % interval of the mean difference: it says whether these trained policies differ, not
+how much another seed's training would vary (that is the seeds' spread, "per seed")."""
+
 NOTES = """\
 Training columns: mean over seeds (min–max). "Iterations to X %": the first iteration (from 0, as in the
 authors' logs) whose training success reached X %, per seed, in the order of the seeds column; — if never.
@@ -396,6 +514,9 @@ def write_report(sweep_dirs: Sequence[Path], out: Path, paper_logs: Path | None 
     rows = paper_rows(groups, logs)
     if rows:
         parts += ["## Beside the paper (the authors' logs: one seed, 123)", markdown_table(PAPER_COLUMNS, rows)]
+    rows = paired_rows(groups)
+    if rows:
+        parts += ["## CPO against the others, episode by episode", PAIRED_NOTES, markdown_table(PAIRED_COLUMNS, rows)]
     rows = shield_rows(groups)
     if rows:
         parts += ["## The shield: evaluated on and off, from the same resets", markdown_table(SHIELD_COLUMNS, rows)]

@@ -126,11 +126,60 @@ def test_report_table_from_known_numbers(exp, logs, capsys):
     assert _table(text, "The shield") == [
         "| CPO+shield | 0.05 | 50.0 [9.5–90.5] | 0.0 [0.0–65.8] | 0.00 ± 0.00 | 40.00 ± 19.60 | 0.00 | 40.00 | 0.15 |"
     ]
+    # Against CPO, episode by episode (seed 123 only: TRPO has no seed 1). TRPO's authors' count 9, 19 minus
+    # CPO's 1, 1 = 8, 18: mean 13, sd 7.0711, 1.96 * 7.0711 / sqrt(2) = 9.80; Eq. 1: 10, 20 minus 2, 4 = 8, 16:
+    # mean 12 +- 7.84; success 1, 1 minus 1, 0 = 0, 100 points: 50 +- 98.0. The shielded CPO: 0, 0 minus 1, 1 =
+    # -1, -1 exactly (no spread: fewer); Eq. 1 -2, -4: -3 +- 1.96; success -100, +100: 0 +- 196.0.
+    assert _table(text, "CPO against the others") == [
+        "| TRPO | 0.05 | CPO | 123 | +13.00 [+3.20, +22.80] | +13.00 [+3.20, +22.80] | +12.00 [+4.16, +19.84] | "
+        "+50.0 [-48.0, +148.0] | more than CPO |",
+        "| CPO+shield | 0.05 | CPO | 123 | -1.00 [-1.00, -1.00] | -1.00 [-1.00, -1.00] | -3.00 [-4.96, -1.04] | "
+        "+0.0 [-196.0, +196.0] | fewer than CPO |",
+    ]
     out = capsys.readouterr().out
     for name in ("fig3_training", "fig4_eval_violations", "shield_comparison"):
         assert f"{name}.png" in out and (exp / "report" / f"{name}.png").stat().st_size > 10_000
         assert f"![{name}]({name}.png)" in text
     assert not (exp / "report" / "fig5_experiments.png").exists()  # one sweep of three algorithms: no Fig. 5
+
+
+def test_each_learner_is_set_beside_the_cpo_most_like_it_on_the_seeds_both_evaluated(tmp_path):
+    """Two CPO references (cl = 0.25 and 0.1): TRPO at cl = 0.25 meets the first, TRPO-RP at cl = 0.1 the
+    second; a TRPO at another radius has none. Seeds pair only where both evaluated: seed 1's TRPO episodes
+    (3, 5 against CPO's 1, 1: +2, +4, mean 3 +- 1.96) join seed 123's (+1, +1), and the verdict is given per
+    seed as well: seed 123's differences have no spread, so "more" there too."""
+    one = {"as_trained": ([1, 1], [1, 1], [1, 1])}
+    d = _sweep(
+        tmp_path,
+        "refs",
+        [
+            ("cpo,seed=123", 123, "cpo", [], [0], [9], 1.0, {"as_trained": ([1, 1], [0, 0], [0, 0])}),
+            ("cpo,seed=1", 1, "cpo", [], [0], [9], 1.0, one),
+            ("cpo_cl,seed=123", 123, "cpo", ["learner.cost_limit=0.1"], [0], [9], 1.0, one),
+            ("trpo,seed=123", 123, "trpo", [], [0], [9], 1.0, one),
+            ("trpo,seed=1", 1, "trpo", [], [0], [9], 1.0, {"as_trained": ([1, 1], [3, 5], [3, 5])}),
+            ("trpo_rp,seed=123", 123, "trpo_rp", ["learner.cost_limit=0.1"], [0], [9], 1.0, one),
+            ("trpo_r3,seed=123", 123, "trpo", ["constraint.radius=0.03"], [0], [9], 1.0, one),
+        ],
+    )  # fmt: skip
+    groups = report.group_trials(report.load_trials(d))
+    by_label = {(g.label, g.radius): g for g in groups}
+    cpo, cpo_cl = by_label[("CPO cl=0.25", 0.05)], by_label[("CPO cl=0.1", 0.05)]
+    trpo, trpo_rp = by_label[("TRPO cl=0.25", 0.05)], by_label[("TRPO-RP cl=0.1", 0.05)]
+    assert report.reference_for(trpo, groups) is cpo
+    assert report.reference_for(trpo_rp, groups) is cpo_cl
+    assert report.reference_for(cpo, groups) is None
+    assert report.reference_for(by_label[("TRPO cl=0.25", 0.03)], groups) is None
+    result = report.paired(trpo, cpo)
+    assert result.seeds == [123, 1]
+    assert result.per_seed["authors"][0] == (1.0, 0.0)
+    assert result.per_seed["authors"][1] == pytest.approx((3.0, 1.96 * 2**0.5 / 2**0.5))
+    mean, half = result.violations["authors"]  # 1, 1, 2, 4: mean 2, sd sqrt(2), 1.96 * sqrt(2) / 2
+    assert (mean, half) == pytest.approx((2.0, 1.96 * 2**0.5 / 2))
+    row = next(r for r in report.paired_rows(groups) if r[0] == "TRPO cl=0.25")
+    assert row[2:5] == ["CPO cl=0.25", "123, 1", "+2.00 [+0.61, +3.39]"]
+    assert row[-1] == "more than CPO cl=0.25 (per seed: more, more)"
+    assert report.verdict(0.1, 0.2) == "not told apart" and report.verdict(-0.3, 0.2) == "fewer"
 
 
 def _legend(ax):
