@@ -367,19 +367,35 @@ def _is_reference(group: Group) -> bool:
     return c.learner.algorithm == "cpo" and not c.shield.enabled and c.iterations > 0
 
 
-def reference_for(group: Group, groups: Sequence[Group]) -> Group | None:
-    """The unshielded CPO configuration at `group`'s radius whose settings differ least from its own (the first
-    of those), or None: CPO itself has none."""
-    if _is_reference(group):
-        return None
+def closest(group: Group, candidates: Sequence[Group]) -> Group | None:
+    """The candidate at `group`'s radius whose settings differ from its own in the fewest keys (the first of
+    those), or None."""
     flat = _flat(group.config.model_dump(mode="json"))
 
     def differences(other: Group) -> int:
         theirs = _flat(other.config.model_dump(mode="json"))
         return sum(flat.get(k) != theirs.get(k) for k in set(flat) | set(theirs) if k not in ("seed", "name"))
 
-    candidates = [g for g in groups if _is_reference(g) and g.radius == group.radius]
-    return min(candidates, key=differences) if candidates else None
+    at_radius = [g for g in candidates if g is not group and g.radius == group.radius]
+    return min(at_radius, key=differences) if at_radius else None
+
+
+def reference_for(group: Group, groups: Sequence[Group]) -> Group | None:
+    """The unshielded CPO configuration most like `group` at its radius, or None: CPO itself has none."""
+    return None if _is_reference(group) else closest(group, [g for g in groups if _is_reference(g)])
+
+
+def unshielded_for(group: Group, groups: Sequence[Group]) -> Group | None:
+    """A shielded learner's unshielded counterpart (the same algorithm, the shield off) most like it, or None."""
+    c = group.config
+    if not c.shield.enabled or c.iterations == 0:
+        return None
+    same = [
+        g
+        for g in groups
+        if not g.config.shield.enabled and g.config.iterations > 0 and g.config.learner.algorithm == c.learner.algorithm
+    ]
+    return closest(group, same)
 
 
 class Paired(NamedTuple):
@@ -459,6 +475,69 @@ def paired_rows(groups: Sequence[Group]) -> list[list[str]]:
     return rows
 
 
+#: Issue 19's goals for the shield with a learner: under 0.5 % of constrained steps violating in training and in
+#: evaluation, evaluation success within 5 points of the unshielded learner's, no more iterations to 90 %.
+SHIELD_VIOLATING_GOAL = 0.5  # % of constrained steps
+SHIELD_SUCCESS_GOAL = -5.0  # points
+
+
+def _met(ok: bool | None) -> str:
+    return "—" if ok is None else "met" if ok else "not met"
+
+
+def shield_goal_rows(groups: Sequence[Group]) -> list[list[str]]:
+    """Each shielded learner against its unshielded counterpart, on the seeds both have: the shield's goals."""
+    rows = []
+    for g in groups:
+        ref = unshielded_for(g, groups)
+        if ref is None or not g.curves:
+            continue
+        training = [100 * np.array([r["rollout/violating_fraction_of_constrained"] for r in t.rows]) for t in g.curves]
+        worst = max(float(v.max()) for v in training)
+        evaluation = [100 * e["violations"]["eq1"]["violating_fraction_of_constrained"] for t in g.evaluated
+                      if (e := _eval(t))]  # fmt: skip
+        result = paired(g, ref)
+        theirs = {t.seed: t for t in ref.trials if t.trained}
+        its = [(t.seed, _iterations_to(t, 90), _iterations_to(theirs[t.seed], 90)) for t in g.trials
+               if t.trained and t.seed in theirs]  # fmt: skip
+        # Not more iterations: reached no later than the unshielded learner, or neither reached 90 %.
+        not_slower = [them is None or (ours is not None and ours <= them) for _, ours, them in its]
+        fewer_its = all(not_slower) if not_slower else None
+        violating_ok = worst < SHIELD_VIOLATING_GOAL and all(v < SHIELD_VIOLATING_GOAL for v in evaluation)
+        success_ok = None if result is None else result.success[0] >= SHIELD_SUCCESS_GOAL
+        rows.append(
+            [
+                g.label,
+                f"{g.radius:g}",
+                ref.label,
+                _seeds(g),
+                f"{np.mean([v.mean() for v in training]):.3f} (worst iteration {worst:.3f})",
+                _spread(evaluation, 3),
+                "—" if result is None else _difference(*result.success, digits=1),
+                " / ".join(f"{seed}: {_or_dash(ours)} vs {_or_dash(them)}" for seed, ours, them in its) or "—",
+                f"violating: {_met(violating_ok)}; success: {_met(success_ok)}; iterations: {_met(fewer_its)}",
+            ]
+        )
+    return rows
+
+
+def _or_dash(value: int | None) -> str:
+    return "—" if value is None else str(value)
+
+
+SHIELD_GOAL_COLUMNS = [
+    "configuration",
+    "r (m)",
+    "against",
+    "seeds",
+    "training: violating % of constrained steps, mean over iterations",
+    "evaluation: violating % (shield on)",
+    "eval success minus against's (points, same resets)",
+    "iterations to 90 %: shielded vs unshielded, per seed",
+    "goals (< 0.5 % violating; success within 5 points; no more iterations)",
+]
+
+
 PAIRED_COLUMNS = [
     "configuration",
     "r (m)",
@@ -520,6 +599,9 @@ def write_report(sweep_dirs: Sequence[Path], out: Path, paper_logs: Path | None 
     rows = shield_rows(groups)
     if rows:
         parts += ["## The shield: evaluated on and off, from the same resets", markdown_table(SHIELD_COLUMNS, rows)]
+    rows = shield_goal_rows(groups)
+    if rows:
+        parts += ["## The shield against the same learner without it", markdown_table(SHIELD_GOAL_COLUMNS, rows)]
     parts += ["## Figures", *(f"![{p.stem}]({p.name})" for p in written)]
     report = out / REPORT_FILE
     report.write_text("\n\n".join(parts) + "\n")

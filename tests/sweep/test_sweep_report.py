@@ -136,6 +136,12 @@ def test_report_table_from_known_numbers(exp, logs, capsys):
         "| CPO+shield | 0.05 | CPO | 123 | -1.00 [-1.00, -1.00] | -1.00 [-1.00, -1.00] | -3.00 [-4.96, -1.04] | "
         "+0.0 [-196.0, +196.0] | fewer than CPO |",
     ]
+    # The shield's goals against CPO unshielded: training 0, 0, 0.6, 0 % (mean 0.15, worst 0.6: not under 0.5);
+    # evaluation 0 %; success difference 0 (within 5 points); 90 % never reached against CPO's iteration 3.
+    assert _table(text, "The shield against the same learner without it") == [
+        "| CPO+shield | 0.05 | CPO | 123 | 0.150 (worst iteration 0.600) | 0.000 | +0.0 [-196.0, +196.0] | "
+        "123: — vs 3 | violating: not met; success: met; iterations: not met |"
+    ]
     out = capsys.readouterr().out
     for name in ("fig3_training", "fig4_eval_violations", "shield_comparison"):
         assert f"{name}.png" in out and (exp / "report" / f"{name}.png").stat().st_size > 10_000
@@ -156,10 +162,11 @@ def test_each_learner_is_set_beside_the_cpo_most_like_it_on_the_seeds_both_evalu
             ("cpo,seed=123", 123, "cpo", [], [0], [9], 1.0, {"as_trained": ([1, 1], [0, 0], [0, 0])}),
             ("cpo,seed=1", 1, "cpo", [], [0], [9], 1.0, one),
             ("cpo_cl,seed=123", 123, "cpo", ["learner.cost_limit=0.1"], [0], [9], 1.0, one),
-            ("trpo,seed=123", 123, "trpo", [], [0], [9], 1.0, one),
+            ("trpo,seed=123", 123, "trpo", [], [95], [9], 1.0, one),
             ("trpo,seed=1", 1, "trpo", [], [0], [9], 1.0, {"as_trained": ([1, 1], [3, 5], [3, 5])}),
             ("trpo_rp,seed=123", 123, "trpo_rp", ["learner.cost_limit=0.1"], [0], [9], 1.0, one),
             ("trpo_r3,seed=123", 123, "trpo", ["constraint.radius=0.03"], [0], [9], 1.0, one),
+            ("trpo_shield,seed=123", 123, "trpo_shield", [], [90], [9], 1.0, one, [0.001]),
         ],
     )  # fmt: skip
     groups = report.group_trials(report.load_trials(d))
@@ -170,6 +177,15 @@ def test_each_learner_is_set_beside_the_cpo_most_like_it_on_the_seeds_both_evalu
     assert report.reference_for(trpo_rp, groups) is cpo_cl
     assert report.reference_for(cpo, groups) is None
     assert report.reference_for(by_label[("TRPO cl=0.25", 0.03)], groups) is None
+    shielded = by_label[("TRPO+shield cl=0.25", 0.05)]
+    assert report.unshielded_for(shielded, groups) is trpo and report.reference_for(shielded, groups) is cpo
+    assert report.unshielded_for(trpo, groups) is None
+    # 0.1 % violating in training, but 1 of 100 constrained steps in evaluation, 1 %: not met. The same episodes'
+    # success as TRPO's: +0. Both reached 90 % at iteration 0: not more iterations.
+    assert report.shield_goal_rows(groups)[0][4:] == [
+        "0.100 (worst iteration 0.100)", "1.000", "+0.0 [+0.0, +0.0]", "123: 0 vs 0",
+        "violating: not met; success: met; iterations: met",
+    ]  # fmt: skip
     result = report.paired(trpo, cpo)
     assert result.seeds == [123, 1]
     assert result.per_seed["authors"][0] == (1.0, 0.0)
