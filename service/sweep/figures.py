@@ -1,6 +1,7 @@
 """The report's figures, after the paper's: Fig. 3 (training curves per radius), Fig. 4 (evaluation violations,
-with the paper's bars), Fig. 5 (Experiments 2-4: one column per single-algorithm sweep) and the shield's
-comparison. Each `fig_*` function returns a matplotlib Figure (tests read its panels), `draw_all` saves them."""
+with the paper's bars), Fig. 5 (Experiments 2-4: one column per single-algorithm sweep), the shield's
+comparison and each learner against CPO episode by episode. Each `fig_*` function returns a matplotlib Figure
+(tests read its panels), `draw_all` saves them."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from service.sweep import paper
-from service.sweep.report import Group, pooled, pooled_success, relabel
+from service.sweep.report import Group, paired, pooled, pooled_success, reference_for, relabel, unshielded_for
 
 SUCCESS, VIOLATIONS = "rollout/success_rate", "rollout/violations_per_episode"
 
@@ -208,20 +209,9 @@ def fig_shield(groups: Sequence[Group]) -> Figure | None:
             g = next((g for g in shielded if g.radius == radius and g.label == label), None)
             if g is None:
                 continue
-            unshielded = next(
-                (
-                    u
-                    for u in groups
-                    if not u.config.shield.enabled
-                    and u.config.iterations > 0
-                    and u.radius == radius
-                    and u.config.learner.algorithm == g.config.learner.algorithm
-                    and u.evaluated
-                ),
-                None,
-            )
+            unshielded = unshielded_for(g, [u for u in groups if u.evaluated])
             bars = [(g, which, name, alpha, hatch) for which, name, alpha, hatch in variants]
-            if unshielded is not None and g.config.iterations > 0:
+            if unshielded is not None:
                 bars.append((unshielded, "as_trained", "trained without shield", 0.25, ".."))
             for k, (grp, which, name, alpha, hatch) in enumerate(bars):
                 v, s = pooled(grp, "eq1", which), pooled_success(grp, which)
@@ -249,6 +239,39 @@ def fig_shield(groups: Sequence[Group]) -> Figure | None:
     return fig
 
 
+def fig_paired(groups: Sequence[Group]) -> Figure | None:
+    """The paper's question at a glance: each configuration's evaluation violations minus those of the CPO it is
+    set beside (`report.reference_for`), episode by episode on the same resets; per seed and pooled, with 95 %
+    intervals, by the authors' count and by Eq. 1. Right of zero: more violations than CPO."""
+    rows: list[tuple[str, bool, dict[str, tuple[float, float]]]] = []  # (label, pooled?, count -> (mean, half))
+    for g in groups:
+        ref = reference_for(g, groups)
+        result = paired(g, ref) if ref is not None else None
+        if ref is None or result is None:
+            continue
+        name = f"{g.label} − {ref.label}, r = {g.radius:g}"
+        for k, seed in enumerate(result.seeds):
+            rows.append((f"{name}, seed {seed}", False, {c: result.per_seed[c][k] for c in result.per_seed}))
+        if len(result.seeds) > 1:
+            rows.append((f"{name}, seeds pooled", True, result.violations))
+    if not rows:
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(12, 1.2 + 0.38 * len(rows)), sharey=True)
+    y = np.arange(len(rows))[::-1]
+    for ax, count, title in ((axes[0], "authors", "authors' count"), (axes[1], "eq1", "Eq. 1")):
+        for yi, (_, pooled_row, values) in zip(y, rows, strict=True):
+            mean, half = values[count]
+            ax.errorbar(mean, yi, xerr=half if np.isfinite(half) else None, fmt="D" if pooled_row else "o",
+                        color="black" if pooled_row else "C0", capsize=3)  # fmt: skip
+        ax.axvline(0.0, color="grey", lw=1)
+        ax.set_title(f"evaluation violations per episode minus CPO's ({title})", fontsize=9)
+        ax.set_xlabel("← fewer than CPO    |    more than CPO →")
+        ax.grid(axis="x", alpha=0.3)
+    axes[0].set_yticks(y, [r[0] for r in rows], fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
 def draw_all(groups: Sequence[Group], logs: list[paper.PaperLog], out: Path) -> list[Path]:
     written = []
     for name, fig in (
@@ -256,6 +279,7 @@ def draw_all(groups: Sequence[Group], logs: list[paper.PaperLog], out: Path) -> 
         ("fig4_eval_violations", fig4_eval_violations(groups)),
         ("fig5_experiments", fig5_experiments(groups, logs)),
         ("shield_comparison", fig_shield(groups)),
+        ("cpo_against_the_others", fig_paired(groups)),
     ):
         if fig is None:
             continue

@@ -259,6 +259,15 @@ def test_figures_have_the_expected_panels(exp, logs):
     }
     assert figures.fig5_experiments(groups, found) is None
 
+    # Against CPO, one seed each: TRPO +13 (authors' count) and +12 (Eq. 1), the shielded CPO -1 and -3.
+    against = figures.fig_paired(groups)
+    names = [t.get_text() for t in against.axes[0].get_yticklabels()]
+    assert names == ["TRPO − CPO, r = 0.05, seed 123", "CPO+shield − CPO, r = 0.05, seed 123"]
+    for ax, expected in zip(against.axes, ([13.0, -1.0], [12.0, -3.0]), strict=True):
+        markers = [line for line in ax.get_lines() if line.get_marker() == "o"]
+        assert [float(line.get_xdata()[0]) for line in markers] == expected
+    assert figures.fig_paired([g for g in groups if g.label == "CPO"]) is None  # nothing to set beside CPO
+
 
 def test_fig5_has_a_column_per_single_algorithm_sweep(tmp_path):
     ev = {"as_trained": ([1], [1], [1])}
