@@ -361,6 +361,7 @@ SHIELD_COLUMNS = [
 ]
 
 
+# -- comparisons, episode by episode -----------------------------------------------------------------------
 def _is_reference(group: Group) -> bool:
     """An unshielded CPO that trained: what the other learners are set beside."""
     c = group.config
@@ -456,7 +457,7 @@ def paired_rows(groups: Sequence[Group]) -> list[list[str]]:
             continue
         authors = result.violations["authors"]
         seeds = result.per_seed["authors"]
-        said = f"{verdict(*authors)} than {ref.label}".replace("not told apart than", "not told apart from")
+        said = verdict(*authors) + (" from " if verdict(*authors) == "not told apart" else " than ") + ref.label
         if len(seeds) > 1:
             said += " (per seed: " + ", ".join(verdict(*d) for d in seeds) + ")"
         rows.append(
@@ -502,8 +503,11 @@ def shield_goal_rows(groups: Sequence[Group]) -> list[list[str]]:
                if t.trained and t.seed in theirs]  # fmt: skip
         # Not more iterations: reached no later than the unshielded learner, or neither reached 90 %.
         not_slower = [them is None or (ours is not None and ours <= them) for _, ours, them in its]
-        fewer_its = all(not_slower) if not_slower else None
-        violating_ok = worst < SHIELD_VIOLATING_GOAL and all(v < SHIELD_VIOLATING_GOAL for v in evaluation)
+        its_ok = all(not_slower) if not_slower else None
+        # Training and evaluation both under the goal: undecided until an evaluation exists, unless training failed.
+        violating_ok: bool | None = all(v < SHIELD_VIOLATING_GOAL for v in evaluation) if evaluation else None
+        if worst >= SHIELD_VIOLATING_GOAL:
+            violating_ok = False
         success_ok = None if result is None else result.success[0] >= SHIELD_SUCCESS_GOAL
         rows.append(
             [
@@ -515,7 +519,7 @@ def shield_goal_rows(groups: Sequence[Group]) -> list[list[str]]:
                 _spread(evaluation, 3),
                 "—" if result is None else _difference(*result.success, digits=1),
                 " / ".join(f"{seed}: {_or_dash(ours)} vs {_or_dash(them)}" for seed, ours, them in its) or "—",
-                f"violating: {_met(violating_ok)}; success: {_met(success_ok)}; iterations: {_met(fewer_its)}",
+                f"violating: {_met(violating_ok)}; success: {_met(success_ok)}; iterations: {_met(its_ok)}",
             ]
         )
     return rows

@@ -198,6 +198,26 @@ def test_each_learner_is_set_beside_the_cpo_most_like_it_on_the_seeds_both_evalu
     assert report.verdict(0.1, 0.2) == "not told apart" and report.verdict(-0.3, 0.2) == "fewer"
 
 
+@pytest.mark.parametrize(("fraction", "said"), [(0.001, "—"), (0.006, "not met")])
+def test_a_shielded_trial_still_running_is_undecided_unless_its_training_already_failed(tmp_path, fraction, said):
+    """2 of 4 iterations, no evaluation: the goals wait, except the violating one once an iteration broke it."""
+    d = _sweep(
+        tmp_path,
+        "mid",
+        [
+            ("trpo,seed=123", 123, "trpo", ["iterations=4"], [0, 40, 60, 95], [9] * 4, 1.0,
+             {"as_trained": ([1, 0], [2, 4], [1, 1])}),
+            ("trpo_shield,seed=123", 123, "trpo_shield", ["iterations=4"], [0, 40], [0, 0], 1.0, None,
+             [0.0, fraction]),
+        ],
+    )  # fmt: skip
+    (row,) = report.shield_goal_rows(report.group_trials(report.load_trials(d)))
+    assert row[3:] == [
+        "123 (running)", f"{50 * fraction:.3f} (worst iteration {100 * fraction:.3f})", "—", "—", "—",
+        f"violating: {said}; success: —; iterations: —",
+    ]  # fmt: skip
+
+
 def _legend(ax):
     return set(ax.get_legend_handles_labels()[1])
 
