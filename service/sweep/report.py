@@ -224,7 +224,7 @@ def _its(group: Group, threshold: float) -> str:
 
 
 def _seeds(group: Group) -> str:
-    return ", ".join(f"{t.seed}" if t.trained else f"{t.seed} (running)" for t in group.trials)
+    return ", ".join(f"{t.seed}" if t.trained else f"{t.seed} (unfinished)" for t in group.trials)
 
 
 def _row(group: Group) -> list[str]:
@@ -564,8 +564,8 @@ how much another seed's training would vary (that is the seeds' spread, "per see
 NOTES = """\
 Training columns: mean over seeds (min–max). "Iterations to X %": the first iteration (from 0, as in the
 authors' logs) whose training success reached X %, per seed, in the order of the seeds column; — if never.
-A trial still running is marked so: its iterations so far are counted there, and the other training columns
-and the curves are those of the finished trials.
+A trial not yet finished (running, or stopped to be resumed) is marked "unfinished": its iterations so far are
+counted there, and the other training columns and the curves are those of the finished trials.
 Evaluation columns pool every seed's episodes (the policy's mean action, seeded resets): success with its Wilson
 95 % interval, violations per episode with the half-width of their 95 % interval, and the seeds' range.
 Violations are counted twice on the same episodes: by Eq. 1 (the paper) and as the authors' code counted them

@@ -213,7 +213,7 @@ def test_a_shielded_trial_still_running_is_undecided_unless_its_training_already
     )  # fmt: skip
     (row,) = report.shield_goal_rows(report.group_trials(report.load_trials(d)))
     assert row[3:] == [
-        "123 (running)", f"{50 * fraction:.3f} (worst iteration {100 * fraction:.3f})", "—", "—", "—",
+        "123 (unfinished)", f"{50 * fraction:.3f} (worst iteration {100 * fraction:.3f})", "—", "—", "—",
         f"violating: {said}; success: —; iterations: —",
     ]  # fmt: skip
 
@@ -237,7 +237,7 @@ def test_a_running_trial_is_marked_and_not_averaged_with_finished_ones(tmp_path)
     )  # fmt: skip
     groups = report.group_trials(report.load_trials(d))
     assert [t.trained for t in groups[0].trials] == [True, False]
-    assert report._row(groups[0])[2:6] == ["123, 1 (running)", "2 / not yet (2 its)", "3 / not yet (2 its)", "95.0"]
+    assert report._row(groups[0])[2:6] == ["123, 1 (unfinished)", "2 / not yet (2 its)", "3 / not yet (2 its)", "95.0"]
     x, mean, lo, hi = figures._curves(groups[0], figures.SUCCESS)  # one seed: no band
     assert list(x) == [0, 1, 2, 3] and list(mean) == list(lo) == list(hi) == [0, 40, 60, 95]
 
