@@ -76,6 +76,21 @@ def _finish(axes: np.ndarray, xlabel: str = "iteration") -> None:
         ax.legend(fontsize=7)
 
 
+def _cost_limits(ax: Any, groups: Sequence[Group]) -> None:
+    """CPO's cost limit in violations per episode (J_C <= limit is limit / c violations), dotted: where the
+    curves stay below it, the constraint is slack and CPO's step is TRPO's."""
+    limits: dict[float, float] = {}
+    for g in groups:
+        c = g.config
+        if c.learner.algorithm == "cpo" and c.constraint.penalty > 0:
+            limits.setdefault(c.learner.cost_limit / c.constraint.penalty, c.learner.cost_limit)
+    for per_episode, limit in sorted(limits.items()):
+        text = f"CPO's limit, J_C ≤ {limit:g}"
+        ax.axhline(per_episode, color="grey", ls=":", lw=1.2, label=text)
+        ax.text(0.25, per_episode, text, transform=ax.get_yaxis_transform(), ha="left", va="bottom", fontsize=7,
+                color="grey")  # fmt: skip
+
+
 def fig3_training(groups: Sequence[Group], logs: list[paper.PaperLog]) -> Figure | None:
     """Fig. 3: training success and violations against iteration, one column per radius, one line per
     configuration (mean over seeds, min-max band), the authors' curves dashed."""
@@ -90,6 +105,7 @@ def fig3_training(groups: Sequence[Group], logs: list[paper.PaperLog]) -> Figure
         for g in trained:
             if g.radius == radius:
                 _plot_group(axes[:, col], g, colours[g.label], logs)
+        _cost_limits(axes[1, col], [g for g in trained if g.radius == radius])
     _finish(axes)
     fig.tight_layout()
     return fig

@@ -259,6 +259,8 @@ def test_figures_have_the_expected_panels(exp, logs):
     assert fig3.axes[1].get_ylabel() == "violations per episode"
     cpo_mean = next(line for line in fig3.axes[1].get_lines() if line.get_label() == "CPO (2 seeds)")
     assert list(cpo_mean.get_ydata()) == [95.0, 45.0, 25.0, 9.0]  # (100+90)/2, (50+40)/2, ...
+    limit = next(line for line in fig3.axes[1].get_lines() if line.get_label() == "CPO's limit, J_C ≤ 0.25")
+    assert list(limit.get_ydata()) == [25.0, 25.0]  # 0.25 / c = 0.01: 25 violations per episode
 
     fig4 = figures.fig4_eval_violations(groups)
     assert [ax.get_title() for ax in fig4.axes] == [
