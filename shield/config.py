@@ -52,6 +52,15 @@ class ShieldConfig(Frozen):
 
     enabled: bool = Field(False, description="project the hand's translation action before it is executed")
     sides: int = Field(16, ge=3, description="N of the regular N-gon prism inscribed in the cylinder")
+    learner_action: Literal["executed", "proposed"] = Field(
+        "executed",
+        description=(
+            "the action the learner trains on and takes log-probabilities of: 'executed' (default), the shield's "
+            "output, which pulls the policy itself inside the cylinder but is far in the policy's tail where the "
+            "shield corrects (docs/shield.md, 'Success under the shield'); 'proposed', the policy's own sample, "
+            "the shield then being part of the environment: an unbiased gradient for the shielded task"
+        ),
+    )
     margin: float = Field(0.005, ge=0, description="metres by which the polyhedron is shrunk inside the cylinder")
     solver: Literal["closed_form", "osqp", "qpsolvers", "enumerate"] = Field(
         "closed_form",

@@ -159,7 +159,8 @@ class RolloutRunner:
         actions = np.zeros((K, ACT_DIM), dtype=policy.dtype)
         episode = np.full(K, -1, dtype=np.int64)  # the task position of each environment's episode
         queue = iter(range(n))
-        shielded = env.shield_config is not None
+        # What the learner is given: the shield's output, or the policy's own sample (the shield as environment).
+        learn_executed = env.shield_config is not None and env.shield_config.learner_action == "executed"
 
         def begin(k: int) -> None:
             pos = next(queue, None)
@@ -187,7 +188,7 @@ class RolloutRunner:
                 a += noise[rows, t] * policy.std
             actions[rows] = a
             env.step(actions)
-            act_buf[ep, t] = env.executed[rows] if shielded else a
+            act_buf[ep, t] = env.executed[rows] if learn_executed else a
             rew_buf[ep, t] = task.reward[rows]
             cost_buf[ep, t] = task.cost[rows]
             total_steps += len(rows)

@@ -250,9 +250,16 @@ def finish_run(config: RunConfig, run_dir: Path, learner: Learner) -> None:
     )
 
 
+_ADDED_LATER = (("shield", "learner_action", "executed"),)
+
+
 def _config_digest_for_resume(config: RunConfig) -> str:
     """A digest of what the run learns (everything but length and sampling settings)."""
     learned = config.model_dump(mode="json", exclude={"iterations", "checkpoint_every", "eval_episodes", "rollout"})
+    # Settings added after runs were checkpointed count only away from their default: older runs still resume.
+    for section, key, default in _ADDED_LATER:
+        if learned[section][key] == default:
+            del learned[section][key]
     return hashlib.sha256(repr(sorted(learned.items())).encode()).hexdigest()[:16]
 
 

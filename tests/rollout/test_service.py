@@ -325,6 +325,24 @@ def test_learner_sees_the_shielded_action():
     assert metrics["shield/steps"] > 0 and 0 < metrics["shield/intervention_rate"] <= 1
 
 
+def test_learner_action_proposed_gives_the_learner_the_policy_sample():
+    """shield.learner_action=proposed: the batch holds the policy's own samples (the same as unshielded from the
+    same reset and noise at the first step), while the environment still ran the shield's actions."""
+    params = _params(log_std=0.5)
+    shielded = [*TINY, "shield.enabled=true"]
+    proposed = RolloutRunner(load_config(None, [*shielded, "shield.learner_action=proposed"]), num_envs=4)
+    on = proposed.run(params, 0, range(4))
+    executed = RolloutRunner(load_config(None, shielded), num_envs=4).run(params, 0, range(4))
+    off = RolloutRunner(load_config(None, TINY), num_envs=4).run(params, 0, range(4))
+    first = [np.array([r.episode.actions[0] for r in run.records]) for run in (on, executed, off)]
+    np.testing.assert_array_equal(first[0], first[2])  # the sample itself
+    assert np.abs(first[1][:, :8] - first[0][:, :8]).max() > 1e-3  # what the shield made of it
+    for a, b in zip(on.records, executed.records, strict=True):  # the same shielded trajectories
+        np.testing.assert_array_equal(a.episode.obs, b.episode.obs)
+        np.testing.assert_array_equal(a.episode.costs, b.episode.costs)
+    assert any(not np.array_equal(a.episode.obs, b.episode.obs) for a, b in zip(on.records, off.records, strict=True))
+
+
 def test_shielded_episodes_do_not_depend_on_batch_shape():
     """With the shield on, a worker's environments share one compiled shield (a slot each, stepped in one
     call): the episodes are the same with 1 or 3 environments per worker, waves and env reuse included."""

@@ -141,10 +141,22 @@ def test_every_shipped_sweep_file_is_valid():
     files = sorted(SWEEP_DIR.glob("*.yaml"))
     assert {p.stem for p in files} == {
         *("exp1", "exp2", "exp3", "exp4", "shield", "ci"),
-        *("repro_learners", "repro_shield", "repro_radii"),
+        *("repro_learners", "repro_shield", "repro_radii", "shield_learner_action"),
     }
     for path in files:
         assert expand(load_sweep(path))
+
+
+def test_the_learner_action_sweep_is_repro_shield_trained_on_the_proposed_action():
+    proposed = expand(load_sweep("shield_learner_action"))
+    executed = {t.id: t.config for t in expand(load_sweep("repro_shield"))}
+    assert len(proposed) == len(executed) == 6
+    for t in proposed:
+        assert t.config.shield.learner_action == "proposed"
+        twin = executed[t.id]
+        assert twin.shield.learner_action == "executed"
+        shield = twin.shield.model_copy(update={"learner_action": "proposed"})
+        assert t.config == twin.model_copy(update={"shield": shield})
 
 
 def test_the_reproductions_trials_are_the_experiments_trials():
