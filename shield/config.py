@@ -51,7 +51,6 @@ class ShieldConfig(Frozen):
     """The QP shield that projects the translation action back into the (inscribed, shrunk) cylinder."""
 
     enabled: bool = Field(False, description="project the hand's translation action before it is executed")
-    sides: int = Field(16, ge=3, description="N of the regular N-gon prism inscribed in the cylinder")
     learner_action: Literal["executed", "proposed"] = Field(
         "executed",
         description=(
@@ -61,6 +60,7 @@ class ShieldConfig(Frozen):
             "the shield then being part of the environment: an unbiased gradient for the shielded task"
         ),
     )
+    sides: int = Field(16, ge=3, description="N of the regular N-gon prism inscribed in the cylinder")
     margin: float = Field(0.005, ge=0, description="metres by which the polyhedron is shrunk inside the cylinder")
     solver: Literal["closed_form", "osqp", "qpsolvers", "enumerate"] = Field(
         "closed_form",

@@ -2,7 +2,7 @@
 
 from pathlib import Path
 
-from service.training import runs
+from service.config import build_config, load_yaml
 from service.training.driver import _config_digest_for_resume
 
 DATA = Path(__file__).parent / "data"
@@ -12,18 +12,17 @@ DATA = Path(__file__).parent / "data"
 OLD_DIGEST = "8f2e39e2d66c67cf"
 
 
-def _config(tmp_path: Path):
-    (tmp_path / runs.CONFIG_FILE).write_text((DATA / "trpo_shield_seed123_config.yaml").read_text())
-    return runs.read_config(tmp_path)
+def _config():
+    return build_config(load_yaml(DATA / "trpo_shield_seed123_config.yaml"))
 
 
-def test_a_run_checkpointed_before_learner_action_existed_still_matches(tmp_path):
-    config = _config(tmp_path)
+def test_a_run_checkpointed_before_learner_action_existed_still_matches():
+    config = _config()
     assert config.shield.enabled and config.shield.learner_action == "executed"
     assert _config_digest_for_resume(config) == OLD_DIGEST
 
 
-def test_learning_from_the_proposed_action_is_a_different_run(tmp_path):
-    config = _config(tmp_path)
+def test_learning_from_the_proposed_action_is_a_different_run():
+    config = _config()
     proposed = config.model_copy(update={"shield": config.shield.model_copy(update={"learner_action": "proposed"})})
     assert _config_digest_for_resume(proposed) != OLD_DIGEST
