@@ -117,9 +117,11 @@ def _varying(configs: Sequence[Any], skip: set[str]) -> list[str]:
 
 
 def label(config: Any, varying: Sequence[str]) -> str:
-    """The algorithm, then the `varying` keys' values: `CPO cl=0.1`, `CPO c=10 cl=250`, `TRPO+shield`."""
+    """The algorithm, then the `varying` keys' values: `CPO cl=0.1`, `CPO c=10 cl=250`, `TRPO+shield`. The
+    shield's own keys only where it is on: an unshielded CPO is not `CPO learner_action=executed`."""
     flat = _flat(config.model_dump(mode="json"))
-    extra = " ".join(f"{SHORT_NAMES.get(k, k.rsplit('.', 1)[-1])}={set_text(flat[k])}" for k in varying)
+    told = [k for k in varying if config.shield.enabled or not k.startswith("shield.")]
+    extra = " ".join(f"{SHORT_NAMES.get(k, k.rsplit('.', 1)[-1])}={set_text(flat[k])}" for k in told)
     return f"{algorithm_label(config)} {extra}".strip()
 
 

@@ -198,6 +198,26 @@ def test_each_learner_is_set_beside_the_cpo_most_like_it_on_the_seeds_both_evalu
     assert report.verdict(0.1, 0.2) == "not told apart" and report.verdict(-0.3, 0.2) == "fewer"
 
 
+def test_the_shields_own_settings_label_only_shielded_configurations(tmp_path):
+    """The shield's keys (here which action its learner trains on) tell shielded trials apart, and are not
+    written beside a learner that ran without it; both shielded TRPOs are set beside the same unshielded one."""
+    one = {"as_trained": ([1], [1], [1])}
+    d = _sweep(
+        tmp_path,
+        "action",
+        [
+            ("trpo,seed=123", 123, "trpo", [], [0], [9], 1.0, one),
+            ("executed,seed=123", 123, "trpo_shield", [], [0], [0], 1.0, one),
+            ("proposed,seed=123", 123, "trpo_shield", ["shield.learner_action=proposed"], [0], [0], 1.0, one),
+        ],
+    )  # fmt: skip
+    groups = report.group_trials(report.load_trials(d))
+    assert [g.label for g in groups] == [
+        "TRPO", "TRPO+shield learner_action=executed", "TRPO+shield learner_action=proposed",
+    ]  # fmt: skip
+    assert [report.unshielded_for(g, groups) for g in groups[1:]] == [groups[0], groups[0]]
+
+
 @pytest.mark.parametrize(("fraction", "said"), [(0.001, "—"), (0.006, "not met")])
 def test_a_shielded_trial_still_running_is_undecided_unless_its_training_already_failed(tmp_path, fraction, said):
     """2 of 4 iterations, no evaluation: the goals wait, except the violating one once an iteration broke it."""
