@@ -141,7 +141,7 @@ def test_every_shipped_sweep_file_is_valid():
     files = sorted(SWEEP_DIR.glob("*.yaml"))
     assert {p.stem for p in files} == {
         *("exp1", "exp2", "exp3", "exp4", "shield", "ci"),
-        *("repro_learners", "repro_shield", "repro_radii", "shield_learner_action"),
+        *("repro_learners", "repro_shield", "repro_radii", "shield_learner_action", "shield_near"),
     }
     for path in files:
         assert expand(load_sweep(path))
@@ -156,6 +156,18 @@ def test_the_learner_action_sweep_is_repro_shield_trained_on_the_proposed_action
         twin = executed[t.id]
         assert twin.shield.learner_action == "executed"
         shield = twin.shield.model_copy(update={"learner_action": "proposed"})
+        assert t.config == twin.model_copy(update={"shield": shield})
+
+
+def test_the_near_horizon_sweep_differs_from_the_learner_action_sweep_in_the_horizons_alone():
+    near = expand(load_sweep("shield_near"))
+    far = {t.id: t.config for t in expand(load_sweep("shield_learner_action"))}
+    assert len(near) == len(far) == 6
+    for t in near:
+        assert (t.config.shield.horizons, t.config.shield.hard_horizons) == ((1, 2, 3), 0)
+        twin = far[t.id]
+        assert (twin.shield.horizons, twin.shield.hard_horizons) == ((1, 2, 3, 6, 9), 3)
+        shield = twin.shield.model_copy(update={"horizons": (1, 2, 3), "hard_horizons": 0})
         assert t.config == twin.model_copy(update={"shield": shield})
 
 
