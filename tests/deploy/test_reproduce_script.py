@@ -73,4 +73,5 @@ def test_bad_usage_exits_2_with_the_usage(args):
 
 def test_report_without_sweeps_says_so(tmp_path):
     r = subprocess.run(["bash", str(SCRIPT), "report", str(tmp_path)], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "no sweep of repro_learners repro_shield repro_radii shield_learner_action shield_near" in r.stderr
+    sweeps = "repro_learners repro_shield repro_radii shield_learner_action shield_near"
+    assert r.returncode == 2 and f"no sweep of {sweeps} in" in r.stderr
