@@ -1,0 +1,24 @@
+name: shield_learner_action
+description: TRPO and CPO with the shield, trained on the policy's proposed action
+  (r = 0.05, c = 0.01, cl = 0.25)
+base: trpo_shield
+set:
+- iterations=200
+- rollout.episodes_per_iteration=200
+- env.horizon=200
+- constraint.t_min=-0.1
+- constraint.t_max=1.1
+- constraint.penalty=0.01
+- learner.cost_limit=0.25
+- constraint.radius=0.05
+- shield.learner_action=proposed
+grid:
+- preset:
+  - trpo_shield
+  - cpo_shield
+seeds:
+- 123
+eval_episodes: 500
+learner_cpus: 0.0
+max_failures: 2
+max_concurrent_trials: 0
