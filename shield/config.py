@@ -55,9 +55,10 @@ class ShieldConfig(Frozen):
         "executed",
         description=(
             "the action the learner trains on and takes log-probabilities of: 'executed' (default), the shield's "
-            "output, which pulls the policy itself inside the cylinder but is far in the policy's tail where the "
-            "shield corrects (docs/shield.md, 'Success under the shield'); 'proposed', the policy's own sample, "
-            "the shield then being part of the environment: an unbiased gradient for the shielded task"
+            "output, far in the policy's tail where the shield corrects, so the importance ratios explode; "
+            "'proposed', the policy's own sample, the shield then being part of the environment: an unbiased "
+            "gradient for the shielded task (TRPO, seed 123: 96.2 % evaluation success against 65.0 % with "
+            "'executed'; docs/shield.md, 'Success under the shield, separated')"
         ),
     )
     sides: int = Field(16, ge=3, description="N of the regular N-gon prism inscribed in the cylinder")
