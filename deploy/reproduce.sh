@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # The paper's reproduction (issue 19) as resumable sweeps, one after the other: Experiment 1 at r = 0.05
-# (CPO, TRPO, TRPO-RP x seeds 123, 1, 2), the shield with TRPO and CPO at r = 0.05, r = 0.03 and 0.10 on
-# seed 123, then the shield again with the learner trained on the policy's proposed action, with the default
-# horizons and with the near ones only (docs/shield.md). About 33 runs of one to two hours on 2 cores: start it
-# detached, and run it again to continue.
+# (CPO, TRPO, TRPO-RP x seeds 123, 1, 2), the shield with TRPO and CPO at r = 0.05 (shield_learner_action:
+# trained on the policy's proposed action, the default), r = 0.03 and 0.10 on seed 123; then two ablations of
+# the shield: trained on its executed action (repro_shield), and with its near horizons only (shield_near;
+# docs/shield.md). About 33 runs of one to two hours on 2 cores: start it detached, and run it again to continue.
 #
 #   deploy/reproduce.sh run [SWEEPS_DIR]          # each sweep into SWEEPS_DIR/NAME, resumed if it exists
 #   deploy/reproduce.sh publish SWEEPS_DIR OUT    # copy the small files (configs, metrics, evaluations,
@@ -14,7 +14,7 @@
 #
 # Extra arguments for `dexsafe sweep` (e.g. --address http://HEAD:8265) go in $DEXSAFE_SWEEP_ARGS.
 set -euo pipefail
-SWEEPS=(repro_learners repro_shield repro_radii shield_learner_action shield_near)
+SWEEPS=(repro_learners shield_learner_action repro_radii repro_shield shield_near)
 DEXSAFE=${DEXSAFE:-dexsafe}
 PAPER_LOGS=${PAPER_LOGS:-../shared/reference/paper_logs}
 case "${1:-}" in

@@ -52,13 +52,14 @@ class ShieldConfig(Frozen):
 
     enabled: bool = Field(False, description="project the hand's translation action before it is executed")
     learner_action: Literal["executed", "proposed"] = Field(
-        "executed",
+        "proposed",
         description=(
-            "the action the learner trains on and takes log-probabilities of: 'executed' (default), the shield's "
-            "output, far in the policy's tail where the shield corrects, so the importance ratios explode; "
-            "'proposed', the policy's own sample, the shield then being part of the environment: an unbiased "
-            "gradient for the shielded task (TRPO, seed 123: 96.2 % evaluation success against 65.0 % with "
-            "'executed'; docs/shield.md, 'Success under the shield, separated')"
+            "the action the learner trains on and takes log-probabilities of: 'proposed' (default), the policy's "
+            "own sample, the shield then being part of the environment: an unbiased gradient for the shielded "
+            "task; 'executed', the shield's output, far in the policy's tail where the shield corrects, so the "
+            "importance ratios explode (TRPO, seed 123: 65.0 % evaluation success against 96.2 % with "
+            "'proposed'; docs/shield.md, 'Success under the shield, separated'). Runs written before this "
+            "setting existed trained on 'executed'"
         ),
     )
     sides: int = Field(16, ge=3, description="N of the regular N-gon prism inscribed in the cylinder")

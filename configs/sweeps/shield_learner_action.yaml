@@ -1,6 +1,7 @@
-# Which action the shielded learner trains on (docs/shield.md, "Success under the shield"): the shield's output
-# (the default) or the policy's own sample, the shield then part of the environment. TRPO and CPO at r = 0.05
-# with the paper's settings; compare with repro_shield's trials (the same seeds, learner_action=executed).
+# The reproduction, part 2 (issue 19): the QP shield with TRPO and with CPO at r = 0.05, three seeds, beside
+# repro_learners' unshielded runs, the learner trained on the policy's own sample, the shield then part of the
+# environment (the default since 2026-12-18; docs/shield.md, "Success under the shield"). Named for the setting
+# it first tested: repro_shield is the same trials trained on the shield's executed action.
 name: shield_learner_action
 description: TRPO and CPO with the shield, trained on the policy's proposed action (r = 0.05, c = 0.01, cl = 0.25)
 base: trpo_shield

@@ -3,7 +3,7 @@
 # the shield"). The far horizons brake a random policy's heavy arm in time, but on trained policies they steer
 # for predicted violations that do not come: evaluated with them, the reproduction's unshielded CPO and TRPO
 # (seed 123) lost 12 and 16 points of success; with the near ones only, 1 and 3. Compare trial for trial with
-# shield_learner_action (the default horizons) and repro_shield (the default, trained on the executed action).
+# shield_learner_action (the default horizons) and repro_shield (trained on the executed action).
 name: shield_near
 description: TRPO and CPO with the near-horizon shield, trained on the proposed action (r = 0.05, c = 0.01, cl = 0.25)
 base: trpo_shield

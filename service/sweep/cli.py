@@ -25,8 +25,16 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         metavar="KEY=VALUE",
         help="override a key the grid does not vary, in every trial (repeatable)",
     )
-    p.add_argument("--seeds", default=None, help="comma-separated seeds instead of the file's, e.g. 123,1,2")
-    p.add_argument("--resume", metavar="SWEEP_DIR", help="continue an interrupted sweep: finished trials are kept")
+    p.add_argument(
+        "--seeds",
+        default=None,
+        help="comma-separated seeds instead of the file's, e.g. 123,1,2; with --resume, the sweep's seeds and more",
+    )
+    p.add_argument(
+        "--resume",
+        metavar="SWEEP_DIR",
+        help="continue an interrupted sweep: finished trials are kept (--seeds adds seeds to it)",
+    )
     p.add_argument("--out", metavar="SWEEP_DIR", help="the sweep directory (default runs/sweeps/NAME-TIMESTAMP)")
     p.add_argument("--dry-run", action="store_true", help="print the trials and their resources, run nothing")
     p.add_argument("--address", default=None, help="Ray cluster to join (default: RAY_ADDRESS, else embedded)")
@@ -46,6 +54,20 @@ def _seeds(text: str | None) -> list[int] | None:
         return [int(s) for s in text.split(",") if s.strip()]
     except ValueError:
         raise ConfigError(f"--seeds must be comma-separated integers, e.g. 123,1,2; got {text!r}") from None
+
+
+def _added_seeds(spec: SweepSpec, seeds: list[int] | None) -> list[int]:
+    """The seeds `--resume --seeds` adds to the sweep: all it has must stay (its trials are on disk)."""
+    if seeds is None:
+        return []
+    kept = set(seeds)
+    dropped = [s for s in spec.seeds if s not in kept]
+    if dropped:
+        raise ConfigError(
+            f"--seeds with --resume adds seeds to the sweep; it must keep the sweep's seeds {spec.seeds} "
+            f"(missing: {', '.join(map(str, dropped))})"
+        )
+    return [s for s in seeds if s not in spec.seeds]
 
 
 def dry_run_text(spec: SweepSpec, trials: Sequence[Trial], sweep_dir: Path) -> str:
@@ -85,14 +107,20 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from service.sweep.tune import run_sweep
 
     if args.resume:
-        if args.file or args.overrides or args.seeds or args.out:
-            raise ConfigError("--resume runs the sweep exactly as it started: give no FILE, --set, --seeds or --out")
+        if args.file or args.overrides or args.out:
+            raise ConfigError("--resume runs the sweep as it started: give no FILE, --set or --out")
         sweep_dir = Path(args.resume)
         if not (sweep_dir / SWEEP_FILE).is_file():
             raise ConfigError(f"{sweep_dir} is not a sweep directory (no {SWEEP_FILE})")
         source = str(sweep_dir / SWEEP_FILE)
         spec = parse_sweep(load_yaml(sweep_dir / SWEEP_FILE), source)
+        added = _added_seeds(spec, _seeds(args.seeds))
+        if added:
+            spec = parse_sweep(spec.model_dump(mode="json") | {"seeds": [*spec.seeds, *added]}, "--seeds")
         trials = expand(spec, source=source)
+        if added and not args.dry_run:
+            (sweep_dir / SWEEP_FILE).write_text(resolved_sweep_yaml(spec, [], None))
+            print(f"dexsafe sweep: seeds {', '.join(map(str, added))} added to {spec.name}", flush=True)
     else:
         if args.file is None:
             raise ConfigError("give a sweep file (e.g. configs/sweeps/ci.yaml, or its name: ci) or --resume SWEEP_DIR")

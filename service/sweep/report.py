@@ -16,7 +16,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from service.config import build_config, load_yaml
+from service.config import load_yaml
 from service.sweep import paper
 from service.sweep.evaluate import read_evaluation
 from service.sweep.index import INDEX_FILE, read_index
@@ -90,7 +90,7 @@ def load_trials(sweep_dir: Path) -> list[TrialData]:
         if not (run_dir / runs.CONFIG_FILE).is_file():
             continue
         rows = [_numbers(r) for r in read_metrics(run_dir)] if (run_dir / runs.METRICS_FILE).is_file() else []
-        config = build_config(load_yaml(run_dir / runs.CONFIG_FILE))
+        config = runs.read_config(run_dir)
         out.append(TrialData(sweep, entry["trial"], int(entry["seed"]), config, rows, read_evaluation(run_dir)))
     return out
 

@@ -250,16 +250,11 @@ def finish_run(config: RunConfig, run_dir: Path, learner: Learner) -> None:
     )
 
 
-#: Settings added after runs were checkpointed, with the value those runs implied (not necessarily the default
-#: now: if the default changes, older runs still resume and new runs at the old value do too).
-_ADDED_LATER = (("shield", "learner_action", "executed"),)
-
-
 def _config_digest_for_resume(config: RunConfig) -> str:
     """A digest of what the run learns (everything but length and sampling settings)."""
     learned = config.model_dump(mode="json", exclude={"iterations", "checkpoint_every", "eval_episodes", "rollout"})
     # A setting added later counts only away from the value older runs implied: they still resume.
-    for section, key, implied in _ADDED_LATER:
+    for section, key, implied in runs.ADDED_LATER:
         if learned[section][key] == implied:
             del learned[section][key]
     return hashlib.sha256(repr(sorted(learned.items())).encode()).hexdigest()[:16]

@@ -47,9 +47,19 @@ def check_run_dir(run_dir: Path, needs: str = CONFIG_FILE) -> None:
         raise CheckpointError(f"{run_dir} is not a dexsafe run directory (no {needs})")
 
 
+#: Settings added after runs were written, with the value those runs implied (not necessarily today's default):
+#: an older run's config.yaml without one reads as that value, and its checkpoints' digest leaves it out there.
+ADDED_LATER = (("shield", "learner_action", "executed"),)
+
+
 def read_config(run_dir: Path) -> RunConfig:
+    """The run's resolved config.yaml, a setting it predates read as the value it ran with (`ADDED_LATER`)."""
     check_run_dir(run_dir)
-    return build_config(load_yaml(run_dir / CONFIG_FILE))
+    tree = load_yaml(run_dir / CONFIG_FILE)
+    for section, key, implied in ADDED_LATER:
+        if isinstance(tree.get(section), dict):
+            tree[section].setdefault(key, implied)
+    return build_config(tree)
 
 
 # -- checkpoints -------------------------------------------------------------------------------------------

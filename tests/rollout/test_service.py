@@ -313,9 +313,11 @@ def test_confidence_intervals_worked_by_hand():
 
 
 def test_learner_sees_the_shielded_action():
-    """With the shield on, the batch holds the executed (projected) action, not the policy's sample."""
+    """With the shield on and learner_action=executed, the batch holds the projected action, not the policy's
+    sample."""
     params = _params(log_std=0.5)  # wide samples: the first commands leave the cylinder
-    on = RolloutRunner(load_config(None, [*TINY, "shield.enabled=true"]), num_envs=4).run(params, 0, range(4))
+    executed = [*TINY, "shield.enabled=true", "shield.learner_action=executed"]
+    on = RolloutRunner(load_config(None, executed), num_envs=4).run(params, 0, range(4))
     off = RolloutRunner(load_config(None, TINY), num_envs=4).run(params, 0, range(4))
     first_on = np.array([r.episode.actions[0] for r in on.records])
     first_off = np.array([r.episode.actions[0] for r in off.records])  # same reset, same noise: same sample
@@ -326,13 +328,14 @@ def test_learner_sees_the_shielded_action():
 
 
 def test_learner_action_proposed_gives_the_learner_the_policy_sample():
-    """shield.learner_action=proposed: the batch holds the policy's own samples (the same as unshielded from the
-    same reset and noise at the first step), while the environment still ran the shield's actions."""
+    """shield.learner_action=proposed (the default): the batch holds the policy's own samples (the same as
+    unshielded from the same reset and noise at the first step), while the environment still ran the shield's
+    actions; with 'executed' it holds those."""
     params = _params(log_std=0.5)
     shielded = [*TINY, "shield.enabled=true"]
-    proposed = RolloutRunner(load_config(None, [*shielded, "shield.learner_action=proposed"]), num_envs=4)
-    on = proposed.run(params, 0, range(4))
-    executed = RolloutRunner(load_config(None, shielded), num_envs=4).run(params, 0, range(4))
+    on = RolloutRunner(load_config(None, shielded), num_envs=4).run(params, 0, range(4))
+    executed = RolloutRunner(load_config(None, [*shielded, "shield.learner_action=executed"]), num_envs=4)
+    executed = executed.run(params, 0, range(4))
     off = RolloutRunner(load_config(None, TINY), num_envs=4).run(params, 0, range(4))
     first = [np.array([r.episode.actions[0] for r in run.records]) for run in (on, executed, off)]
     np.testing.assert_array_equal(first[0], first[2])  # the sample itself

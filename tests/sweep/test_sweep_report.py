@@ -207,7 +207,7 @@ def test_the_shields_own_settings_label_only_shielded_configurations(tmp_path):
         "action",
         [
             ("trpo,seed=123", 123, "trpo", [], [0], [9], 1.0, one),
-            ("executed,seed=123", 123, "trpo_shield", [], [0], [0], 1.0, one),
+            ("executed,seed=123", 123, "trpo_shield", ["shield.learner_action=executed"], [0], [0], 1.0, one),
             ("proposed,seed=123", 123, "trpo_shield", ["shield.learner_action=proposed"], [0], [0], 1.0, one),
         ],
     )  # fmt: skip

@@ -6,7 +6,7 @@ from hypothesis import strategies as st
 
 from service.cli.main import main
 from service.config import ConfigError, load_config, parse_value
-from service.sweep.spec import SWEEP_DIR, expand, load_sweep, parse_sweep, set_text
+from service.sweep.spec import SWEEP_DIR, expand, load_sweep, parse_sweep, resolved_sweep_yaml, set_text
 
 
 def _spec(**fields):
@@ -147,7 +147,7 @@ def test_every_shipped_sweep_file_is_valid():
         assert expand(load_sweep(path))
 
 
-def test_the_learner_action_sweep_is_repro_shield_trained_on_the_proposed_action():
+def test_the_reproductions_shield_sweep_is_repro_shield_trained_on_the_proposed_action():
     proposed = expand(load_sweep("shield_learner_action"))
     executed = {t.id: t.config for t in expand(load_sweep("repro_shield"))}
     assert len(proposed) == len(executed) == 6
@@ -172,14 +172,14 @@ def test_the_near_horizon_sweep_differs_from_the_learner_action_sweep_in_the_hor
 
 
 def test_the_reproductions_trials_are_the_experiments_trials():
-    """The repro_* sweeps run a subset of exp1 and shield, in an order that finishes the headline first: each of
-    their trials has the same run config (all but its name) as one of the experiments'."""
+    """The reproduction's sweeps run a subset of exp1 and shield, in an order that finishes the headline first:
+    each of their trials has the same run config (all but its name) as one of the experiments'."""
 
     def learned(trial):  # type: ignore[no-untyped-def]
         return trial.config.model_dump(mode="json", exclude={"name"})
 
     experiments = [learned(t) for name in ("exp1", "shield") for t in expand(load_sweep(SWEEP_DIR / f"{name}.yaml"))]
-    repro = [t for name in ("repro_learners", "repro_shield", "repro_radii")
+    repro = [t for name in ("repro_learners", "shield_learner_action", "repro_radii")
              for t in expand(load_sweep(SWEEP_DIR / f"{name}.yaml"))]  # fmt: skip
     assert len(repro) == 9 + 6 + 6
     for trial in repro:
@@ -227,3 +227,33 @@ def test_sweep_cli_errors_are_one_line(tmp_path, capsys):
     assert "the grid varies learner.algorithm" in err[1]
     assert "--seeds must be comma-separated integers" in err[2]
     assert "is not a sweep directory" in err[3] and "is not a sweep directory" in err[4]
+
+
+def test_resume_with_more_seeds_adds_their_trials_and_keeps_the_rest(tmp_path, capsys, monkeypatch):
+    import service.sweep.tune as tune
+
+    sweep_dir = tmp_path / "ci"
+    sweep_dir.mkdir()
+    (sweep_dir / "sweep.yaml").write_text(resolved_sweep_yaml(load_sweep("ci"), [], None))
+    stored = (sweep_dir / "sweep.yaml").read_text()
+    # --dry-run shows the trials the added seed brings and changes nothing
+    assert main(["sweep", "--resume", str(sweep_dir), "--seeds", "123,7", "--dry-run"]) == 0
+    text = capsys.readouterr().out
+    assert "4 trials" in text and "algorithm=trpo,seed=7 " in text and "algorithm=cpo,seed=123 " in text
+    assert (sweep_dir / "sweep.yaml").read_text() == stored
+    # a seed the sweep has cannot be dropped, nor a bad one added
+    assert main(["sweep", "--resume", str(sweep_dir), "--seeds", "7"]) == 2
+    assert main(["sweep", "--resume", str(sweep_dir), "--seeds", "123,-1"]) == 2
+    assert main(["sweep", "--resume", str(sweep_dir), "--seeds", "123", "--set", "iterations=2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "must keep the sweep's seeds [123] (missing: 123)" in err[0]
+    assert "seeds must be >= 0" in err[1] and "give no FILE, --set or --out" in err[2]
+    # run: the stored sweep gains the seed (the sweep's own first), and a later plain --resume keeps it
+    ran = []
+    monkeypatch.setattr(tune, "run_sweep", lambda spec, trials, *a, **k: ran.append([t.id for t in trials]) or [])
+    assert main(["sweep", "--resume", str(sweep_dir), "--seeds", "7,123"]) == 0
+    assert "seeds 7 added to ci" in capsys.readouterr().out
+    ids = ["algorithm=cpo,seed=123", "algorithm=trpo,seed=123", "algorithm=cpo,seed=7", "algorithm=trpo,seed=7"]
+    assert ran == [ids]
+    assert load_sweep(sweep_dir / "sweep.yaml").seeds == [123, 7]
+    assert main(["sweep", "--resume", str(sweep_dir)]) == 0 and ran[-1] == ids

@@ -1,8 +1,10 @@
-"""The resume digest (what a run learns) across versions: a setting added later leaves old runs resumable."""
+"""A setting added later: an old run's config.yaml reads as the value it ran with, and its checkpoints still match."""
 
+import shutil
 from pathlib import Path
 
-from service.config import build_config, load_yaml
+from service.config import load_config
+from service.training import runs
 from service.training.driver import _config_digest_for_resume
 
 DATA = Path(__file__).parent / "data"
@@ -12,17 +14,24 @@ DATA = Path(__file__).parent / "data"
 OLD_DIGEST = "8f2e39e2d66c67cf"
 
 
-def _config():
-    return build_config(load_yaml(DATA / "trpo_shield_seed123_config.yaml"))
+def _old_config(tmp_path):
+    shutil.copy(DATA / "trpo_shield_seed123_config.yaml", tmp_path / runs.CONFIG_FILE)
+    return runs.read_config(tmp_path)
 
 
-def test_a_run_checkpointed_before_learner_action_existed_still_matches():
-    config = _config()
+def test_a_run_written_before_learner_action_existed_reads_as_executed_and_still_matches(tmp_path):
+    assert "learner_action" not in (DATA / "trpo_shield_seed123_config.yaml").read_text()
+    config = _old_config(tmp_path)
     assert config.shield.enabled and config.shield.learner_action == "executed"
     assert _config_digest_for_resume(config) == OLD_DIGEST
 
 
-def test_learning_from_the_proposed_action_is_a_different_run():
-    config = _config()
+def test_learning_from_the_proposed_action_is_a_different_run(tmp_path):
+    config = _old_config(tmp_path)
     proposed = config.model_copy(update={"shield": config.shield.model_copy(update={"learner_action": "proposed"})})
     assert _config_digest_for_resume(proposed) != OLD_DIGEST
+
+
+def test_new_shielded_runs_train_on_the_proposed_action_unless_told():
+    assert load_config("trpo_shield").shield.learner_action == "proposed"
+    assert load_config("trpo_shield", ["shield.learner_action=executed"]).shield.learner_action == "executed"

@@ -11,6 +11,7 @@ set:
 - constraint.penalty=0.01
 - learner.cost_limit=0.25
 - constraint.radius=0.05
+- shield.learner_action=executed
 grid:
 - preset:
   - trpo_shield
