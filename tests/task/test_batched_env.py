@@ -262,12 +262,14 @@ def test_shielded_batch_equals_shielded_single_envs(option, backend, steps) -> N
     assert batched.reset_telemetry().steps == 0  # a new count after each call
 
 
-@pytest.mark.parametrize("shield", [False, True])
-def test_runner_records_equal_a_plain_loop(shield) -> None:
+@pytest.mark.parametrize("learner_action", [None, "proposed", "executed"])
+def test_runner_records_equal_a_plain_loop(learner_action) -> None:
     """The rollout runner (2 environments, 5 episodes: refills and a parked environment) returns, per episode,
-    what a plain loop over one single environment gives for the same seeds: the oracle of its bookkeeping."""
+    what a plain loop over one single environment gives for the same seeds: the oracle of its bookkeeping.
+    Unshielded (None), or shielded with the learner given the policy's sample or the shield's output."""
+    shield = learner_action is not None
     overrides = ["env.horizon=12", f"shield.enabled={str(shield).lower()}", "constraint.radius=0.03"]
-    config = load_config(None, overrides)
+    config = load_config(None, [*overrides, *([f"shield.learner_action={learner_action}"] if shield else [])])
     params = Learner(39, 30, LearnerConfig(init_log_std=0.0), seed=1).numpy_params()
     policy = NumpyPolicy(params)
     indices = [3, 4, 5, 6, 7]
@@ -283,7 +285,7 @@ def test_runner_records_equal_a_plain_loop(shield) -> None:
             seen["obs"].append(obs)
             action = policy.mean(obs[None])[0] + noise[t] * policy.std
             obs, reward, _, truncated, info = single.step(action)
-            seen["actions"].append(info.get("executed_action", action))
+            seen["actions"].append(info["executed_action"] if learner_action == "executed" else action)
             for key, value in (("rewards", reward), ("costs", info["cost"]), ("violations", info["violations"]),
                                ("active", info["constraint_active"])):  # fmt: skip
                 seen[key].append(value)
