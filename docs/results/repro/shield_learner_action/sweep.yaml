@@ -18,6 +18,8 @@ grid:
   - cpo_shield
 seeds:
 - 123
+- 1
+- 2
 eval_episodes: 500
 learner_cpus: 0.0
 max_failures: 2
