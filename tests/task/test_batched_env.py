@@ -268,8 +268,10 @@ def test_runner_records_equal_a_plain_loop(learner_action) -> None:
     what a plain loop over one single environment gives for the same seeds: the oracle of its bookkeeping.
     Unshielded (None), or shielded with the learner given the policy's sample or the shield's output."""
     shield = learner_action is not None
-    overrides = ["env.horizon=12", f"shield.enabled={str(shield).lower()}", "constraint.radius=0.03"]
-    config = load_config(None, [*overrides, *([f"shield.learner_action={learner_action}"] if shield else [])])
+    overrides = ["env.horizon=12", "constraint.radius=0.03"]
+    if shield:
+        overrides += ["shield.enabled=true", f"shield.learner_action={learner_action}"]
+    config = load_config(None, overrides)
     params = Learner(39, 30, LearnerConfig(init_log_std=0.0), seed=1).numpy_params()
     policy = NumpyPolicy(params)
     indices = [3, 4, 5, 6, 7]
