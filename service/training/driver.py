@@ -145,7 +145,7 @@ def resume_run(config: RunConfig, run_dir: Path) -> Start:
     _announce(config, run_dir)
     learner = Learner(OBS_DIM, ACT_DIM, config.learner, seed=config.seed)
     learner.load_state_dict(arrays, learner_meta)
-    if trainer_state.get("config_digest") != _config_digest_for_resume(config):
+    if not _digest_matches(trainer_state.get("config_digest"), config):
         raise ConfigError(
             f"{run_dir / runs.CONFIG_FILE} no longer matches the run's checkpoints (was it "
             "edited?): only iterations, checkpoint_every, eval_episodes and rollout.* may change"
@@ -250,14 +250,24 @@ def finish_run(config: RunConfig, run_dir: Path, learner: Learner) -> None:
     )
 
 
-def _config_digest_for_resume(config: RunConfig) -> str:
-    """A digest of what the run learns (everything but length and sampling settings)."""
+def _config_digest_for_resume(config: RunConfig, *, inert_kept: bool = False) -> str:
+    """A digest of what the run learns: everything but length and sampling settings, and but settings that do not
+    act (`runs.ACTS_ONLY_WITH`; `inert_kept` keeps them, as checkpoints written on 2026-12-18 did)."""
     learned = config.model_dump(mode="json", exclude={"iterations", "checkpoint_every", "eval_episodes", "rollout"})
     # A setting added later counts only away from the value older runs implied: they still resume.
     for section, key, implied in runs.ADDED_LATER:
         if learned[section][key] == implied:
             del learned[section][key]
+    if not inert_kept:
+        for section, key, switch in runs.ACTS_ONLY_WITH:
+            if not learned[section][switch]:
+                learned[section].pop(key, None)
     return hashlib.sha256(repr(sorted(learned.items())).encode()).hexdigest()[:16]
+
+
+def _digest_matches(digest: object, config: RunConfig) -> bool:
+    """Whether a checkpoint's digest is `config`'s, by today's rule or the one it may have been written under."""
+    return digest in {_config_digest_for_resume(config), _config_digest_for_resume(config, inert_kept=True)}
 
 
 def _checkpoint(run_dir: Path, learner: Learner, completed: int, samples: int, config: RunConfig) -> None:

@@ -51,6 +51,10 @@ def check_run_dir(run_dir: Path, needs: str = CONFIG_FILE) -> None:
 #: an older run's config.yaml without one reads as that value, and its checkpoints' digest leaves it out there.
 ADDED_LATER = (("shield", "learner_action", "executed"),)
 
+#: Settings that act only while another is on (section, key, switch): a run with the switch off is the same run
+#: whatever they say, so its checkpoints' digest leaves them out, and it resumes under a default changed since.
+ACTS_ONLY_WITH = (("shield", "learner_action", "enabled"),)
+
 
 def read_config(run_dir: Path) -> RunConfig:
     """The run's resolved config.yaml, a setting it predates read as the value it ran with (`ADDED_LATER`)."""

@@ -5,18 +5,26 @@ from pathlib import Path
 
 from service.config import load_config
 from service.training import runs
-from service.training.driver import _config_digest_for_resume
+from service.training.driver import _config_digest_for_resume, _digest_matches
 
 DATA = Path(__file__).parent / "data"
 
 # Written into ckpt_000110 of the reproduction's trpo_shield seed-123 trial by commit 9012a3e, before
 # shield.learner_action existed; the config is that trial's config.yaml, copied here unchanged.
 OLD_DIGEST = "8f2e39e2d66c67cf"
+# Unshielded: ckpt_000000 of the reproduction's cpo seed-2 trial, written before shield.learner_action existed,
+# and of its trpo seed-2 trial, written at 2d9e539 with learner_action: proposed kept in the digest.
+CPO_SEED2_DIGEST = "a31311dd84d1fb57"
+TRPO_SEED2_DIGEST = "445d3690e905962a"
 
 
-def _old_config(tmp_path):
-    shutil.copy(DATA / "trpo_shield_seed123_config.yaml", tmp_path / runs.CONFIG_FILE)
+def _old_config(tmp_path, name="trpo_shield_seed123_config.yaml"):
+    shutil.copy(DATA / name, tmp_path / runs.CONFIG_FILE)
     return runs.read_config(tmp_path)
+
+
+def _learning_from(config, action):
+    return config.model_copy(update={"shield": config.shield.model_copy(update={"learner_action": action})})
 
 
 def test_a_run_written_before_learner_action_existed_reads_as_executed_and_still_matches(tmp_path):
@@ -28,8 +36,28 @@ def test_a_run_written_before_learner_action_existed_reads_as_executed_and_still
 
 def test_learning_from_the_proposed_action_is_a_different_run(tmp_path):
     config = _old_config(tmp_path)
-    proposed = config.model_copy(update={"shield": config.shield.model_copy(update={"learner_action": "proposed"})})
-    assert _config_digest_for_resume(proposed) != OLD_DIGEST
+    assert _config_digest_for_resume(_learning_from(config, "proposed")) != OLD_DIGEST
+    assert not _digest_matches(OLD_DIGEST, _learning_from(config, "proposed"))
+
+
+def test_an_unshielded_run_from_before_the_default_changed_resumes_under_the_new_default(tmp_path):
+    # A sweep resumed today builds the trial's config from its preset, where the default is now proposed; with the
+    # shield off the setting does nothing, so the run is the same one.
+    config = _old_config(tmp_path, "cpo_seed2_config.yaml")
+    assert not config.shield.enabled and config.shield.learner_action == "executed"
+    for action in ("executed", "proposed"):
+        assert _config_digest_for_resume(_learning_from(config, action)) == CPO_SEED2_DIGEST
+        assert _digest_matches(CPO_SEED2_DIGEST, _learning_from(config, action))
+
+
+def test_an_unshielded_checkpoint_that_kept_the_inert_setting_still_resumes(tmp_path):
+    config = _old_config(tmp_path, "trpo_seed2_config.yaml")
+    assert config.shield.learner_action == "proposed"
+    assert _config_digest_for_resume(config, inert_kept=True) == TRPO_SEED2_DIGEST
+    assert _config_digest_for_resume(config) != TRPO_SEED2_DIGEST  # today's rule leaves the setting out
+    assert _digest_matches(TRPO_SEED2_DIGEST, config)
+    # but the digest still sees what the run learns
+    assert not _digest_matches(TRPO_SEED2_DIGEST, config.model_copy(update={"seed": 3}))
 
 
 def test_new_shielded_runs_train_on_the_proposed_action_unless_told():
