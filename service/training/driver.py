@@ -251,8 +251,8 @@ def finish_run(config: RunConfig, run_dir: Path, learner: Learner) -> None:
 
 
 def _config_digest_for_resume(config: RunConfig, *, inert_kept: bool = False) -> str:
-    """A digest of what the run learns: everything but length and sampling settings, and but settings that do not
-    act (`runs.ACTS_ONLY_WITH`; `inert_kept` keeps them, as checkpoints written on 2026-12-18 did)."""
+    """A digest of what the run learns: everything except length and sampling settings and settings that do not act
+    (`runs.ACTS_ONLY_WITH`; `inert_kept` keeps those, as checkpoints written before commit e9d1f2a did)."""
     learned = config.model_dump(mode="json", exclude={"iterations", "checkpoint_every", "eval_episodes", "rollout"})
     # A setting added later counts only away from the value older runs implied: they still resume.
     for section, key, implied in runs.ADDED_LATER:
