@@ -104,6 +104,12 @@ def _flat(tree: Any, prefix: str = "") -> dict[str, Any]:
     return {prefix[:-1]: tree}
 
 
+def _acting(config: Any) -> dict[str, Any]:
+    """The config's settings, flat, without those that do not act in it: an unshielded trial is the same
+    configuration whatever its `shield.learner_action` says (the default changed while the reproduction ran)."""
+    return _flat(runs.without_inert(config.model_dump(mode="json")))
+
+
 def algorithm_label(config: Any) -> str:
     """CPO, TRPO, TRPO-RP; +shield with the shield; BC+shield for the behaviour-cloned policy alone."""
     name = "BC" if config.iterations == 0 else ALGORITHMS.get(config.learner.algorithm, config.learner.algorithm)
@@ -111,9 +117,10 @@ def algorithm_label(config: Any) -> str:
 
 
 def _varying(configs: Sequence[Any], skip: set[str]) -> list[str]:
-    flats = [_flat(c.model_dump(mode="json")) for c in configs]
+    flats = [_acting(c) for c in configs]
     keys = sorted({k for f in flats for k in f})
-    return [k for k in keys if k not in skip and len({json.dumps(f.get(k)) for f in flats}) > 1]
+    # Missing from a config: not there at all, or inert in it (`_acting`), which is no difference.
+    return [k for k in keys if k not in skip and len({json.dumps(f[k]) for f in flats if k in f}) > 1]
 
 
 def label(config: Any, varying: Sequence[str]) -> str:
@@ -137,7 +144,7 @@ def group_trials(trials: Sequence[TrialData]) -> list[Group]:
     but the radius varies among all the trials given (`cl=0.1`, `c=10 cl=250`)."""
     groups: dict[tuple[str, str], list[TrialData]] = {}
     for trial in trials:
-        flat = _flat(trial.config.model_dump(mode="json"))
+        flat = _acting(trial.config)
         key = (trial.sweep, json.dumps({k: v for k, v in flat.items() if k not in ("seed", "name")}, sort_keys=True))
         groups.setdefault(key, []).append(trial)
     out = relabel([Group(sweep, "", m[0].config.constraint.radius, m) for (sweep, _), m in groups.items()], False)
@@ -373,10 +380,10 @@ def _is_reference(group: Group) -> bool:
 def closest(group: Group, candidates: Sequence[Group]) -> Group | None:
     """The candidate at `group`'s radius whose settings differ from its own in the fewest keys (the first of
     those), or None."""
-    flat = _flat(group.config.model_dump(mode="json"))
+    flat = _acting(group.config)
 
     def differences(other: Group) -> int:
-        theirs = _flat(other.config.model_dump(mode="json"))
+        theirs = _acting(other.config)
         return sum(flat.get(k) != theirs.get(k) for k in set(flat) | set(theirs) if k not in ("seed", "name"))
 
     at_radius = [g for g in candidates if g is not group and g.radius == group.radius]

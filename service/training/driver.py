@@ -259,9 +259,7 @@ def _config_digest_for_resume(config: RunConfig, *, inert_kept: bool = False) ->
         if learned[section][key] == implied:
             del learned[section][key]
     if not inert_kept:
-        for section, key, switch in runs.ACTS_ONLY_WITH:
-            if not learned[section][switch]:
-                learned[section].pop(key, None)
+        learned = runs.without_inert(learned)
     return hashlib.sha256(repr(sorted(learned.items())).encode()).hexdigest()[:16]
 
 

@@ -56,6 +56,16 @@ ADDED_LATER = (("shield", "learner_action", "executed"),)
 ACTS_ONLY_WITH = (("shield", "learner_action", "enabled"),)
 
 
+def without_inert(dumped: dict[str, Any]) -> dict[str, Any]:
+    """A config's `model_dump` without the settings that do not act in it (`ACTS_ONLY_WITH`): two configs that
+    differ only there run the same way."""
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in dumped.items()}
+    for section, key, switch in ACTS_ONLY_WITH:
+        if isinstance(out.get(section), dict) and not out[section].get(switch, True):
+            out[section].pop(key, None)
+    return out
+
+
 def read_config(run_dir: Path) -> RunConfig:
     """The run's resolved config.yaml, a setting it predates read as the value it ran with (`ADDED_LATER`)."""
     check_run_dir(run_dir)

@@ -218,6 +218,28 @@ def test_the_shields_own_settings_label_only_shielded_configurations(tmp_path):
     assert [report.unshielded_for(g, groups) for g in groups[1:]] == [groups[0], groups[0]]
 
 
+def test_a_setting_that_does_not_act_splits_no_configuration(tmp_path):
+    """Unshielded seeds written before and after `shield.learner_action`'s default changed are one TRPO (the
+    setting does nothing with the shield off), so the shielded TRPO is paired with both seeds' episodes."""
+    one, two = {"as_trained": ([1, 1], [3, 5], [2, 4])}, {"as_trained": ([1, 0], [0, 0], [0, 0])}
+    d = _sweep(
+        tmp_path,
+        "changed",
+        [
+            ("trpo,seed=123", 123, "trpo", ["shield.learner_action=executed"], [0, 95], [9, 9], 1.0, one),
+            ("trpo,seed=2", 2, "trpo", ["shield.learner_action=proposed"], [0, 90], [9, 9], 1.0, one),
+            ("trpo_shield,seed=123", 123, "trpo_shield", [], [0, 92], [0, 0], 1.0, two, [0.0, 0.0]),
+            ("trpo_shield,seed=2", 2, "trpo_shield", [], [0, 80], [0, 0], 1.0, two, [0.0, 0.0]),
+        ],
+    )  # fmt: skip
+    groups = report.group_trials(report.load_trials(d))
+    assert [(g.label, [t.seed for t in g.trials]) for g in groups] == [("TRPO", [123, 2]), ("TRPO+shield", [123, 2])]
+    (row,) = report.shield_goal_rows(groups)
+    # success 1,0 against 1,1 on both seeds: -50 points; to 90 %: 1 vs 1 on seed 123, never vs 1 on seed 2
+    assert row[2:4] == ["TRPO", "123, 2"] and row[6].startswith("-50.0 [")
+    assert row[7] == "123: 1 vs 1 / 2: — vs 1"
+
+
 @pytest.mark.parametrize(("fraction", "said"), [(0.001, "—"), (0.006, "not met")])
 def test_a_shielded_trial_still_running_is_undecided_unless_its_training_already_failed(tmp_path, fraction, said):
     """2 of 4 iterations, no evaluation: the goals wait, except the violating one once an iteration broke it."""
