@@ -131,4 +131,5 @@ def _env_id(env: Any) -> str | None:
 def _progress(total: int, enabled: bool) -> Any:
     from tqdm import tqdm
 
-    return tqdm(total=total, desc="demos", unit="ep", disable=not enabled)
+    # disable=None: tqdm draws only on a terminal, so a log file gets no carriage-return bar.
+    return tqdm(total=total, desc="demos", unit="ep", disable=None if enabled else True)

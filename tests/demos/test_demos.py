@@ -287,6 +287,22 @@ def test_generate_demos_is_deterministic_and_replays(tmp_path) -> None:
 
 
 @pytest.mark.mujoco
+def test_progress_bar_is_drawn_on_a_terminal_only(monkeypatch) -> None:
+    """A sweep's log file gets no carriage-return bar; a terminal does."""
+    import io
+    import sys
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    for stream, drawn in ((io.StringIO(), False), (Terminal(), True)):
+        monkeypatch.setattr(sys, "stderr", stream)
+        generate_demos(1, seed=5, progress=True)
+        assert ("demos:" in stream.getvalue()) is drawn
+
+
+@pytest.mark.mujoco
 def test_action_noise_perturbs_what_runs_and_records_the_expert() -> None:
     """DART: the episode records the expert's clean actions; the environment ran clip(a + sigma * z, -1, 1)
     with z from the generator seeded (seed, 1). Replaying the perturbed actions reproduces the recorded
