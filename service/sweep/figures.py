@@ -175,15 +175,15 @@ def fig4_eval_violations(groups: Sequence[Group]) -> Figure | None:
     evaluated = [g for g in groups if g.evaluated]
     if not evaluated:
         return None
-    fig, (ax_a, ax_e) = plt.subplots(1, 2, figsize=(12, 4.5), sharey=False)
+    fig, (ax_a, ax_e) = plt.subplots(1, 2, figsize=(12, 5), sharey=False, layout="constrained")
     colours = _colours(groups)
     _bars(ax_a, evaluated, "authors", True, colours)
     _bars(ax_e, evaluated, "eq1", False, colours)
     ax_a.set_title("violations per episode, the authors' count (the paper's)")
     ax_e.set_title("violations per episode, Eq. 1")
     ax_a.set_ylabel("violations per episode (evaluation)")
-    ax_a.legend(fontsize=7)
-    fig.tight_layout()
+    # below the panels: with many configurations a legend inside covers the bars
+    fig.legend(*ax_a.get_legend_handles_labels(), loc="outside lower center", ncols=4, fontsize=7)
     return fig
 
 

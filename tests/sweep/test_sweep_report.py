@@ -312,6 +312,14 @@ def test_figures_have_the_expected_panels(exp, logs):
     heights = sorted(round(p.get_height(), 6) for p in fig4.axes[0].patches)
     assert heights == [0.0, 1.0, 7.7, 14.0, 15.2]  # ours (CPO+shield, CPO, TRPO) and the paper's CPO and TRPO
     assert sorted(round(p.get_height(), 6) for p in fig4.axes[1].patches) == [0.0, 2.0, 15.0]
+    assert [ax.get_legend() for ax in fig4.axes] == [None, None]  # one legend, below the panels
+    assert {t.get_text() for t in fig4.legends[0].get_texts()} == {
+        "CPO",
+        "TRPO",
+        "CPO+shield",
+        "paper: CPO",
+        "paper: TRPO",
+    }
 
     shield = figures.fig_shield(groups)
     # CPO+shield with the shield on, off, and CPO trained without it: Eq. 1 violations 0, 40 and 2
