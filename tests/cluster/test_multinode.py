@@ -128,9 +128,11 @@ def test_a_node_lost_mid_iteration_then_a_node_joining(caplog):
             # The worker's loss is seen at once; the node's, when the GCS's health checks give up on it (HEALTH):
             # iterations go on meanwhile on the head's worker.
             deadline = time.monotonic() + LIMIT_S
+            alone_failures = 0
             while True:
                 alone = pool.run_iteration(params, iteration=6, num_episodes=8)
                 lost += alone.nodes_lost
+                alone_failures += alone.worker_failures
                 if lost:
                     break
                 assert time.monotonic() < deadline, "the lost node was never counted"
@@ -145,13 +147,18 @@ def test_a_node_lost_mid_iteration_then_a_node_joining(caplog):
             pool.shutdown()
     assert killed
     _same(clean, hit)  # exactly the 24 episodes, each once, as if nothing had happened
-    assert hit.worker_failures == 1 and hit.episodes_rerun >= 1
+    # One running worker lost; and its replacement, if SPREAD put it on the dying node before the GCS gave up on
+    # that node, dies starting and is replaced once more: a second failure, logged as such (a race of Ray's),
+    # counted in the iteration that finds it.
+    logged = [r.getMessage() for r in caplog.records]
+    died_starting = sum(re.search(r"rollout worker \d lost \(died starting: ", m) is not None for m in logged)
+    assert died_starting <= 1 and hit.worker_failures + alone_failures == 1 + died_starting
+    assert hit.worker_failures >= 1 and hit.episodes_rerun >= 1
     assert sum(hit.episodes_per_node.values()) == 24
     assert lost == [_name(second)]  # found dead once, and counted once
     assert dict(alone.episodes_per_node) == {head: 8}
-    assert alone.worker_failures == 0 and alone.nodes_alive == 1
+    assert alone.nodes_alive == 1
     assert back.nodes_alive == 2 and sum(back.episodes_per_node.values()) == 8 and back.nodes_lost == ()
-    logged = [r.getMessage() for r in caplog.records]
     assert sum(m.startswith(f"node {_name(second)} lost") for m in logged) == 1
     assert any(re.search(rf"rollout worker \d on node {_name(second)} lost \(", m) for m in logged)
 
