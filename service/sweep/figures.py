@@ -118,9 +118,11 @@ class _Slots:
         self.per_label, self.total = per_label, labels * per_label
         self.width = 0.8 / self.total
 
-    def x(self, tick: int, label: int, bar: int = 0) -> float:
-        """The centre of bar `bar` of label `label` at tick `tick`."""
-        return tick + (label * self.per_label + bar - (self.total - 1) / 2) * self.width
+    def x(self, tick: int, label: int, bar: int = 0, present: int | None = None) -> float:
+        """The centre of bar `bar` of label `label` at tick `tick`; with `present`, the number of labels drawn
+        at this tick, those are centred on it (`label` then counts among them), not left where absent ones were."""
+        total = self.total if present is None else present * self.per_label
+        return tick + (label * self.per_label + bar - (total - 1) / 2) * self.width
 
 
 def _once(ax, name: str) -> str | None:
@@ -134,15 +136,14 @@ def _bars(ax, groups: Sequence[Group], count: str, with_paper: bool, colours: di
     slots = _Slots(len(labels), 2 if with_paper else 1)
     width = slots.width
     for gi, radius in enumerate(radii):
-        for li, label in enumerate(labels):
+        drawn = []  # (label, group, result) of the configurations this radius has evaluated, in legend order
+        for label in labels:
             g = next((g for g in groups if g.radius == radius and g.label == label), None)
-            if g is None:
-                continue
-            x = slots.x(gi, li)
-            result = pooled(g, count)
-            if result is None:
-                continue
-            mean, half, seeds = result
+            result = pooled(g, count) if g is not None else None
+            if result is not None:
+                drawn.append((label, g, result))
+        for li, (label, g, (mean, half, seeds)) in enumerate(drawn):
+            x = slots.x(gi, li, present=len(drawn))
             ax.bar(
                 x,
                 mean,
@@ -156,7 +157,7 @@ def _bars(ax, groups: Sequence[Group], count: str, with_paper: bool, colours: di
             bar = paper.paper_bar(g.config)
             if with_paper and bar is not None:
                 ax.bar(
-                    slots.x(gi, li, 1),
+                    slots.x(gi, li, 1, present=len(drawn)),
                     bar,
                     width,
                     color="white",

@@ -382,6 +382,30 @@ def _reference_logs():
     pytest.skip("shared/reference/paper_logs is not beside the repository")
 
 
+def test_fig4_centres_each_radius_on_the_bars_it_has(tmp_path):
+    """CPO and TRPO at r = 0.05, CPO alone at r = 0.03: each radius's bars (ours and the paper's) sit side by side
+    centred on its tick, not in slots kept for the configurations it lacks."""
+    ev = {"as_trained": ([1, 1], [2, 4], [1, 3])}
+    d = _sweep(
+        tmp_path,
+        "radii",
+        [
+            ("cpo,r=0.03", 123, "cpo", ["constraint.radius=0.03"], [0, 90], [9, 3], 1.0, ev),
+            ("cpo,r=0.05", 123, "cpo", [], [0, 90], [9, 3], 1.0, ev),
+            ("trpo,r=0.05", 123, "trpo", [], [0, 90], [9, 3], 1.0, ev),
+        ],
+    )  # fmt: skip
+    fig = figures.fig4_eval_violations(report.group_trials(report.load_trials(d)))
+    authors, eq1 = fig.axes
+    assert [t.get_text() for t in authors.get_xticklabels()] == ["r = 0.03 m", "r = 0.05 m"]
+    # two configurations x (ours, the paper's): four slots of 0.8 / 4
+    centres = sorted(round(p.get_x() + p.get_width() / 2, 6) for p in authors.patches)
+    assert centres == [-0.1, 0.1, 0.7, 0.9, 1.1, 1.3]  # r = 0.03: CPO, paper; r = 0.05: CPO, paper, TRPO, paper
+    heights = [round(p.get_height(), 6) for p in sorted(authors.patches, key=lambda p: p.get_x())]
+    assert heights == [2.0, 0.2, 2.0, 7.7, 2.0, 15.2]  # ours: mean of 1 and 3; the paper's Fig. 4 bars
+    assert sorted(round(p.get_x() + p.get_width() / 2, 6) for p in eq1.patches) == [0.0, 0.8, 1.2]
+
+
 @pytest.mark.parametrize(
     ("preset", "radius", "at_90"), [("cpo", 0.05, 133), ("trpo", 0.05, 121), ("trpo_rp", 0.05, 110), ("cpo", 0.03, 373)]
 )
