@@ -70,7 +70,10 @@ class Observer:
             ]
 
     def put(self, key: str, payload: bytes) -> None:
-        self.session.put(f"{self.base}/{key}", payload)
+        # Blocking, as a publisher of policies must be: Zenoh's default for a put is to drop a sample when the
+        # send queue stays full for a moment, which a busy 2-core machine can cause when five policies are put
+        # back to back; the bridge would then never count that attack (a CI run failed so).
+        self.session.put(f"{self.base}/{key}", payload, congestion_control=zenoh.CongestionControl.BLOCK)
 
     def close(self) -> None:
         for sub in self._subs:
@@ -179,7 +182,11 @@ def test_policy_stream_end_to_end(net: dict[str, Any]) -> None:
         s = obs.last_status()
         return s if all(s.get(f"rejects_{reason}") == "1" for reason in attacks) else None
 
-    status = wait_until(refused, WAIT_S, "all five rejects counted")
+    try:
+        status = wait_until(refused, WAIT_S, "all five rejects counted")
+    except AssertionError as e:  # say which were not counted once
+        counts = {r: obs.last_status().get(f"rejects_{r}") for r in attacks}
+        raise AssertionError(f"{e}; counted {counts}") from None
     assert status["policy_version"] == "2" and status["rejects_total"] == "5"
     mark = len(obs.command_status)
     wait_until(lambda: len(obs.versions_since(mark)) >= 20, WAIT_S, "commands after the attacks")
