@@ -72,8 +72,12 @@ def _finish(axes: np.ndarray, xlabel: str = "iteration") -> None:
         ax.set_xlabel(xlabel)
     for ax in axes.flat:
         ax.grid(alpha=0.3)
+    # one legend below the panels, each label once: inside, long labels cover the curves
+    entries: dict[str, Any] = {}
     for ax in axes[0]:
-        ax.legend(fontsize=7)
+        for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            entries.setdefault(label, handle)
+    axes[0, 0].figure.legend(list(entries.values()), list(entries), loc="outside lower center", ncols=3, fontsize=7)
 
 
 def _cost_limits(ax: Any, groups: Sequence[Group]) -> None:
@@ -98,7 +102,9 @@ def fig3_training(groups: Sequence[Group], logs: list[paper.PaperLog]) -> Figure
     if not trained:
         return None
     radii = sorted({g.radius for g in trained})
-    fig, axes = plt.subplots(2, len(radii), figsize=(4.5 * len(radii), 6.5), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(
+        2, len(radii), figsize=(4.5 * len(radii), 7.5), sharex=True, squeeze=False, layout="constrained"
+    )
     colours = _colours(groups)
     for col, radius in enumerate(radii):
         axes[0, col].set_title(f"r = {radius:g} m")
@@ -107,7 +113,6 @@ def fig3_training(groups: Sequence[Group], logs: list[paper.PaperLog]) -> Figure
                 _plot_group(axes[:, col], g, colours[g.label], logs)
         _cost_limits(axes[1, col], [g for g in trained if g.radius == radius])
     _finish(axes)
-    fig.tight_layout()
     return fig
 
 
@@ -136,12 +141,12 @@ def _bars(ax, groups: Sequence[Group], count: str, with_paper: bool, colours: di
     slots = _Slots(len(labels), 2 if with_paper else 1)
     width = slots.width
     for gi, radius in enumerate(radii):
-        drawn = []  # (label, group, result) of the configurations this radius has evaluated, in legend order
+        drawn: list[tuple[str, Group, tuple[float, float, list[float]]]] = []  # evaluated here, in legend order
         for label in labels:
-            g = next((g for g in groups if g.radius == radius and g.label == label), None)
-            result = pooled(g, count) if g is not None else None
-            if result is not None:
-                drawn.append((label, g, result))
+            found = next((g for g in groups if g.radius == radius and g.label == label), None)
+            result = pooled(found, count) if found is not None else None
+            if found is not None and result is not None:
+                drawn.append((label, found, result))
         for li, (label, g, (mean, half, seeds)) in enumerate(drawn):
             x = slots.x(gi, li, present=len(drawn))
             ax.bar(
@@ -199,14 +204,15 @@ def fig5_experiments(groups: Sequence[Group], logs: list[paper.PaperLog]) -> Fig
             sweeps.append((sweep, relabel(members, with_radius=True)))
     if not sweeps:
         return None
-    fig, axes = plt.subplots(2, len(sweeps), figsize=(4.5 * len(sweeps), 6.5), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(
+        2, len(sweeps), figsize=(4.5 * len(sweeps), 7.5), sharex=True, squeeze=False, layout="constrained"
+    )
     colours = _colours([g for _, members in sweeps for g in members])
     for col, (sweep, members) in enumerate(sweeps):
         axes[0, col].set_title(sweep)
         for g in members:
             _plot_group(axes[:, col], g, colours[g.label], logs)
     _finish(axes)
-    fig.tight_layout()
     return fig
 
 
@@ -218,7 +224,7 @@ def fig_shield(groups: Sequence[Group]) -> Figure | None:
         return None
     radii = sorted({g.radius for g in shielded})
     labels = list(dict.fromkeys(g.label for g in shielded))
-    fig, (ax_v, ax_s) = plt.subplots(1, 2, figsize=(12, 4.5))
+    fig, (ax_v, ax_s) = plt.subplots(1, 2, figsize=(12, 4.5 + 0.15 * len(labels)), layout="constrained")
     variants = (("as_trained", "shield on", 1.0, None), ("shield_off", "shield off", 0.45, "//"))
     slots = _Slots(len(labels), 3)
     for ri, radius in enumerate(radii):
@@ -251,8 +257,8 @@ def fig_shield(groups: Sequence[Group]) -> Figure | None:
         ax.set_xticks(range(len(radii)), [f"r = {r:g} m" for r in radii])
         ax.set_title(title)
         ax.grid(axis="y", alpha=0.3)
-    ax_v.legend(fontsize=7)
-    fig.tight_layout()
+    # below the panels: labels grow with the settings that tell configurations apart, and inside they cover bars
+    fig.legend(*ax_v.get_legend_handles_labels(), loc="outside lower center", ncols=2, fontsize=7)
     return fig
 
 
