@@ -298,6 +298,8 @@ def test_figures_have_the_expected_panels(exp, logs):
         "paper: CPO",
         "paper: TRPO",
     }
+    assert [ax.get_legend() for ax in fig3.axes] == [None, None]  # one legend, below the panels, each label once
+    assert [t.get_text() for t in fig3.legends[0].get_texts()] == fig3.axes[0].get_legend_handles_labels()[1]
     assert fig3.axes[1].get_ylabel() == "violations per episode"
     cpo_mean = next(line for line in fig3.axes[1].get_lines() if line.get_label() == "CPO (2 seeds)")
     assert list(cpo_mean.get_ydata()) == [95.0, 45.0, 25.0, 9.0]  # (100+90)/2, (50+40)/2, ...
@@ -329,6 +331,8 @@ def test_figures_have_the_expected_panels(exp, logs):
         "CPO+shield: shield off",
         "CPO+shield: trained without shield",
     }
+    assert [ax.get_legend() for ax in shield.axes] == [None, None]
+    assert {t.get_text() for t in shield.legends[0].get_texts()} == _legend(shield.axes[0])
     assert figures.fig5_experiments(groups, found) is None
 
     # Against CPO, one seed each: TRPO +13 (authors' count) and +12 (Eq. 1), the shielded CPO -1 and -3.
@@ -361,6 +365,8 @@ def test_fig5_has_a_column_per_single_algorithm_sweep(tmp_path):
     # each column labels its lines by what varies in its sweep
     assert _legend(fig5.axes[0]) == {"CPO r=0.15 (1 seed)", "CPO r=0.03 (1 seed)"}
     assert _legend(fig5.axes[1]) == {"CPO cl=0.1 (1 seed)", "CPO cl=0.5 (1 seed)"}
+    # one legend for the figure: both columns' labels, once each
+    assert {t.get_text() for t in fig5.legends[0].get_texts()} == _legend(fig5.axes[0]) | _legend(fig5.axes[1])
     assert list(fig5.axes[2].get_lines()[1].get_ydata()) == [30.0, 20.0]  # exp2's r = 0.03 violations
 
 
