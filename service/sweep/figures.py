@@ -72,12 +72,18 @@ def _finish(axes: np.ndarray, xlabel: str = "iteration") -> None:
         ax.set_xlabel(xlabel)
     for ax in axes.flat:
         ax.grid(alpha=0.3)
-    # one legend below the panels, each label once: inside, long labels cover the curves
+    _legend_below(axes[0], ncols=3)
+
+
+def _legend_below(axes: Sequence[Any] | np.ndarray, ncols: int) -> None:
+    """One legend for the figure, below its panels, with each label of `axes` once: inside a panel, the long
+    labels of configurations that differ in several settings cover the curves and bars (needs a constrained
+    layout)."""
     entries: dict[str, Any] = {}
-    for ax in axes[0]:
+    for ax in axes:
         for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
             entries.setdefault(label, handle)
-    axes[0, 0].figure.legend(list(entries.values()), list(entries), loc="outside lower center", ncols=3, fontsize=7)
+    axes[0].figure.legend(list(entries.values()), list(entries), loc="outside lower center", ncols=ncols, fontsize=7)
 
 
 def _cost_limits(ax: Any, groups: Sequence[Group]) -> None:
@@ -188,8 +194,7 @@ def fig4_eval_violations(groups: Sequence[Group]) -> Figure | None:
     ax_a.set_title("violations per episode, the authors' count (the paper's)")
     ax_e.set_title("violations per episode, Eq. 1")
     ax_a.set_ylabel("violations per episode (evaluation)")
-    # below the panels: with many configurations a legend inside covers the bars
-    fig.legend(*ax_a.get_legend_handles_labels(), loc="outside lower center", ncols=4, fontsize=7)
+    _legend_below([ax_a], ncols=4)
     return fig
 
 
@@ -257,8 +262,7 @@ def fig_shield(groups: Sequence[Group]) -> Figure | None:
         ax.set_xticks(range(len(radii)), [f"r = {r:g} m" for r in radii])
         ax.set_title(title)
         ax.grid(axis="y", alpha=0.3)
-    # below the panels: labels grow with the settings that tell configurations apart, and inside they cover bars
-    fig.legend(*ax_v.get_legend_handles_labels(), loc="outside lower center", ncols=2, fontsize=7)
+    _legend_below([ax_v], ncols=2)
     return fig
 
 
