@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -32,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from service.bridge import commands as bridge_commands
-from service.config import ConfigError, RunConfig, config_to_yaml, load_config, preset_description, preset_names
+from service.config import CONFIG_DIR, ConfigError, RunConfig, config_to_yaml, load_config, preset_names
 
 Policy = Callable[[np.ndarray, np.random.Generator], np.ndarray]
 
@@ -47,11 +48,26 @@ def _add_config_args(p: argparse.ArgumentParser, default: str | None = None) -> 
     _add_set_arg(p, "override one key, for example --set constraint.radius=0.03 (repeatable)")
 
 
+_SENTENCE_END = re.compile(r"(?<=[.!?])\s")
+
+
+def preset_summary(name: str) -> str:
+    """The first sentence of the preset's leading comment, whole even where the comment wraps it over lines
+    (every preset opens with a comment saying what it is for)."""
+    lines = []
+    for line in (CONFIG_DIR / f"{name}.yaml").read_text().splitlines():
+        if not line.startswith("#"):
+            break
+        lines.append(line.lstrip("#").strip())
+    text = " ".join(part for part in lines if part)
+    return _SENTENCE_END.split(text, maxsplit=1)[0]
+
+
 def _presets_help(indent: str = "  ") -> str:
-    """The presets with their one-line descriptions, for `--help` and `dexsafe config --list`."""
+    """The presets with their one-sentence descriptions, for `--help` and `dexsafe config --list`."""
     names = preset_names()
     width = max((len(n) for n in names), default=0)
-    return "\n".join(f"{indent}{n:<{width}}  {preset_description(n)}" for n in names)
+    return "\n".join(f"{indent}{n:<{width}}  {preset_summary(n)}" for n in names)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -183,7 +199,7 @@ def improvement_line(rows: list[dict[str, str]]) -> str:
     if len(rows) < 2:
         return "one iteration only: nothing to compare yet"
     first, last = rows[0], rows[-1]
-    n = int(last["iteration"]) - int(first["iteration"])
+    n = int(last["iteration"]) - int(first["iteration"]) + 1  # iterations 0-19 are 20 (issue 37 item 6)
 
     def change(name: str, key: str, unit: str = "") -> str:
         a, b = round(float(first[key]), 1), round(float(last[key]), 1)
@@ -192,7 +208,7 @@ def improvement_line(rows: list[dict[str, str]]) -> str:
         return f"{name} {'rose' if b > a else 'fell'} from {a:.1f}{unit} to {b:.1f}{unit}"
 
     return (
-        f"over {n} iterations (training batches, sampled actions): "
+        f"over {n} iterations (from the first training batch to the last, sampled actions): "
         f"{change('success', 'rollout/success_rate', ' %')}, "
         f"{change('violations per episode', 'rollout/violations_per_episode')}, "
         f"{change('return', 'rollout/return')}"

@@ -83,10 +83,12 @@ def test_improvement_line_compares_the_first_and_last_training_batch():
         }
 
     rows = [row(0, 42.0, 30.71, 580.5), row(1, 50.0, 20.0, 700.0), row(19, 75.0, 12.04, 580.52)]
+    # iterations 0 to 19: a 20-iteration run (it said "over 19 iterations", and "over 1 iterations" after two)
     assert improvement_line(rows) == (
-        "over 19 iterations (training batches, sampled actions): success rose from 42.0 % to 75.0 %, "
-        "violations per episode fell from 30.7 to 12.0, return stayed at 580.5"
+        "over 20 iterations (from the first training batch to the last, sampled actions): success rose from "
+        "42.0 % to 75.0 %, violations per episode fell from 30.7 to 12.0, return stayed at 580.5"
     )
+    assert improvement_line(rows[:2]).startswith("over 2 iterations (")
     assert improvement_line(rows[:1]) == "one iteration only: nothing to compare yet"
 
 
@@ -113,3 +115,22 @@ def test_train_takes_a_dapg_format_pickle(tmp_path, capsys):
     for a, b in zip(kept.flat(), demos.flat(), strict=True):
         np.testing.assert_array_equal(a, b)
     assert (run / "policy.safetensors").is_file()
+
+
+def test_every_preset_is_described_by_a_whole_sentence(capsys):
+    """`config --list` and `train --help` gave the leading comment's first line, cut mid-sentence where the
+    comment wrapped ("cpo_paper_bc ... 25 demonstrations and the", "quickstart ... 20 CPO iterations of 100")."""
+    from service.config import preset_names
+
+    assert main(["config", "--list"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    by_name = {line.split()[0]: line.split(None, 1)[1] for line in lines}
+    assert list(by_name) == preset_names()
+    for name, text in by_name.items():
+        assert text.endswith((".", "!", "?")), f"{name}: {text!r} is cut"
+    assert by_name["cpo_paper_bc"].endswith("kept to show why dexsafe's default differs.")
+    assert by_name["quickstart"].endswith("a short CPO run from behaviour cloning at r = 0.05.")
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    help_text = capsys.readouterr().out
+    assert all(f"  {name:<{max(map(len, by_name))}}  {text}" in help_text for name, text in by_name.items())
