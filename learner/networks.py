@@ -10,6 +10,7 @@ import itertools
 from collections.abc import Mapping, Sequence
 from typing import NamedTuple, cast
 
+import numba
 import numpy as np
 import torch
 from numpy.typing import NDArray
@@ -215,14 +216,79 @@ class PolicySample(NamedTuple):
     log_prob: NDArray[np.floating]
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _row_affine(
+    h: NDArray[np.floating], w_t: NDArray[np.floating], b: NDArray[np.floating], out: NDArray[np.floating]
+) -> None:
+    out[:] = 0
+    for i in range(h.shape[0]):
+        hi = h[i]
+        for o in range(out.shape[0]):  # no fastmath: every out[o] adds its products one by one, in i order
+            out[o] += hi * w_t[i, o]
+    for o in range(out.shape[0]):
+        out[o] += b[o]
+
+
+@numba.njit(cache=True, nogil=True)
+def _normalised_affine(
+    x: NDArray[np.floating],
+    mean: NDArray[np.floating],
+    std: NDArray[np.floating],
+    clip: NDArray[np.floating],
+    w_t: NDArray[np.floating],
+    b: NDArray[np.floating],
+    scratch: NDArray[np.floating],
+    out: NDArray[np.floating],
+) -> None:
+    """out[B, O] = clip((x - mean) / std, -clip, clip) @ w_t + b for x[B, D], w_t[D, O] (`scratch`: [D]).
+
+    The same operations in the same order as `NumpyPolicy.mean`'s numpy path, so the same bits: the
+    normalisation and clip elementwise in the policy's dtype (a NaN stays NaN, as with np.clip), then each output
+    summed over the inputs in index order from 0 (what np.einsum("bi,io->bo") does), the bias added last."""
+    lo, hi = -clip[0], clip[0]
+    for r in range(x.shape[0]):
+        for i in range(x.shape[1]):
+            v = (x[r, i] - mean[i]) / std[i]
+            if v < lo:
+                v = lo
+            elif v > hi:
+                v = hi
+            scratch[i] = v
+        _row_affine(scratch, w_t, b, out[r])
+
+
+@numba.njit(cache=True, nogil=True)
+def _affine(
+    h: NDArray[np.floating], w_t: NDArray[np.floating], b: NDArray[np.floating], out: NDArray[np.floating]
+) -> None:
+    """out[B, O] = h[B, I] @ w_t[I, O] + b, each output summed in input order (as `_normalised_affine`)."""
+    for r in range(h.shape[0]):
+        _row_affine(h[r], w_t, b, out[r])
+
+
+def load_policy_kernels(dtype: type[np.floating] = np.float32) -> None:
+    """Compile (or load from numba's cache) the compiled forward pass's kernels for `dtype` in this process: the
+    rollout pool calls it once in the driver, so its workers find them cached instead of compiling at once."""
+    x, w, b = np.zeros((1, 2), dtype), np.zeros((2, 2), dtype), np.zeros(2, dtype)
+    _normalised_affine(x, b, np.ones(2, dtype), np.ones(1, dtype), w, b, np.zeros(2, dtype), np.zeros((1, 2), dtype))
+    _affine(x, w, b, np.zeros((1, 2), dtype))
+
+
 class NumpyPolicy:
     """The Gaussian policy in numpy, for rollout workers: one batched forward for many environments.
 
     Built from `GaussianPolicy.numpy_params()` (or `policy_io.policy_from_bytes`). float32 by default, the
     precision the torch policy itself computes in; pass dtype=np.float64 for a reference evaluation.
+    `compiled=True` runs the layers' arithmetic in numba kernels (`_normalised_affine`, `_affine`; the tanh stays
+    numpy's): the same operations in the same order, so the same bits as the numpy path, for the rollout workers,
+    where the numpy path's dozen calls per step were a few per cent of a worker's time (`docs/rollout.md`). Off
+    by default: its first use in a fresh install compiles for a few seconds, which a real-time caller (the
+    bridge) should not pay at its first decision.
     """
 
-    def __init__(self, params: Mapping[str, NDArray[np.floating]], dtype: type[np.floating] = np.float32) -> None:
+    def __init__(
+        self, params: Mapping[str, NDArray[np.floating]], dtype: type[np.floating] = np.float32, compiled: bool = False
+    ) -> None:
         missing = {"obs_mean", "obs_std", "obs_clip", "log_std", "layers.0.weight"} - set(params)
         if missing:
             raise ValueError(f"policy parameters lack {sorted(missing)}; got keys {sorted(params)}")
@@ -238,6 +304,8 @@ class NumpyPolicy:
             np.ascontiguousarray(np.asarray(params[f"layers.{i}.weight"], dtype=dtype).T) for i in range(n_layers)
         ]
         self.biases = [np.asarray(params[f"layers.{i}.bias"], dtype=dtype) for i in range(n_layers)]
+        self.compiled = compiled
+        self._clip = np.array([self.clip], dtype=dtype)  # the kernels' clip, rounded to dtype as np.clip does
         self.obs_dim = self.weights_t[0].shape[0]
         self.act_dim = self.weights_t[-1].shape[1]
         if self.obs_mean.shape != (self.obs_dim,) or self.log_std.shape != (self.act_dim,):
@@ -252,6 +320,8 @@ class NumpyPolicy:
         x = np.asarray(obs, dtype=self.dtype)
         if x.shape[-1] != self.obs_dim:
             raise ValueError(f"obs has {x.shape[-1]} dims, the policy expects {self.obs_dim}")
+        if self.compiled:
+            return self._mean_compiled(x)
         # Divide (not multiply by 1/std) to round exactly as the torch policy does.
         h = np.clip((x - self.obs_mean) / self.obs_std, -self.clip, self.clip)
         last = len(self.weights_t) - 1
@@ -263,6 +333,22 @@ class NumpyPolicy:
             if i < last:
                 np.tanh(h, out=h)
         return h
+
+    def _mean_compiled(self, x: NDArray[np.floating]) -> NDArray[np.floating]:
+        """`mean`'s numpy path in numba kernels, bit for bit: each layer's affine map one call, tanh numpy's own
+        (numba's tanh is another implementation: it differs from numpy's float32 one in the last bit for about a
+        third of inputs)."""
+        rows = x.reshape(1, -1) if x.ndim == 1 else x
+        w_t, b = self.weights_t[0], self.biases[0]
+        h = np.empty((rows.shape[0], w_t.shape[1]), dtype=self.dtype)
+        scratch = np.empty(self.obs_dim, dtype=self.dtype)
+        _normalised_affine(rows, self.obs_mean, self.obs_std, self._clip, w_t, b, scratch, h)
+        for w_t, b in zip(self.weights_t[1:], self.biases[1:], strict=True):
+            np.tanh(h, out=h)
+            out = np.empty((rows.shape[0], w_t.shape[1]), dtype=self.dtype)
+            _affine(h, w_t, b, out)
+            h = out
+        return h[0] if x.ndim == 1 else h
 
     def sample(self, obs: NDArray[np.floating], rng: np.random.Generator) -> PolicySample:
         """Sample a ~ N(mu(obs), diag(std)^2) for obs[B, D]; returns actions[B, A] and log_prob[B]."""

@@ -66,7 +66,10 @@ def make_envs(config: RunConfig, num_envs: int) -> list[gymnasium.Env]:
     `BatchedRelocateEnv` instead."""
     envs: list[gymnasium.Env] = [
         ConstrainedRelocateEnv(
-            constraint=config.constraint, nonfinite_action=config.env.nonfinite_action, horizon=config.env.horizon
+            constraint=config.constraint,
+            nonfinite_action=config.env.nonfinite_action,
+            horizon=config.env.horizon,
+            plant=config.env.plant,
         )
         for _ in range(num_envs)
     ]
@@ -90,6 +93,7 @@ class RolloutRunner:
             config.shield,
             nonfinite_action=config.env.nonfinite_action,
             horizon=config.env.horizon,
+            plant=config.env.plant,
         )
         self.horizon = config.env.horizon
         self._policy: NumpyPolicy | None = None
@@ -118,7 +122,7 @@ class RolloutRunner:
     # -- rollouts ----------------------------------------------------------------------------------------
     def set_policy(self, params: Mapping[str, NDArray[np.floating]], version: object = None) -> None:
         if version is None or version != self._policy_version:
-            self._policy = NumpyPolicy(params)
+            self._policy = NumpyPolicy(params, compiled=True)  # bit for bit the numpy pass, a third of its time
             self._policy_version = version
 
     def run(
