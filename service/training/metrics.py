@@ -48,6 +48,11 @@ _SHIELD = {
     "shield/solve_us_max": "QP solve time, max (µs)",
     **{f"shield/status_{s.label}": f"steps with shield status {s.label!r}" for s in ShieldStatus},
 }
+_PLANT = {
+    "plant/scale": "p: the simulated plant's parameters scaled by factors in [1 - p, 1 + p] (env.plant_scale)",
+    "plant/delay": "k: control steps between a command and its application (env.plant_delay)",
+    "plant/knows_delay": "1 if the shield is told the delay (shield.knows_delay), else 0",
+}
 _LEARNER = {
     "learner/iteration": "the learner's update count",
     "learner/kl": "mean KL divergence of the new policy from the old one",
@@ -90,6 +95,7 @@ METRICS: dict[str, str] = {
     "samples": "environment steps trained on so far",
     **_ROLLOUT,
     **_SHIELD,
+    **_PLANT,
     **_LEARNER,
     **_TIME,
 }
