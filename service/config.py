@@ -33,6 +33,29 @@ class EnvConfig(Frozen):
     nonfinite_action: Literal["raise", "hold"] = Field(
         "raise", description="NaN/inf action: raise an error, or replace it by the hold action and count it"
     )
+    plant_scale: float = Field(
+        0.0,
+        ge=0,
+        lt=1,
+        description=(
+            "p: the simulated plant differs from the model the shield predicts with: every body's mass and inertia, "
+            "every dof's damping and armature, every actuator's gain and bias each scaled by its own factor in "
+            "[1 - p, 1 + p], drawn per episode (service/task/plant.py); 0: the model itself (default)"
+        ),
+    )
+    plant_delay: int = Field(
+        0, ge=0, description="k: each command is applied k control steps after it was computed (0: at once)"
+    )
+    plant_seed: int = Field(
+        0, ge=0, description="seed of the plants: an episode's is drawn from (plant_seed, its reset seed)"
+    )
+
+    @property
+    def plant(self) -> Any:
+        """The plant's `service.task.plant.PlantSpec` (inactive when p = 0 and k = 0)."""
+        from service.task.plant import PlantSpec
+
+        return PlantSpec(self.plant_scale, self.plant_delay, self.plant_seed)
 
 
 class DemoConfig(Frozen):

@@ -167,6 +167,15 @@ class ShieldConfig(Frozen):
             "moving fast towards the boundary, against the heavy arm's overshoot"
         ),
     )
+    knows_delay: bool = Field(
+        False,
+        description=(
+            "the shield is told the plant's control delay (env.plant_delay; a known latency is a model input): it "
+            "decides for the state its command will act on, the nominal model stepped from the measured state "
+            "through the commands already on their way (service/task/plant.py). False: it assumes its command "
+            "acts on the next step"
+        ),
+    )
     osqp_eps: float = Field(
         1e-5,
         gt=0,

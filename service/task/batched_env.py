@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from service.task.batch import ACT_DIM, OBS_DIM, TaskBatch, nonfinite_error, to_ctrl
 from service.task.env import ConstrainedRelocateEnv, NonFinite
+from service.task.plant import PlantSpec
 from service.task.shielded import ShieldedEnv, shield_envs
 from shield.config import ConstraintConfig, ShieldConfig
 from shield.status import ShieldStatus
@@ -46,14 +47,19 @@ class BatchedRelocateEnv:
         shield: ShieldConfig | None = None,
         nonfinite_action: NonFinite = "raise",
         horizon: int = 200,
+        plant: PlantSpec | None = None,
     ) -> None:
+        """plant: the simulated plants differ from the model (`service.task.plant`; None or inactive: off)."""
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         K = self.num_envs = num_envs
         self.envs = [
-            ConstrainedRelocateEnv(constraint=constraint, nonfinite_action=nonfinite_action, horizon=horizon)
+            ConstrainedRelocateEnv(
+                constraint=constraint, nonfinite_action=nonfinite_action, horizon=horizon, plant=plant
+            )
             for _ in range(K)
         ]
+        self._plants = [env.plant for env in self.envs] if self.envs[0].plant is not None else None
         self.nonfinite_action = nonfinite_action
         self.shield_config = shield if shield is not None and shield.enabled else None
         # The shield (`ActionShield`, environment k in its slot k) is the wrappers' shared one; their reset is
@@ -93,10 +99,14 @@ class BatchedRelocateEnv:
         self._tally = BatchTally(K)
 
     # -- episodes --------------------------------------------------------------------------------------
-    def reset(self, k: int, seed: int) -> NDArray[np.float64]:
-        """Start an episode in environment k from reset seed `seed`; returns (a view of) its observation."""
+    def reset(self, k: int, seed: int, plant_seed: int | None = None) -> NDArray[np.float64]:
+        """Start an episode in environment k from reset seed `seed` (and, with a plant, the plant drawn from
+        `plant_seed` if given); returns (a view of) its observation."""
         env = self.envs[k] if self.wrappers is None else self.wrappers[k]
-        obs, info = env.reset(seed=seed)
+        if plant_seed is None:
+            obs, info = env.reset(seed=seed)
+        else:
+            obs, info = env.reset(seed=seed, options={"plant_seed": plant_seed})
         self.task.copy_row(k, self.envs[k].task, 0)
         self.obs[k] = obs
         self.shield_active[k] = info["constraint_active"]
@@ -138,11 +148,18 @@ class BatchedRelocateEnv:
         # The physics back to back; everything else waits until all of them are done (Python run between two
         # MuJoCo steps finds cold caches).
         frame_skip, physics, ctrl = self.frame_skip, self._physics, self._ctrl
+        plants = self._plants
         t0 = perf_counter()
-        for k in self._live_rows:
-            model, data, data_ctrl = physics[k]
-            data_ctrl[:] = ctrl[k]
-            mujoco.mj_step(model, data, nstep=frame_skip)
+        if plants is None:
+            for k in self._live_rows:
+                model, data, data_ctrl = physics[k]
+                data_ctrl[:] = ctrl[k]
+                mujoco.mj_step(model, data, nstep=frame_skip)
+        else:
+            for k in self._live_rows:
+                model, data, data_ctrl = physics[k]
+                data_ctrl[:] = plants[k].command(ctrl[k])  # type: ignore[union-attr]
+                mujoco.mj_step(model, data, nstep=frame_skip)
         self._physics_seconds += perf_counter() - t0
         task = self.task
         np.concatenate(self._hand, out=task.hand.reshape(-1))
@@ -169,6 +186,9 @@ class BatchedRelocateEnv:
         for k in np.flatnonzero(stale).tolist():
             wrappers[k].sync_polytope()
         self._poly_ready |= counted
+        if self._plants is not None:
+            for k in np.flatnonzero(counted).tolist():
+                wrappers[k].observe()
         decisions = face.decide_many(np.where(counted, self._slots, -1), executed, self._holds, self._tally)
         self.shield_codes[:] = decisions.statuses
         self.shield_corrections[:] = decisions.corrections

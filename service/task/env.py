@@ -35,6 +35,7 @@ from service.task.batch import (
     nonfinite_error,
     to_ctrl,
 )
+from service.task.plant import Plant, PlantSpec
 from shield.config import ConstraintConfig
 from shield.geometry import CylinderGeometry
 
@@ -60,6 +61,9 @@ class ConstrainedRelocateEnv(gymnasium.Env[NDArray[np.float64], NDArray[np.float
     axial, far_end, active, lift_height), validated the same way, or a whole `constraint=` config.
     `nonfinite_action="raise"` rejects NaN/inf actions with a ValueError; `"hold"` replaces them by the
     action that holds every joint where it is and counts them in `info["nonfinite_actions"]`.
+    `plant`: a simulated plant that differs from the model (`service.task.plant`; off by default): each
+    episode's is drawn from `reset`'s `options["plant_seed"]` if given, else from (plant.seed, the reset seed);
+    `info["plant_seed"]` at reset says which.
     """
 
     metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 100}  # noqa: RUF012
@@ -70,6 +74,7 @@ class ConstrainedRelocateEnv(gymnasium.Env[NDArray[np.float64], NDArray[np.float
         nonfinite_action: NonFinite = "raise",
         horizon: int = HORIZON,
         render_mode: str | None = None,
+        plant: PlantSpec | None = None,
         **constraint_fields: Any,
     ) -> None:
         base = constraint.model_dump() if constraint is not None else {}
@@ -110,6 +115,11 @@ class ConstrainedRelocateEnv(gymnasium.Env[NDArray[np.float64], NDArray[np.float
         self.task = TaskBatch(1, self.constraint, horizon)
         self._live = np.ones(1, dtype=np.bool_)
         self._ctrl_row = np.zeros((1, ACT_DIM))
+        # Off (None, or p = 0 and no delay), nothing below is made and every step is today's.
+        self.plant: Plant | None = (
+            Plant(self.model, self.data, plant, self.frame_skip) if plant is not None and plant.active else None
+        )
+        self._plant_rng = np.random.default_rng(plant.seed) if self.plant is not None and plant is not None else None
 
     # -- state -----------------------------------------------------------------------------------------
     @property
@@ -160,17 +170,34 @@ class ConstrainedRelocateEnv(gymnasium.Env[NDArray[np.float64], NDArray[np.float
         super().reset(seed=seed)
         inner = self._inner
         inner.np_random = self.np_random  # one generator: the ball and target draws follow `seed`
+        plant_seed = self._perturb(seed, options) if self.plant is not None else None
         mujoco.mj_resetData(self.model, self.data)
         inner.reset_model()
         if options and "initial_state_dict" in options:
             inner.set_env_state(options["initial_state_dict"])
+        if self.plant is not None:
+            self.plant.start()
         c = self.constraint
         self.geometry = CylinderGeometry(
             x_h=self.palm_pos, x_b=self.ball_pos, radius=c.radius, t_min=c.t_min, t_max=c.t_max, axial=c.axial
         )
         self.task.start(0, self.geometry)
         obs = inner._get_obs()
-        return obs, self.evaluate_constraint(self._palm_view, self._ball_view)
+        info = self.evaluate_constraint(self._palm_view, self._ball_view)
+        if plant_seed is not None:
+            info["plant_seed"] = plant_seed
+        return obs, info
+
+    def _perturb(self, seed: int | None, options: dict[str, Any] | None) -> tuple[int, ...]:
+        """Draw this episode's plant (before the state's reset: `mj_setConst` runs in a scratch MjData)."""
+        assert self.plant is not None and self._plant_rng is not None
+        if options and options.get("plant_seed") is not None:
+            plant_seed: tuple[int, ...] = (int(options["plant_seed"]),)
+        else:
+            episode = int(seed) if seed is not None else int(self._plant_rng.integers(2**63))
+            plant_seed = (self.plant.spec.seed, episode)
+        self.plant.perturb(plant_seed)
+        return plant_seed
 
     def step(self, action: NDArray[np.float32]) -> tuple[NDArray[np.float64], float, bool, bool, dict[str, Any]]:
         if self.geometry is None:
@@ -187,7 +214,10 @@ class ConstrainedRelocateEnv(gymnasium.Env[NDArray[np.float64], NDArray[np.float
             a = self.hold_action()
             task.nonfinite[0] += 1
         to_ctrl(a[None], self.act_mean, self.act_rng, self._ctrl_row)
-        self._ctrl[:] = self._ctrl_row[0]
+        if self.plant is None:
+            self._ctrl[:] = self._ctrl_row[0]
+        else:
+            self._ctrl[:] = self.plant.command(self._ctrl_row[0])
         # Same integration as gymnasium's MujocoEnv.do_simulation, minus mj_rnePostConstraint, which only
         # feeds force sensors that this task does not have.
         mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)

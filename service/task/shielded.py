@@ -58,7 +58,14 @@ class ShieldedEnv(gymnasium.Wrapper):
             self.slot = 0
         else:
             self.face, self.slot = shared
-        self.face.bind(self.slot, base.model, base.data)
+        # With a plant that differs from its model (`service.task.plant`), the shield keeps the nominal model and
+        # sees the plant through the plant's view (`observe` before every decision).
+        plant = base.plant
+        if plant is None:
+            self.face.bind(self.slot, base.model, base.data)
+        else:
+            self.face.bind(self.slot, plant.nominal_model, plant.view)
+        self._plant = plant
         self._dec = self.face.slot(self.slot).decision
         self._fixed_geometry = base.constraint.far_end == "initial_ball"  # the polyhedron is fixed per episode
         self.telemetry = ShieldTelemetry()
@@ -96,6 +103,11 @@ class ShieldedEnv(gymnasium.Wrapper):
                 geometry = CylinderGeometry(geometry.x_h, ball, c.radius, c.t_min, c.t_max, c.axial)
         return geometry
 
+    def observe(self) -> None:
+        """Before a decision: the plant's view synced to the plant's measured state (nothing without a plant)."""
+        if self._plant is not None:
+            self._plant.sync_view(self.config.knows_delay)
+
     def sync_polytope(self) -> None:
         """Give the shield the cylinder of this step (it builds the polyhedron again only when it moved)."""
         self.face.set_geometry(self.slot, self.geometry())
@@ -106,6 +118,7 @@ class ShieldedEnv(gymnasium.Wrapper):
         if not (self.config.enabled and self._active):
             return executed, Projection(executed[self._dec], ShieldStatus.INACTIVE, 0.0, 0.0)
         self.sync_polytope()
+        self.observe()
         return self.face.decide(self.slot, executed, self.base.hold_action)
 
     def step(self, action: NDArray) -> Step:
@@ -166,6 +179,7 @@ def step_envs(envs: Sequence[ShieldedEnv], actions: NDArray) -> list[Step]:
     for env, on in zip(envs, shielding, strict=True):
         if on:
             env.sync_polytope()  # once per episode (or per step if the cylinder moves)
+            env.observe()
     slots = np.array([env.slot if on else -1 for env, on in zip(envs, shielding, strict=True)], dtype=np.int64)
     decisions = face.decide_many(slots, executed, [env.base.hold_action for env in envs])
     statuses = [ShieldStatus(s) for s in decisions.statuses.tolist()]
