@@ -16,7 +16,7 @@
 set -euo pipefail
 SWEEPS=(repro_learners shield_learner_action repro_radii repro_shield shield_near)
 DEXSAFE=${DEXSAFE:-dexsafe}
-PAPER_LOGS=${PAPER_LOGS:-../shared/reference/paper_logs}
+PAPER_LOGS=${PAPER_LOGS:-$(dirname "$0")/../service/sweep/paper_logs}  # the authors' logs, shipped in the package
 case "${1:-}" in
   run)
     dir=$(realpath -m "${2:-runs/sweeps}")

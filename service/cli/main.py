@@ -4,7 +4,8 @@
     dexsafe train --resume RUN_DIR                    continue an interrupted run from its last checkpoint
     dexsafe eval    RUN_DIR [--episodes 500]          success and violations of the final policy, 95 % CIs, and
                                                       one episode with the shield off and on (eval_trace.png)
-    dexsafe plot    RUN_DIR... [--paper-log CSV]      success and violations against samples (PNG; with the
+    dexsafe plot    RUN_DIR... [--paper-log NAME]     success and violations against samples, the cost limit and
+                                                      the authors' log of the same settings (PNG; with the
                                                       shield, also its intervention rate)
     dexsafe demos   --episodes 25 --out FILE          scripted-expert demonstrations, seeded
     dexsafe rollout [CONFIG] [--set key=value ...]    constrained roll-outs of a simple policy
@@ -99,16 +100,28 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_cluster_args(p)
 
-    p = sub.add_parser("plot", help="training curves of one or more runs, optionally against the authors' logs")
+    p = sub.add_parser(
+        "plot",
+        help="training curves of one or more runs, beside the authors' log of the same settings",
+        epilog="the authors' logs that ship with dexsafe, by short name:\n" + _paper_logs_help(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("run_dirs", nargs="+", help="run directories")
     p.add_argument(
         "--paper-log",
         action="append",
         default=[],
-        metavar="CSV",
-        help="an authors' log.csv to overlay (e.g. shared/reference/paper_logs/...); repeatable",
+        metavar="NAME|CSV",
+        help="an authors' log to draw beside: a shipped log's short name (below) or a log.csv file; repeatable "
+        "(default: the shipped log with the first run's settings, if there is one)",
     )
-    p.add_argument("--out", default=None, help="output PNG (default: RUN_DIR/curves.png of the first run)")
+    p.add_argument("--no-paper-log", action="store_true", help="draw no authors' log")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="output PNG (default: RUN_DIR/curves.png for one run alone; beside other runs or the authors' "
+        "logs, RUN_DIR/curves_vs_NAMES.png, so the run's own curves.png stays)",
+    )
 
     p = sub.add_parser("demos", help="write scripted-expert demonstrations (npz or safetensors, never pickle)")
     p.add_argument("--episodes", type=int, default=25, help="successful episodes to keep (default 25)")
@@ -137,6 +150,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _paper_logs_help(indent: str = "  ") -> str:
+    from service.sweep import paper
+
+    logs = paper.find_logs(paper.PAPER_LOGS_DIR)
+    return "\n".join(f"{indent}{log.short_name:<24} {log.path.name}" for log in logs)
+
+
 def _add_cluster_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--address", default=None, help="Ray cluster to join (default: RAY_ADDRESS, else embedded)")
     p.add_argument("--num-cpus", type=int, default=None, help="CPUs of the embedded Ray instance (default: all)")
@@ -144,8 +164,8 @@ def _add_cluster_args(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from service.cli.plots import draw_training_curves
     from service.config import override_config
+    from service.figures.run import draw_training_curves
     from service.training import runs
     from service.training.driver import check_resume_overrides, default_run_dir, train
     from service.training.metrics import read_metrics
@@ -216,21 +236,47 @@ def improvement_line(rows: list[dict[str, str]]) -> str:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from service.cli.plots import plot_training_curves
+    from service.figures.run import plot_training_curves
+    from service.sweep import paper
     from service.training import runs
     from service.training.runs import METRICS_FILE
 
     runs_ = [Path(d) for d in args.run_dirs]
     for d in runs_:
         runs.check_run_dir(d, needs=METRICS_FILE)
-    for log in args.paper_log:
-        if not Path(log).is_file():
-            raise ConfigError(f"--paper-log {log}: no such file")
-    out = plot_training_curves(
-        runs_[0], runs_[1:], [Path(p) for p in args.paper_log], Path(args.out) if args.out else None
-    )
+    if args.no_paper_log and args.paper_log:
+        raise ConfigError("--paper-log and --no-paper-log: give one")
+    logs = [paper.resolve_log(text) for text in args.paper_log]
+    if not logs and not args.no_paper_log:
+        logs = default_paper_logs(runs_[0])
+        for log in logs:
+            print(f"beside the authors' log of the same settings: {log.name} (--no-paper-log leaves it out)")
+    out = Path(args.out) if args.out else runs_[0] / curves_file(runs_[1:], bool(logs))
+    out = plot_training_curves(runs_[0], runs_[1:], logs, out)
     print(f"wrote {out}")
     return 0
+
+
+def default_paper_logs(run_dir: Path) -> list[Path]:
+    """The shipped authors' log with the run's settings (`paper.PaperLog.matches`), if it has a config and
+    there is one."""
+    from service.sweep import paper
+    from service.training import runs
+
+    if not (run_dir / runs.CONFIG_FILE).is_file():
+        return []
+    log = paper.match_log(paper.find_logs(paper.PAPER_LOGS_DIR), runs.read_config(run_dir))
+    return [] if log is None else [log.path]
+
+
+def curves_file(others: Sequence[Path], with_paper: bool) -> str:
+    """curves.png for a run alone (what training writes); a comparison gets its own file, named by what the run
+    is set beside: curves_vs_OTHER.png, curves_vs_paper.png, curves_vs_A_B_paper.png."""
+    names = [Path(o).resolve().name for o in others] + (["paper"] if with_paper else [])
+    if not names:
+        return "curves.png"
+    stem = re.sub(r"[^A-Za-z0-9._=-]+", "-", "_".join(names))
+    return f"curves_vs_{stem[:120]}.png"
 
 
 def cmd_demos(args: argparse.Namespace) -> int:
@@ -249,8 +295,8 @@ def cmd_demos(args: argparse.Namespace) -> int:
 def cmd_eval(args: argparse.Namespace) -> int:
     import json
 
-    from service.cli.plots import plot_eval_bars
     from service.config import override_config
+    from service.figures.run import plot_eval, run_title
     from service.training import runs
     from service.training.evaluate import evaluate_params
 
@@ -267,13 +313,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
     suffix = "_shield" if config.shield.enabled else ""
     summary = run_dir / f"eval{suffix}.json"
     summary.write_text(json.dumps(report._asdict(), indent=2) + "\n")
-    bars = plot_eval_bars(
-        [config.name + suffix],
-        [report.violations_per_episode],
-        [report.violations_ci],
-        run_dir / f"eval{suffix}.png",
-    )
-    print(f"wrote {summary} (the report above, as JSON) and {bars} (violations per episode, 95 % interval)")
+    title = run_title(run_dir) + (", evaluated with the shield on" if suffix else "")
+    bars = plot_eval(report, run_dir / f"eval{suffix}.png", title)
+    print(f"wrote {summary} (the report above, as JSON) and {bars} (success and violations, 95 % intervals)")
     if not args.no_trace:
         print(f"shield off and on, first evaluation episode: {_eval_trace(config, params, run_dir / 'eval_trace.png')}")
     return 0
@@ -282,7 +324,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def _eval_trace(config: RunConfig, params: dict[str, np.ndarray], out: Path) -> Path:
     """`service.training.trace` for the first evaluation episode (the policy's mean), shield off and on, drawn."""
     from learner.networks import NumpyPolicy
-    from service.cli.plots import plot_shield_trace
+    from service.figures.trace import plot_shield_trace
     from service.rollout.runner import EVAL_STREAM, episode_seeds
     from service.training.trace import trace_episode
 

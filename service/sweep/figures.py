@@ -17,7 +17,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from service.sweep import paper
-from service.sweep.report import Group, paired, pooled, pooled_success, reference_for, relabel, unshielded_for
+from service.sweep.results import Group, paired, pooled, pooled_success, reference_for, relabel, unshielded_for
 
 SUCCESS, VIOLATIONS = "rollout/success_rate", "rollout/violations_per_episode"
 

@@ -59,3 +59,62 @@ def test_curves_have_fixed_ranges_and_a_title_naming_the_run(tmp_path) -> None: 
     fig = training_figure(other, [run])
     assert fig._suptitle.get_text() == "other\nand 1 other run"  # type: ignore[union-attr]  # no config.yaml
     plt.close(fig)
+
+
+def _configured_run(path, preset="cpo"):  # type: ignore[no-untyped-def]
+    from service.config import config_to_yaml, load_config
+
+    _run(path)
+    (path / "config.yaml").write_text(config_to_yaml(load_config(preset)))
+    return path
+
+
+def test_plot_writes_a_comparison_to_its_own_file(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    """`dexsafe plot RUN OTHER` overwrote RUN/curves.png, the run's own curves from training (issue 37 item 8)."""
+    from service.cli.main import main
+
+    run, other = _run(tmp_path / "cpo"), _run(tmp_path / "trpo")
+    (run / "curves.png").write_bytes(b"the run's own curves")
+    assert main(["plot", str(run), str(other)]) == 0
+    assert (run / "curves.png").read_bytes() == b"the run's own curves"
+    assert (run / "curves_vs_trpo.png").stat().st_size > 10_000
+    assert f"wrote {run / 'curves_vs_trpo.png'}" in capsys.readouterr().out
+    assert main(["plot", str(run)]) == 0  # alone, and no config to match an authors' log: its own curves.png
+    assert (run / "curves.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_plot_sets_a_run_beside_the_shipped_authors_log_of_its_settings(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    """The authors' logs ship in the package: by default `plot` draws the one with the run's settings (Experiment
+    1's CPO at r = 0.05 for the `cpo` preset), `--paper-log` takes a short name, `--no-paper-log` none (issue 37
+    item 9: the README pointed at ../shared/reference/paper_logs/, outside a user's clone)."""
+    from service.cli.main import main
+
+    run = _configured_run(tmp_path / "cpo")
+    assert main(["plot", str(run)]) == 0
+    out = capsys.readouterr().out
+    assert "experiment_1__cpo_out_c-001_r-005_l--01p11_cl-025.csv" in out
+    assert (run / "curves_vs_paper.png").is_file() and not (run / "curves.png").exists()
+    assert main(["plot", str(run), "--paper-log", "exp3_cpo_r005_cl01", "--out", str(tmp_path / "x.png")]) == 0
+    assert (tmp_path / "x.png").is_file()
+    assert main(["plot", str(run), "--no-paper-log"]) == 0
+    assert (run / "curves.png").is_file()
+    assert main(["plot", str(run), "--paper-log", "exp9_nothing"]) == 2
+    assert "exp1_cpo_r005" in capsys.readouterr().err  # the message lists the short names
+
+
+def test_the_default_authors_log_is_drawn_dashed_in_violations_per_episode(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The shipped CPO log at r = 0.05: its first iteration's average_cost 1.6282 at c = 0.01 is 162.82
+    violations per episode, at 40,000 samples."""
+    import matplotlib.pyplot as plt
+
+    from service.cli.main import default_paper_logs
+    from service.cli.plots import training_figure
+
+    run = _configured_run(tmp_path / "cpo")
+    (log,) = default_paper_logs(run)
+    fig = training_figure(run, paper_logs=[log])
+    (theirs,) = [line for line in fig.axes[1].get_lines() if line.get_label().startswith("paper:")]
+    assert theirs.get_linestyle() == "--"
+    assert float(theirs.get_xdata()[0]) == 40_000 and round(float(theirs.get_ydata()[0]), 6) == 162.82
+    plt.close(fig)
+    assert default_paper_logs(_configured_run(tmp_path / "shielded", "cpo_shield")) == []  # no counterpart

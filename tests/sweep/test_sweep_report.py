@@ -9,7 +9,7 @@ import yaml
 
 from service.cli.main import main
 from service.config import config_to_yaml, load_config
-from service.sweep import figures, paper, report
+from service.sweep import figures, paper, report, results
 from service.sweep.counting import Tally
 from service.sweep.evaluate import CountedEpisode, summarise
 
@@ -169,24 +169,24 @@ def test_each_learner_is_set_beside_the_cpo_most_like_it_on_the_seeds_both_evalu
             ("trpo_shield,seed=123", 123, "trpo_shield", [], [90], [9], 1.0, one, [0.001]),
         ],
     )  # fmt: skip
-    groups = report.group_trials(report.load_trials(d))
+    groups = results.group_trials(results.load_trials(d))
     by_label = {(g.label, g.radius): g for g in groups}
     cpo, cpo_cl = by_label[("CPO cl=0.25", 0.05)], by_label[("CPO cl=0.1", 0.05)]
     trpo, trpo_rp = by_label[("TRPO cl=0.25", 0.05)], by_label[("TRPO-RP cl=0.1", 0.05)]
-    assert report.reference_for(trpo, groups) is cpo
-    assert report.reference_for(trpo_rp, groups) is cpo_cl
-    assert report.reference_for(cpo, groups) is None
-    assert report.reference_for(by_label[("TRPO cl=0.25", 0.03)], groups) is None
+    assert results.reference_for(trpo, groups) is cpo
+    assert results.reference_for(trpo_rp, groups) is cpo_cl
+    assert results.reference_for(cpo, groups) is None
+    assert results.reference_for(by_label[("TRPO cl=0.25", 0.03)], groups) is None
     shielded = by_label[("TRPO+shield cl=0.25", 0.05)]
-    assert report.unshielded_for(shielded, groups) is trpo and report.reference_for(shielded, groups) is cpo
-    assert report.unshielded_for(trpo, groups) is None
+    assert results.unshielded_for(shielded, groups) is trpo and results.reference_for(shielded, groups) is cpo
+    assert results.unshielded_for(trpo, groups) is None
     # 0.1 % violating in training, but 1 of 100 constrained steps in evaluation, 1 %: not met. The same episodes'
     # success as TRPO's: +0. Both reached 90 % at iteration 0: not more iterations.
     assert report.shield_goal_rows(groups)[0][4:] == [
         "0.100 (worst iteration 0.100)", "1.000", "+0.0 [+0.0, +0.0]", "123: 0 vs 0",
         "violating: not met; success: met; iterations: met",
     ]  # fmt: skip
-    result = report.paired(trpo, cpo)
+    result = results.paired(trpo, cpo)
     assert result.seeds == [123, 1]
     assert result.per_seed["authors"][0] == (1.0, 0.0)
     assert result.per_seed["authors"][1] == pytest.approx((3.0, 1.96 * 2**0.5 / 2**0.5))
@@ -211,11 +211,11 @@ def test_the_shields_own_settings_label_only_shielded_configurations(tmp_path):
             ("proposed,seed=123", 123, "trpo_shield", ["shield.learner_action=proposed"], [0], [0], 1.0, one),
         ],
     )  # fmt: skip
-    groups = report.group_trials(report.load_trials(d))
+    groups = results.group_trials(results.load_trials(d))
     assert [g.label for g in groups] == [
         "TRPO", "TRPO+shield learner_action=executed", "TRPO+shield learner_action=proposed",
     ]  # fmt: skip
-    assert [report.unshielded_for(g, groups) for g in groups[1:]] == [groups[0], groups[0]]
+    assert [results.unshielded_for(g, groups) for g in groups[1:]] == [groups[0], groups[0]]
 
 
 def test_a_setting_that_does_not_act_splits_no_configuration(tmp_path):
@@ -232,7 +232,7 @@ def test_a_setting_that_does_not_act_splits_no_configuration(tmp_path):
             ("trpo_shield,seed=2", 2, "trpo_shield", [], [0, 80], [0, 0], 1.0, two, [0.0, 0.0]),
         ],
     )  # fmt: skip
-    groups = report.group_trials(report.load_trials(d))
+    groups = results.group_trials(results.load_trials(d))
     assert [(g.label, [t.seed for t in g.trials]) for g in groups] == [("TRPO", [123, 2]), ("TRPO+shield", [123, 2])]
     (row,) = report.shield_goal_rows(groups)
     # success 1,0 against 1,1 on both seeds: -50 points; to 90 %: 1 vs 1 on seed 123, never vs 1 on seed 2
@@ -253,7 +253,7 @@ def test_a_shielded_trial_still_running_is_undecided_unless_its_training_already
              [0.0, fraction]),
         ],
     )  # fmt: skip
-    (row,) = report.shield_goal_rows(report.group_trials(report.load_trials(d)))
+    (row,) = report.shield_goal_rows(results.group_trials(results.load_trials(d)))
     assert row[3:] == [
         "123 (unfinished)", f"{50 * fraction:.3f} (worst iteration {100 * fraction:.3f})", "—", "—", "—",
         f"violating: {said}; success: —; iterations: —",
@@ -277,7 +277,7 @@ def test_a_running_trial_is_marked_and_not_averaged_with_finished_ones(tmp_path)
             ("cpo,seed=1", 1, "cpo", ["iterations=4"], [10, 30], [90, 40], 30.0, None),
         ],
     )  # fmt: skip
-    groups = report.group_trials(report.load_trials(d))
+    groups = results.group_trials(results.load_trials(d))
     assert [t.trained for t in groups[0].trials] == [True, False]
     assert report._row(groups[0])[2:6] == ["123, 1 (unfinished)", "2 / not yet (2 its)", "3 / not yet (2 its)", "95.0"]
     x, mean, lo, hi = figures._curves(groups[0], figures.SUCCESS)  # one seed: no band
@@ -285,7 +285,7 @@ def test_a_running_trial_is_marked_and_not_averaged_with_finished_ones(tmp_path)
 
 
 def test_figures_have_the_expected_panels(exp, logs):
-    groups = report.group_trials(report.load_trials(exp))
+    groups = results.group_trials(results.load_trials(exp))
     found = paper.find_logs(logs)
     assert [log.algorithm for log in found] == ["cpo", "trpo"]
 
@@ -355,7 +355,7 @@ def test_fig5_has_a_column_per_single_algorithm_sweep(tmp_path):
         ("r=0.15,seed=123", 123, "cpo", ["constraint.radius=0.15"], [0, 80], [3, 1], 1.0, ev),
         ("r=0.03,seed=123", 123, "cpo", ["constraint.radius=0.03"], [0, 10], [30, 20], 1.0, ev),
     ])  # fmt: skip
-    groups = report.group_trials([*report.load_trials(exp2), *report.load_trials(exp3)])
+    groups = results.group_trials([*results.load_trials(exp2), *results.load_trials(exp3)])
     # the table and Fig. 3 tell the radius apart; what else varies goes into the label
     assert [(g.label, g.radius) for g in groups] == [
         ("CPO cl=0.25", 0.15), ("CPO cl=0.25", 0.03), ("CPO cl=0.1", 0.05), ("CPO cl=0.5", 0.05),
@@ -371,8 +371,8 @@ def test_fig5_has_a_column_per_single_algorithm_sweep(tmp_path):
 
 
 def test_iterations_to_and_log_names():
-    assert report.iterations_to([0, 1, 2, 3], [0.0, 49.9, 50.0, 95.0], 50) == 2
-    assert report.iterations_to([0, 1], [0.0, 89.9], 90) is None
+    assert results.iterations_to([0, 1, 2, 3], [0.0, 49.9, 50.0, 95.0], 50) == 2
+    assert results.iterations_to([0, 1], [0.0, 89.9], 90) is None
     assert [paper.code(v) for v in (0.25, 2.5, 250, 0.01, 10, 0.1, 0.15, -0.1, 1.1)] == [
         "025", "25", "250", "001", "10", "01", "015", "-01", "11",
     ]  # fmt: skip
@@ -381,11 +381,33 @@ def test_iterations_to_and_log_names():
 
 
 def _reference_logs():
-    for base in (ROOT.parent, ROOT.parent.parent):
-        d = base / "shared" / "reference" / "paper_logs"
-        if d.is_dir():
-            return d
-    pytest.skip("shared/reference/paper_logs is not beside the repository")
+    """The authors' logs as dexsafe ships them (they skipped where ../shared/reference was not beside the clone)."""
+    return paper.PAPER_LOGS_DIR
+
+
+def test_the_authors_logs_ship_in_the_package_with_their_source_named():
+    """All 14 logs (Experiments 1, 3 and 4) are package data a wheel takes (pyproject's package-data globs match
+    each), and a README beside them names the repository they come from."""
+    import fnmatch
+    import tomllib
+
+    shipped = sorted(p.name for p in paper.PAPER_LOGS_DIR.glob("*.csv"))
+    assert len(shipped) == 14 and len(paper.find_logs(paper.PAPER_LOGS_DIR)) == 14
+    assert {log.experiment for log in paper.find_logs(paper.PAPER_LOGS_DIR)} == {1, 3, 4}
+    globs = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["service.sweep"]
+    for name in [*shipped, "README.md"]:
+        assert any(fnmatch.fnmatch(f"paper_logs/{name}", g) for g in globs), name
+    readme = (paper.PAPER_LOGS_DIR / "README.md").read_text()
+    assert "GT-STAR-Lab/constrained-rl-dexterous-manipulation" in readme and "MIT License" in readme
+    assert paper.resolve_log("exp4_cpo_r005_c10_cl250").name == "experiment_4__cpo_out_c-10_r-005_l--01p11_cl-250.csv"
+
+
+def test_report_sets_ours_beside_the_shipped_logs_by_default(exp):
+    """No --paper-logs: the report still has its "Beside the paper" table, from the logs in the package (CPO at
+    r = 0.05 first reached 90 % at iteration 133, TRPO at 121: shared/reference/README.md)."""
+    assert main(["report", str(exp)]) == 0
+    rows = _table((exp / "report" / "report.md").read_text(), "Beside the paper")
+    assert [row.split(" | ")[3] for row in rows] == ["133", "121"]
 
 
 def test_fig4_centres_each_radius_on_the_bars_it_has(tmp_path):
@@ -401,7 +423,7 @@ def test_fig4_centres_each_radius_on_the_bars_it_has(tmp_path):
             ("trpo,r=0.05", 123, "trpo", [], [0, 90], [9, 3], 1.0, ev),
         ],
     )  # fmt: skip
-    fig = figures.fig4_eval_violations(report.group_trials(report.load_trials(d)))
+    fig = figures.fig4_eval_violations(results.group_trials(results.load_trials(d)))
     authors, eq1 = fig.axes
     assert [t.get_text() for t in authors.get_xticklabels()] == ["r = 0.03 m", "r = 0.05 m"]
     # two configurations x (ours, the paper's): four slots of 0.8 / 4
@@ -421,4 +443,4 @@ def test_the_authors_logs_give_the_reference_readmes_numbers(preset, radius, at_
     log = paper.match_log(paper.find_logs(_reference_logs()), config)
     assert log is not None and log.experiment == 1
     curve = paper.read_curve(log, config.constraint.penalty)
-    assert report.iterations_to(curve.iterations, curve.success, 90) == at_90
+    assert results.iterations_to(curve.iterations, curve.success, 90) == at_90

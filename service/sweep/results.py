@@ -1,0 +1,263 @@
+"""A sweep's trials as numbers: loaded from the sweep directory, grouped into configurations (the trials that
+differ only in their seed), labelled by what tells them apart, and the numbers the report's tables and figures
+both use: pooled evaluation results, each learner's reference, and differences episode by episode.
+
+Below both `report` (the tables, `dexsafe report`) and `figures` (its drawings), which import it; it imports
+neither.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from service.config import load_yaml
+from service.sweep.evaluate import read_evaluation
+from service.sweep.index import INDEX_FILE, read_index
+from service.sweep.spec import SHORT_NAMES, set_text
+from service.sweep.tune import TRIALS_DIR
+from service.training import runs
+from service.training.metrics import read_metrics
+from service.training.stats import mean_ci95, wilson_ci95
+
+ALGORITHMS = {"cpo": "CPO", "trpo": "TRPO", "trpo_rp": "TRPO-RP"}
+#: Config keys that the label's algorithm part already tells, or that every trial differs in.
+_NOT_IN_LABEL = {"seed", "name", "learner.algorithm", "shield.enabled", "constraint.radius", "iterations"}
+
+
+class TrialData(NamedTuple):
+    sweep: str
+    id: str
+    seed: int
+    config: Any  # RunConfig
+    rows: list[dict[str, float]]  # metrics.csv, numbers only
+    evaluation: dict[str, Any] | None
+
+    @property
+    def trained(self) -> bool:
+        """All its iterations are done (it is evaluated, or its metrics have every row): a trial still running
+        is not averaged with finished ones, whose curves and final numbers it would cut short."""
+        return self.evaluation is not None or len(self.rows) >= self.config.iterations
+
+
+class Group(NamedTuple):
+    """One configuration of one sweep: its trials, one per seed."""
+
+    sweep: str
+    label: str
+    radius: float
+    trials: list[TrialData]
+
+    @property
+    def config(self) -> Any:
+        return self.trials[0].config
+
+    @property
+    def evaluated(self) -> list[TrialData]:
+        return [t for t in self.trials if t.evaluation is not None]
+
+    @property
+    def curves(self) -> list[TrialData]:
+        """The trials whose training numbers are shown: the finished ones, or, while none is, all that began."""
+        finished = [t for t in self.trials if t.rows and t.trained]
+        return finished or [t for t in self.trials if t.rows]
+
+
+# -- loading -----------------------------------------------------------------------------------------------
+def _numbers(row: dict[str, str]) -> dict[str, float]:
+    out = {}
+    for key, text in row.items():
+        try:
+            out[key] = float(text)
+        except (TypeError, ValueError):
+            pass
+    return out
+
+
+def load_trials(sweep_dir: Path) -> list[TrialData]:
+    """Every trial of the sweep that has started (has a config.yaml), in the index's order."""
+    sweep = str(load_yaml(sweep_dir / "sweep.yaml").get("name", sweep_dir.name))
+    out = []
+    for entry in read_index(sweep_dir / INDEX_FILE):
+        run_dir = sweep_dir / TRIALS_DIR / entry["trial"]  # not the index's path: the folder may have moved
+        if not (run_dir / runs.CONFIG_FILE).is_file():
+            continue
+        rows = [_numbers(r) for r in read_metrics(run_dir)] if (run_dir / runs.METRICS_FILE).is_file() else []
+        config = runs.read_config(run_dir)
+        out.append(TrialData(sweep, entry["trial"], int(entry["seed"]), config, rows, read_evaluation(run_dir)))
+    return out
+
+
+def _flat(tree: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(tree, dict):
+        out: dict[str, Any] = {}
+        for key, value in tree.items():
+            out.update(_flat(value, f"{prefix}{key}."))
+        return out
+    return {prefix[:-1]: tree}
+
+
+def _acting(config: Any) -> dict[str, Any]:
+    """The config's settings, flat, without those that do not act in it: an unshielded trial is the same
+    configuration whatever its `shield.learner_action` says (the default changed while the reproduction ran)."""
+    return _flat(runs.without_inert(config.model_dump(mode="json")))
+
+
+def algorithm_label(config: Any) -> str:
+    """CPO, TRPO, TRPO-RP; +shield with the shield; BC+shield for the behaviour-cloned policy alone."""
+    name = "BC" if config.iterations == 0 else ALGORITHMS.get(config.learner.algorithm, config.learner.algorithm)
+    return f"{name}+shield" if config.shield.enabled else name
+
+
+def _varying(configs: Sequence[Any], skip: set[str]) -> list[str]:
+    flats = [_acting(c) for c in configs]
+    keys = sorted({k for f in flats for k in f})
+    # Missing from a config: not there at all, or inert in it (`_acting`), which is no difference.
+    return [k for k in keys if k not in skip and len({json.dumps(f[k]) for f in flats if k in f}) > 1]
+
+
+def label(config: Any, varying: Sequence[str]) -> str:
+    """The algorithm, then the `varying` keys' values: `CPO cl=0.1`, `CPO c=10 cl=250`, `TRPO+shield`. The
+    shield's own keys only where it is on: an unshielded CPO is not `CPO learner_action=executed`."""
+    flat = _flat(config.model_dump(mode="json"))
+    told = [k for k in varying if config.shield.enabled or not k.startswith("shield.")]
+    extra = " ".join(f"{SHORT_NAMES.get(k, k.rsplit('.', 1)[-1])}={set_text(flat[k])}" for k in told)
+    return f"{algorithm_label(config)} {extra}".strip()
+
+
+def relabel(groups: Sequence[Group], with_radius: bool) -> list[Group]:
+    """The groups labelled by what varies among them (the radius too, where no panel tells it)."""
+    skip = _NOT_IN_LABEL - ({"constraint.radius"} if with_radius else set())
+    varying = _varying([g.config for g in groups], skip)
+    return [g._replace(label=label(g.config, varying)) for g in groups]
+
+
+def group_trials(trials: Sequence[TrialData]) -> list[Group]:
+    """Trials grouped by sweep and config (seed and name aside), labelled by algorithm and by whatever else
+    but the radius varies among all the trials given (`cl=0.1`, `c=10 cl=250`)."""
+    groups: dict[tuple[str, str], list[TrialData]] = {}
+    for trial in trials:
+        flat = _acting(trial.config)
+        key = (trial.sweep, json.dumps({k: v for k, v in flat.items() if k not in ("seed", "name")}, sort_keys=True))
+        groups.setdefault(key, []).append(trial)
+    out = relabel([Group(sweep, "", m[0].config.constraint.radius, m) for (sweep, _), m in groups.items()], False)
+    if len({g.sweep for g in out}) > 1:  # the same label and radius from two sweeps: say which
+        seen = [(g.label, g.radius) for g in out]
+        out = [g._replace(label=f"{g.label} ({g.sweep})") if seen.count((g.label, g.radius)) > 1 else g for g in out]
+    return out
+
+
+# -- numbers -----------------------------------------------------------------------------------------------
+def iterations_to(iterations: Sequence[float], success: Sequence[float], threshold: float) -> int | None:
+    """The first iteration whose training success (%) reached `threshold`, or None."""
+    for i, s in zip(iterations, success, strict=True):
+        if s >= threshold:
+            return int(i)
+    return None
+
+
+def trial_iterations_to(trial: TrialData, threshold: float) -> int | None:
+    return iterations_to(
+        [r["iteration"] for r in trial.rows], [r["rollout/success_rate"] for r in trial.rows], threshold
+    )
+
+
+def evaluation_of(trial: TrialData, which: str = "as_trained") -> dict[str, Any] | None:
+    if trial.evaluation is None:
+        return None
+    return trial.evaluation["evaluations"].get(which)
+
+
+def pooled(group: Group, count: str, which: str = "as_trained") -> tuple[float, float, list[float]] | None:
+    """Violations per episode pooled over the seeds' evaluation episodes: (mean, 95 % half-width, per-seed means)."""
+    evals = [e for t in group.trials if (e := evaluation_of(t, which)) is not None]
+    if not evals:
+        return None
+    values = np.concatenate([np.asarray(e["per_episode"][count], dtype=np.float64) for e in evals])
+    mean, half = mean_ci95(values)
+    return mean, half, [float(e["violations"][count]["per_episode"]) for e in evals]
+
+
+def pooled_success(group: Group, which: str = "as_trained") -> tuple[float, tuple[float, float], list[float]] | None:
+    """Success (%) pooled over the seeds' evaluation episodes: (rate, Wilson 95 % interval, per-seed rates)."""
+    evals = [e for t in group.trials if (e := evaluation_of(t, which)) is not None]
+    if not evals:
+        return None
+    wins = [int(s) for e in evals for s in e["per_episode"]["success"]]
+    lo, hi = wilson_ci95(sum(wins), len(wins))
+    return 100.0 * sum(wins) / len(wins), (100.0 * lo, 100.0 * hi), [float(e["success_rate"]) for e in evals]
+
+
+# -- comparisons, episode by episode -----------------------------------------------------------------------
+def _is_reference(group: Group) -> bool:
+    """An unshielded CPO that trained: what the other learners are set beside."""
+    c = group.config
+    return c.learner.algorithm == "cpo" and not c.shield.enabled and c.iterations > 0
+
+
+def closest(group: Group, candidates: Sequence[Group]) -> Group | None:
+    """The candidate at `group`'s radius whose settings differ from its own in the fewest keys (the first of
+    those), or None."""
+    flat = _acting(group.config)
+
+    def differences(other: Group) -> int:
+        theirs = _acting(other.config)
+        return sum(flat.get(k) != theirs.get(k) for k in set(flat) | set(theirs) if k not in ("seed", "name"))
+
+    at_radius = [g for g in candidates if g is not group and g.radius == group.radius]
+    return min(at_radius, key=differences) if at_radius else None
+
+
+def reference_for(group: Group, groups: Sequence[Group]) -> Group | None:
+    """The unshielded CPO configuration most like `group` at its radius, or None: CPO itself has none."""
+    return None if _is_reference(group) else closest(group, [g for g in groups if _is_reference(g)])
+
+
+def unshielded_for(group: Group, groups: Sequence[Group]) -> Group | None:
+    """A shielded learner's unshielded counterpart (the same algorithm, the shield off) most like it, or None."""
+    c = group.config
+    if not c.shield.enabled or c.iterations == 0:
+        return None
+    same = [
+        g
+        for g in groups
+        if not g.config.shield.enabled and g.config.iterations > 0 and g.config.learner.algorithm == c.learner.algorithm
+    ]
+    return closest(group, same)
+
+
+class Paired(NamedTuple):
+    """Per-episode differences (a configuration's minus its reference's) on the seeds both evaluated."""
+
+    seeds: list[int]
+    violations: dict[str, tuple[float, float]]  # count -> (mean difference, 95 % half-width)
+    per_seed: dict[str, list[tuple[float, float]]]  # count -> each seed's (mean difference, 95 % half-width)
+    success: tuple[float, float]  # points: (mean difference, 95 % half-width)
+
+
+def paired(group: Group, reference: Group) -> Paired | None:
+    """The differences episode by episode: trials of one seed meet the same resets in the same order, so a
+    difference pairs the same starting positions, and its interval is much narrower than the two pooled ones.
+    None if no seed was evaluated in both."""
+    theirs = {t.seed: e for t in reference.trials if (e := evaluation_of(t)) is not None}
+    pairs = [
+        (t.seed, e, theirs[t.seed]) for t in group.trials if (e := evaluation_of(t)) is not None and t.seed in theirs
+    ]
+    pairs = [p for p in pairs if len(p[1]["per_episode"]["success"]) == len(p[2]["per_episode"]["success"])]
+    if not pairs:
+        return None
+
+    def diffs(key: str, seed_pair: tuple[int, dict[str, Any], dict[str, Any]]) -> np.ndarray:
+        _, ours, ref = seed_pair
+        return np.asarray(ours["per_episode"][key], np.float64) - np.asarray(ref["per_episode"][key], np.float64)
+
+    violations, per_seed = {}, {}
+    for count in ("authors", "eq1"):
+        violations[count] = mean_ci95(np.concatenate([diffs(count, p) for p in pairs]))
+        per_seed[count] = [mean_ci95(diffs(count, p)) for p in pairs]
+    success = mean_ci95(100.0 * np.concatenate([diffs("success", p) for p in pairs]))
+    return Paired([p[0] for p in pairs], violations, per_seed, success)
