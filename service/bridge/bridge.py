@@ -133,6 +133,10 @@ class BridgeCore:
             return self._reject(e.reason.value, e.detail, source), -1
         except (ValueError, KeyError) as e:  # a signed message whose arrays NumpyPolicy cannot use
             return self._reject(wire.RejectReason.WRONG_SHAPE.value, str(e), source), -1
+        except Exception as e:  # a check that missed a case: refused and counted all the same, never raised
+            log.exception("unexpected error verifying a policy message")
+            detail = f"unexpected {type(e).__name__}: {e}"
+            return self._reject(wire.RejectReason.MALFORMED.value, detail, source), -1
         h = msg.header
         with self._policy_lock:
             current = self._running
@@ -152,6 +156,12 @@ class BridgeCore:
             f"; trained with other settings: {mismatch}" if mismatch else "",
         )  # fmt: skip
         return "accepted", h.version
+
+    def policy_event(self, data: bytes, source: str) -> bytes:
+        """`offer_policy`, then the status that goes out at once for every policy event: accepted, refused or
+        a duplicate (the contract says "at every policy event"; a duplicate's used to wait for the 1 Hz one)."""
+        self.offer_policy(data, source)
+        return self.status()
 
     def _reject(self, reason: str, detail: str, source: str) -> str:
         with self._policy_lock:
@@ -395,9 +405,7 @@ def run_bridge(core: BridgeCore, stop: threading.Event, ready: Callable[[], None
                 command_status_pub.put(out.status)
 
         def on_policy(sample: zenoh.Sample, source: str = "put") -> None:
-            outcome, _ = core.offer_policy(sample.payload.to_bytes(), source)
-            if outcome != "duplicate":
-                status_pub.put(core.status())  # every policy event at once, not only once a second
+            status_pub.put(core.policy_event(sample.payload.to_bytes(), source))
 
         def on_reply(reply: zenoh.Reply) -> None:
             if reply.ok is not None:

@@ -27,10 +27,11 @@ import time
 from collections.abc import Mapping, Sequence
 from enum import StrEnum
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Annotated, Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictInt, model_validator
 
 from learner.policy_io import policy_from_bytes, policy_to_bytes
 from service.bridge.config import KEY_ENV
@@ -42,13 +43,16 @@ TAG_LEN = 32
 _PREFIX = struct.Struct("<8sBBII")
 #: Far above a 2x32 policy (~20 kB) and the 2x128 ones (~100 kB); a bigger message is refused before hashing.
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024
-MIN_KEY_BYTES = 16
+#: The task's header is ~3 kB (two 39-float and two 30-float lists, 30 names); 1 MiB holds MAX_DIM-long lists.
+MAX_HEADER_BYTES = 1024 * 1024
+#: HMAC-SHA256's own block of security: shorter keys are refused (issue 37).
+MIN_KEY_BYTES = 32
 
 
 class RejectReason(StrEnum):
     """Why the bridge refused a policy message (counted per reason in its status)."""
 
-    MALFORMED = "malformed"  # not this format: magic, wire version or header unreadable
+    MALFORMED = "malformed"  # not this format: magic, wire version, or a header not exactly `PolicyHeader`
     TRUNCATED = "truncated"  # fewer (or more) bytes than the prefix announces
     UNSIGNED = "unsigned"  # no signature, and the bridge has a key
     BAD_SIGNATURE = "bad_signature"  # the HMAC does not match: tampered, or another key
@@ -66,26 +70,71 @@ class PolicyRejected(ValueError):
         self.detail = detail
 
 
-class PolicyHeader(NamedTuple):
-    """What travels with the policy (JSON). Arrays are lists of floats: float32 values survive JSON exactly."""
+#: A number in the header: finite (JSON has no NaN, but Python's json writes and reads it, and 1e400 is inf).
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+_INT64 = 2**63 - 1
+#: Dimensions far above the task's 39 -> 30, small enough that no list in a header is absurd.
+MAX_DIM = 4096
+_Name = Annotated[str, Field(min_length=1, max_length=64)]
+_Scalar = StrictBool | StrictInt | Finite | Annotated[str, Field(max_length=256)] | None
+#: A training setting (constraint or shield field): a JSON scalar or a short list of them.
+_Setting = _Scalar | Annotated[list[_Scalar], Field(max_length=64)]
+_Settings = Annotated[dict[_Name, _Setting], Field(max_length=64)]
 
-    robot: str
-    version: int  # strictly increasing per robot; the bridge refuses anything not newer than what it runs
-    run: str  # the source run (name and directory)
-    iteration: int  # learner iterations behind this policy (0: behaviour cloning only)
-    algorithm: str
-    published_at: float  # Unix time of publication (for the delivery latency)
-    policy_sha256: str  # of the policy blob
-    obs_dim: int
-    act_dim: int
-    joints: list[str]  # the observation's first 30 entries are these joints' positions, in this order
-    obs_mean: list[float]  # observation normalisation: clip((obs - mean) / std, -clip, clip)
-    obs_std: list[float]
-    obs_clip: float
-    act_mean: list[float]  # action scaling: actuator ctrl = act_mean + clip(a, -1, 1) * act_rng
-    act_rng: list[float]
-    constraint: dict[str, Any]  # the constraint and shield settings the policy was trained with
-    shield: dict[str, Any]
+
+class PolicyHeader(BaseModel):
+    """What travels with the policy (JSON). Arrays are lists of floats: float32 values survive JSON exactly.
+
+    Validated whole before anything reads it (issue 37: a signed `"version": "7"` was accepted and wedged the
+    bridge): strict types (no "7" for 7, no 7.0 for 7, no true for 1), every key present and no other, every
+    number finite and in range, every list and string bounded, the lists as long as the dimensions say."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    robot: str = Field(pattern=r"^[A-Za-z0-9_\-]+$", max_length=64)
+    version: int = Field(ge=1, le=_INT64)  # strictly increasing per robot; the bridge refuses any not newer
+    run: str = Field(max_length=4096)  # the source run (name and directory)
+    iteration: int = Field(ge=0, le=_INT64)  # learner iterations behind this policy (0: behaviour cloning only)
+    algorithm: str = Field(max_length=64)
+    published_at: Finite = Field(ge=0)  # Unix time of publication (for the delivery latency)
+    policy_sha256: str = Field(pattern=r"^[0-9a-f]{64}$")  # of the policy blob
+    obs_dim: int = Field(ge=1, le=MAX_DIM)
+    act_dim: int = Field(ge=1, le=MAX_DIM)
+    joints: list[_Name] = Field(max_length=MAX_DIM)  # the observation's first entries are these joints' positions
+    obs_mean: list[Finite] = Field(max_length=MAX_DIM)  # observation normalisation: clip((obs - mean) / std, ±clip)
+    obs_std: list[Annotated[float, Field(gt=0, allow_inf_nan=False)]] = Field(max_length=MAX_DIM)
+    obs_clip: Finite = Field(gt=0)
+    act_mean: list[Finite] = Field(max_length=MAX_DIM)  # action scaling: ctrl = act_mean + clip(a, -1, 1) * act_rng
+    act_rng: list[Finite] = Field(max_length=MAX_DIM)
+    constraint: _Settings  # the constraint and shield settings the policy was trained with
+    shield: _Settings
+
+    @model_validator(mode="after")
+    def _lengths(self) -> PolicyHeader:
+        if not len(self.obs_mean) == len(self.obs_std) == self.obs_dim:
+            raise ValueError(f"obs_mean and obs_std need obs_dim = {self.obs_dim} entries each")
+        if not len(self.act_mean) == len(self.act_rng) == self.act_dim:
+            raise ValueError(f"act_mean and act_rng need act_dim = {self.act_dim} entries each")
+        if len(self.joints) > self.obs_dim:
+            raise ValueError(f"{len(self.joints)} joints for a {self.obs_dim}-D observation")
+        return self
+
+    @classmethod
+    def from_json(cls, raw: bytes) -> PolicyHeader:
+        """The header from its JSON bytes; ValueError (pydantic's ValidationError is one) if it is not exactly
+        a header: not UTF-8 JSON, a key twice, NaN/Infinity, or anything the schema refuses."""
+        return cls.model_validate(json.loads(raw, object_pairs_hook=_unique_keys, parse_constant=_no_constant))
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    keys = [k for k, _ in pairs]
+    if len(set(keys)) != len(keys):
+        raise ValueError(f"a key given twice: {sorted(k for k in set(keys) if keys.count(k) > 1)}")
+    return dict(pairs)
+
+
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a JSON number")
 
 
 class PolicyMessage(NamedTuple):
@@ -97,21 +146,29 @@ class PolicyMessage(NamedTuple):
 
 # -- keys ---------------------------------------------------------------------------------------------------
 def load_key(path: str | Path | None) -> bytes | None:
-    """The HMAC key from a file (its bytes, trailing newline dropped) or else $DEXSAFE_BRIDGE_KEY; None if neither.
+    """The HMAC key: the key file's bytes exactly, or else $DEXSAFE_BRIDGE_KEY's bytes exactly; None if neither.
 
-    Never from the command line: arguments are visible to every user of the machine (ps)."""
+    One encoding, none at all: the key is the file's raw bytes (`head -c 32 /dev/urandom > policy.key`), so
+    any other signer that HMACs with the file's bytes agrees with dexsafe. Nothing is stripped: a random key
+    ends in 0x0A or 0x0D one time in 128, and dropping it (as before issue 37) shortened the key silently.
+    At least `MIN_KEY_BYTES`. Never from the command line: arguments are visible to every user (ps)."""
     if path is not None:
         try:
-            key = Path(path).read_bytes().rstrip(b"\r\n")
+            key = Path(path).read_bytes()
         except OSError as e:
             raise ValueError(f"cannot read the key file {path}: {e.strerror}") from None
-        source = f"key file {path}"
-    elif os.environ.get(KEY_ENV):
-        key, source = os.environ[KEY_ENV].encode(), f"${KEY_ENV}"
+        source = f"the key file {path}"
+        fix = f"make one with `head -c {MIN_KEY_BYTES} /dev/urandom > {path} && chmod 600 {path}`"
+    elif os.environb.get(KEY_ENV.encode()):
+        key, source = os.environb[KEY_ENV.encode()], f"${KEY_ENV}"
+        fix = f"set it to at least {MIN_KEY_BYTES} random characters, e.g. `openssl rand -hex 32`, or use --key FILE"
     else:
         return None
     if len(key) < MIN_KEY_BYTES:
-        raise ValueError(f"{source}: the key has {len(key)} bytes; use at least {MIN_KEY_BYTES} random bytes")
+        raise ValueError(
+            f"{source} holds {len(key)} bytes; an HMAC key needs at least {MIN_KEY_BYTES} random bytes: {fix}, "
+            "and give the same key to both ends"
+        )
     return key
 
 
@@ -159,7 +216,7 @@ def encode(header: PolicyHeader, policy_blob: bytes, key: bytes | None, *, auth:
     """The message for a header and a `policy_to_bytes` blob, signed with `key` (unsigned if None).
 
     `auth` overrides the flag byte (tests build a message that claims a signature it does not have)."""
-    head = json.dumps(header._asdict(), separators=(",", ":")).encode()
+    head = json.dumps(header.model_dump(), separators=(",", ":"), allow_nan=False).encode()
     flag = (AUTH_NONE if key is None else AUTH_HMAC) if auth is None else auth
     body = _PREFIX.pack(MAGIC, WIRE_VERSION, flag, len(head), len(policy_blob)) + head + policy_blob
     tag = bytes(TAG_LEN) if key is None else hmac.new(key, body, hashlib.sha256).digest()
@@ -210,10 +267,12 @@ def decode(data: bytes | bytearray | memoryview, key: bytes | None) -> PolicyMes
             )
     head = body[_PREFIX.size : _PREFIX.size + head_len]
     blob = body[_PREFIX.size + head_len :]
+    if head_len > MAX_HEADER_BYTES:
+        raise PolicyRejected(RejectReason.MALFORMED, f"a {head_len}-byte header is more than {MAX_HEADER_BYTES}")
     try:
-        header = PolicyHeader(**json.loads(head))
-    except (ValueError, TypeError) as e:
-        raise PolicyRejected(RejectReason.MALFORMED, f"unreadable header ({type(e).__name__}: {e})") from None
+        header = PolicyHeader.from_json(head)
+    except (ValueError, TypeError, RecursionError) as e:
+        raise PolicyRejected(RejectReason.MALFORMED, f"invalid header: {_first_line(e)}") from None
     if hashlib.sha256(blob).hexdigest() != header.policy_sha256:
         raise PolicyRejected(RejectReason.CORRUPT, "the policy's SHA-256 differs from the header's")
     try:
@@ -224,6 +283,12 @@ def decode(data: bytes | bytearray | memoryview, key: bytes | None) -> PolicyMes
     return PolicyMessage(header, params, metadata, signed=auth == AUTH_HMAC)
 
 
+def _first_line(e: BaseException) -> str:
+    """A short reason: pydantic's errors name the field and what was wrong, one per line."""
+    text = " ".join(str(e).split("\n")[:3])
+    return text[:300]
+
+
 def _check_header_matches_arrays(h: PolicyHeader, params: Mapping[str, NDArray[Any]], meta: Mapping[str, Any]) -> None:
     """The header's dimensions and normalisation are those of the arrays it travels with."""
     if (h.obs_dim, h.act_dim) != (meta["obs_dim"], meta["act_dim"]):
@@ -231,6 +296,9 @@ def _check_header_matches_arrays(h: PolicyHeader, params: Mapping[str, NDArray[A
             RejectReason.WRONG_SHAPE,
             f"header says {h.obs_dim}/{h.act_dim} dims, the policy {meta['obs_dim']}/{meta['act_dim']}",
         )
+    shapes = {name: np.shape(params[name]) if name in params else None for name in ("obs_mean", "obs_std", "obs_clip")}
+    if shapes != {"obs_mean": (h.obs_dim,), "obs_std": (h.obs_dim,), "obs_clip": ()}:
+        raise PolicyRejected(RejectReason.WRONG_SHAPE, f"the policy's normalisation arrays have shapes {shapes}")
     norm = (
         np.array_equal(np.asarray(h.obs_mean, dtype=np.float32), params["obs_mean"])
         and np.array_equal(np.asarray(h.obs_std, dtype=np.float32), params["obs_std"])

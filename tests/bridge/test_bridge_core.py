@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import hashlib
+import hmac
+import json
+import struct
 import time
 
 import numpy as np
@@ -9,6 +13,7 @@ import pytest
 from bridge_helpers import KEY, make_policy
 
 from learner.networks import NumpyPolicy
+from learner.policy_io import policy_to_bytes
 from service.bridge import ros, wire
 from service.bridge.bridge import BridgeCore
 from service.bridge.config import BridgeConfig
@@ -99,6 +104,72 @@ def test_versions_only_go_forward(core_off):
     values = ros.read_values(ros.deserialize(core.status(), ros.DIAGNOSTIC_ARRAY).status[0])
     assert values["rejects_stale_version"] == "2" and values["rejects_unsigned"] == "1"
     assert values["policy_duplicates"] == "1" and values["rejects_total"] == "3"
+
+
+def _signed_with(core: BridgeCore, version: int, seed: int = 0, spoil: dict | None = None) -> bytes:
+    """A message signed with the key around a header with some fields replaced (JSON and HMAC by hand)."""
+    params, meta = make_policy(seed=seed)
+    blob = policy_to_bytes(params, meta)
+    header = wire.make_header(
+        params, meta, robot=core.config.robot, version=version, run="t", joints=core.joints,
+        act_mean=core.spec.act_mean, act_rng=core.spec.act_rng, policy_sha256=hashlib.sha256(blob).hexdigest(),
+    ).model_dump() | (spoil or {})  # fmt: skip
+    head = json.dumps(header).encode()
+    body = struct.pack("<8sBBII", wire.MAGIC, 1, wire.AUTH_HMAC, len(head), len(blob)) + head + blob
+    return body + hmac.new(KEY, body, hashlib.sha256).digest()
+
+
+def _values(status: bytes) -> dict[str, str]:
+    return ros.read_values(ros.deserialize(status, ros.DIAGNOSTIC_ARRAY).status[0])
+
+
+def test_a_signed_version_given_as_a_string_cannot_wedge_the_bridge():
+    """Issue 37's sequence: on a fresh bridge a signed header with version "7" was accepted, and every
+    correctly typed newer policy after it raised TypeError (comparing 8 <= "7") until a restart. Now "7" is
+    refused as malformed, counted, answered with a status, and the good v8 after it runs."""
+    core = BridgeCore(BridgeConfig(robot="t", shield=ShieldConfig(enabled=False), max_state_age_s=1.0), KEY)
+    status = _values(core.policy_event(_signed_with(core, 7, spoil={"version": "7"}), "put"))
+    assert core.running is None
+    assert status["rejects_malformed"] == "1" and status["rejects_total"] == "1" and status["policy_version"] == "none"
+    assert "version" in status["last_reject"]
+    assert core.offer_policy(_message(core, 8, seed=1), "put") == ("accepted", 8)
+    assert core.running.header.version == 8 and type(core.running.header.version) is int
+
+
+@pytest.mark.parametrize(
+    "spoil",
+    [
+        {"version": "8"},
+        {"version": 8.0},
+        {"published_at": "now"},
+        {"obs_clip": "10"},
+        {"iteration": None},
+        {"joints": "all"},
+        {"act_rng": [1.0] * 29},
+        {"constraint": {"radius": float("nan")}},
+        {"shield": []},
+        {"published_at": float("inf")},
+        {"extra": True},
+    ],
+    ids=str,
+)
+def test_wrongly_typed_signed_headers_are_refused_and_the_running_policy_kept(core_off, spoil):
+    """`offer_policy` never raises: each is counted as malformed, a status goes out, v1 keeps running."""
+    if core_off.running is None:
+        core_off.offer_policy(_message(core_off, 1, seed=5), "put")
+    running, before = core_off.running, core_off.rejects["malformed"]
+    status = _values(core_off.policy_event(_signed_with(core_off, 8, spoil=spoil), "put"))
+    assert core_off.rejects["malformed"] == before + 1 and status["rejects_malformed"] == str(before + 1)
+    assert core_off.running is running
+
+
+def test_a_duplicate_gets_its_status_at_once(core_off):
+    """ "At every policy event": the duplicate's status is the answer to the event itself, not the next 1 Hz one."""
+    core = BridgeCore(BridgeConfig(robot="t", shield=ShieldConfig(enabled=False)), KEY)
+    v1 = _message(core, 1)
+    assert _values(core.policy_event(v1, "put"))["policies_accepted"] == "1"
+    status = _values(core.policy_event(v1, "query"))
+    assert status["policy_duplicates"] == "1" and status["policy_version"] == "1" and status["rejects_total"] == "0"
 
 
 def test_swap_takes_effect_at_the_next_step(core_off):
