@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from shield.action_map import ArmActionMap, PredictiveActionMap
+from shield.barrier import barrier_factors, barrier_map
 from shield.config import ShieldConfig
 from shield.geometry import CylinderGeometry
 from shield.kernel import CompiledPredictiveShield
@@ -98,6 +99,7 @@ class ActionShield:
         self._act_mean, self._act_rng, self._frame_skip = act_mean, act_rng, frame_skip
         self._stack = len(config.horizons) if config.predict == "dynamics" else 1  # horizons the polyhedron is for
         self._rows = config.sides + 2
+        self._rho = barrier_factors(config)  # the barrier's rows (none: all zero)
         self._slots: list[_Slot | None] = [None] * num_slots
         self.compiled: CompiledPredictiveShield | None = None
 
@@ -177,7 +179,7 @@ class ActionShield:
 
         if not math.isfinite(float(executed.sum())):  # NaN/inf: map the hold action; a0 stays non-finite
             executed = hold()
-        amap = part.action_map.at(part.data, executed, config.lead_time)
+        amap = barrier_map(part.action_map.at(part.data, executed, config.lead_time), self._rho)
         if self._stack > 1:
             palm = np.concatenate([palm] * self._stack)  # np.tile costs ~10x more for this
         poly = self.polytope(slot)
@@ -193,7 +195,7 @@ class ActionShield:
             lin = np.minimum(np.maximum(result.action, -1.0), 1.0)
             trial = executed.copy()
             trial[dec] = result.action
-            amap = part.action_map.at(part.data, trial, config.lead_time)
+            amap = barrier_map(part.action_map.at(part.data, trial, config.lead_time), self._rho)
             if np.max(poly.A @ (amap.p0 + amap.M @ lin) - poly.b) <= INSIDE_TOL:
                 break  # the projected action is already inside at every horizon under its own map: keep it
             again = part.shield.project(a0, amap, poly, palm, hold_decision)

@@ -167,6 +167,17 @@ class ShieldConfig(Frozen):
             "moving fast towards the boundary, against the heavy arm's overshoot"
         ),
     )
+    barrier_gamma: float | None = Field(
+        None,
+        gt=0,
+        lt=1,
+        description=(
+            "the soft (far) horizons as a discrete-time barrier condition: h(p_H) >= (1 - gamma)^(H - H') h(p_H') "
+            "between consecutive horizons H' < H, h the distance to each face of the polyhedron (shield/barrier.py):"
+            " the palm's approach to the wall is braked to a share gamma of the distance left per step instead of "
+            "being kept inside where a held action would take it; None: each horizon inside (h(p_H) >= 0)"
+        ),
+    )
     knows_delay: bool = Field(
         False,
         description=(
@@ -212,4 +223,12 @@ class ShieldConfig(Frozen):
             or any(h % self.horizons[0] for h in self.horizons)
         ):
             raise ValueError(f"shield.horizons must be increasing multiples of the first (>= 1), got {self.horizons}")
+        if self.barrier_gamma is not None and not (
+            self.predict == "dynamics" and 1 <= self.hard_horizons < len(self.horizons)
+        ):
+            raise ValueError(
+                "shield.barrier_gamma needs predict='dynamics' and soft horizons after at least one hard one "
+                f"(1 <= hard_horizons < len(horizons)), got hard_horizons={self.hard_horizons} and "
+                f"horizons={self.horizons}"
+            )
         return self

@@ -55,6 +55,7 @@ def _unowned_constants(kc: KernelConstants) -> KernelConstants:
         kc.relinearize,
         kc.relinearize_tol,
         kc.refresh_angle,
+        unowned(kc.barrier_rho),
     )
 
 

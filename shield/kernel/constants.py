@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from shield.action_map import PredictiveActionMap, chain_bodies
+from shield.barrier import barrier_factors
 from shield.config import ShieldConfig
 from shield.projection import INSIDE_TOL, PREDICTIVE_SLACK_PENALTY, SLACK_QUADRATIC
 
@@ -68,6 +69,7 @@ class KernelConstants(NamedTuple):
     relinearize: int
     relinearize_tol: float
     refresh_angle: float  # rad; inf: off
+    barrier_rho: Array  # [K] the barrier's rho per horizon (`shield.barrier`); all 0: no barrier
 
 
 def kernel_constants(amap: PredictiveActionMap, config: ShieldConfig) -> KernelConstants:
@@ -124,4 +126,5 @@ def kernel_constants(amap: PredictiveActionMap, config: ShieldConfig) -> KernelC
         relinearize=int(config.relinearize),
         relinearize_tol=float(config.relinearize_tol),
         refresh_angle=math.inf if config.refresh_angle is None else float(config.refresh_angle),
+        barrier_rho=floats(barrier_factors(config)),
     )

@@ -108,11 +108,13 @@ def shield_kernel(
     for j in range(nd):
         a0[j] = action[kc.decision[j]]
     # The inside test needs only the predicted positions (p0 + M a0 is the position itself).
-    if _worst_excess(A, b, p0, K) <= kc.inside_tol and math.isfinite(p0.sum()):  # (max() skips a NaN: check it)
+    rho = kc.barrier_rho
+    if _worst_excess(A, b, p0, K, rho) <= kc.inside_tol and math.isfinite(p0.sum()):  # (max() skips a NaN)
         out[:nd] = a0
         out[nd] = 0.0
         return INACTIVE
     decision_columns(cv.MK, JK, free, s.u_cmd, p0, M)
+    _barrier_rows(p0, M, rho)
     a, status = _project(a0, p0, M, A, b, palm, kc, work.qp)
     lin[:] = s.u_cmd[:nd]  # where the map was linearised
     for _ in range(kc.relinearize):  # relinearize: the map around the projected action, project a0 again
@@ -131,9 +133,10 @@ def shield_kernel(
         relock(cv.MI, s.q, s.v, s.qacc, s.u_prev, u_try, no, kc, cv, LK, lock)
         predict_cached(s.q, s.v, s.qacc, s.u_prev, u_try, lock, kc, cv, s.fk_q, p0, free, JK, s.predict)
         # p0 is now the prediction for the projected action itself.
-        if _worst_excess(A, b, p0, K) <= kc.inside_tol:
+        if _worst_excess(A, b, p0, K, rho) <= kc.inside_tol:
             break  # it is already inside at every horizon under its own map: keep it (as the reference)
         decision_columns(cv.MK, JK, free, u_try, p0, M)
+        _barrier_rows(p0, M, rho)
         a2, status2 = _project(a0, p0, M, A, b, palm, kc, work.qp)
         if status2 == FALLBACK:
             break
@@ -147,14 +150,37 @@ def shield_kernel(
 
 
 @nb.njit(cache=True)
-def _worst_excess(A: Array, b: Array, p0: Array, K: int) -> float:
+def _worst_excess(A: Array, b: Array, p0: Array, K: int, rho: Array) -> float:
     """max over the K predicted palm positions p0[3k:3k+3] and the faces f of A[f]·p − b[f]: how far the worst
-    prediction lies outside the polyhedron (<= 0: inside at every horizon; a NaN is skipped by max)."""
+    prediction lies outside the polyhedron (<= 0: inside at every horizon; a NaN is skipped by max). Where
+    rho[k] > 0, horizon k's point is the barrier's (p_k − rho_k p_{k−1}) / (1 − rho_k) (`shield.barrier`)."""
     worst = -math.inf
     for k in range(K):
+        x, y, z = p0[3 * k], p0[3 * k + 1], p0[3 * k + 2]
+        r = rho[k]
+        if r > 0.0:
+            x = (x - r * p0[3 * k - 3]) / (1.0 - r)
+            y = (y - r * p0[3 * k - 2]) / (1.0 - r)
+            z = (z - r * p0[3 * k - 1]) / (1.0 - r)
         for f in range(A.shape[0]):
-            worst = max(worst, A[f, 0] * p0[3 * k] + A[f, 1] * p0[3 * k + 1] + A[f, 2] * p0[3 * k + 2] - b[f])
+            worst = max(worst, A[f, 0] * x + A[f, 1] * y + A[f, 2] * z - b[f])
     return worst
+
+
+@nb.njit(cache=True)
+def _barrier_rows(p0: Array, M: Array, rho: Array) -> None:
+    """The map's row blocks k with rho[k] > 0 replaced by the barrier's virtual point, (row_k − rho_k row_{k−1})
+    / (1 − rho_k), last first (so each uses the plain row before it): `shield.barrier.barrier_map`."""
+    nd = M.shape[1]
+    for k in range(rho.shape[0] - 1, 0, -1):
+        r = rho[k]
+        if not r > 0.0:
+            continue
+        for i in range(3):
+            row, prev = 3 * k + i, 3 * k - 3 + i
+            p0[row] = (p0[row] - r * p0[prev]) / (1.0 - r)
+            for j in range(nd):
+                M[row, j] = (M[row, j] - r * M[prev, j]) / (1.0 - r)
 
 
 @nb.njit(cache=True)
