@@ -9,7 +9,9 @@
 
 (a) and (d) are measured in alternation, round after round, and d/a is the median of the rounds' ratios: a shared
 machine's speed drifts by tens of per cent within minutes, and a few seconds apart both see the same machine.
-`--envs-per-worker 8,16,32` compares the service at several batch sizes in the same rounds.
+`--envs-per-worker 8,16,32` compares the service at several batch sizes in the same rounds, and `--policies
+fresh,bc,trained` several policies (a fresh learner's, the behaviour-cloned start of a TRPO run, a trained TRPO
+policy; or policy files): each has its own (a), replaying its own episodes, and its own d/a.
 
 Prints env steps per second for each and the ratios d/a and d/c (goals: d/a >= 0.90 with the policy in the
 loop, shield off; d/c >= 1.3 on 2 cores). d/a is the service's throughput as a share of the physics limit, the
@@ -20,6 +22,7 @@ controls, copies). Then one full training iteration of 40,000 steps (200 episode
 learner.
 
     python benchmarks/bench_rollout.py [--steps 20000] [--cores 2] [--rounds 3] [--envs-per-worker 8[,16,...]]
+                                       [--policies fresh[,bc,trained,RUN/policy.safetensors]]
                                        [--skip-iteration] [--skip-split] [--policy-file RUN/policy.safetensors]
 """
 
@@ -28,6 +31,7 @@ from __future__ import annotations
 import argparse
 import multiprocessing as mp
 import os
+import tempfile
 import time
 from pathlib import Path
 
@@ -82,13 +86,20 @@ def _replay(_: int) -> tuple[int, float]:
     return len(_CONTROLS) * 200, seconds
 
 
+def _use_policy_file(path: str) -> None:
+    """A physics process's initializer: its policy is the file `path` (see `_policy`)."""
+    os.environ[_POLICY_ENV] = path
+
+
 class PhysicsLimit:
     """(a): one process per core, each replaying its recorded episodes; the limit is the sum of their rates
-    (each process times its own stepping loop, not its start-up)."""
+    (each process times its own stepping loop, not its start-up). `policy_file`: the policy whose episodes are
+    replayed (default: the one `_policy` gives in this process's environment)."""
 
-    def __init__(self, steps: int, cores: int) -> None:
+    def __init__(self, steps: int, cores: int, policy_file: Path | None = None) -> None:
         self.cores = cores
-        self.pool = mp.get_context("spawn").Pool(cores)
+        init = (_use_policy_file, (str(policy_file),)) if policy_file is not None else (None, ())
+        self.pool = mp.get_context("spawn").Pool(cores, initializer=init[0], initargs=init[1])
         self.pool.map(_record_controls, [steps // cores] * cores, chunksize=1)
 
     def measure(self) -> float:
@@ -110,6 +121,34 @@ def physics_limit(steps: int, cores: int) -> float:
 
 #: With --policy-file, every measurement's policy (read from the environment, so the physics processes see it).
 _POLICY_ENV = "DEXSAFE_BENCH_POLICY"
+#: `--policies trained`: TRPO seed 123's final policy from the reproduction (as benchmarks/bench_rllib.py).
+TRAINED = Path(__file__).parents[1] / "docs/results/repro/repro_learners/trials/trpo,seed=123/policy.safetensors"
+
+
+def policy_file(name: str, folder: Path) -> Path:
+    """`--policies`' `name` as a policy file (what the physics processes read): `fresh` (a fresh learner, seed 0),
+    `bc` (the behaviour-cloned start of `dexsafe train trpo --set seed=123`, from the cached expert demos),
+    `trained` (`TRAINED`), or a path."""
+    from learner.config import LearnerConfig
+    from learner.learner import Learner
+    from learner.policy_io import save_policy
+
+    if name not in ("fresh", "bc"):
+        path = TRAINED if name == "trained" else Path(name)
+        if not path.is_file():
+            raise SystemExit(f"--policies: {name!r} is not fresh, bc, trained or a policy file")
+        return path
+    fresh = Learner(OBS_DIM, ACT_DIM, LearnerConfig(), seed=0)
+    if name == "fresh":
+        params = fresh.numpy_params()
+    else:
+        from service.config import load_config
+        from service.rllib.bc import bc_start_params
+
+        params = bc_start_params(load_config("trpo", ["seed=123"]))
+    out = folder / f"{name}.safetensors"
+    save_policy(out, params, fresh.policy_metadata())
+    return out
 
 
 def _policy():
@@ -180,13 +219,14 @@ def service_pool(cores: int, envs_per_worker: int):  # type: ignore[no-untyped-d
     return pool
 
 
-def service_rate(pool, steps: int, iteration: int) -> tuple[float, float]:  # type: ignore[no-untyped-def]
-    """(env steps/s, the physics' share of the workers' wall time: `time/physics` over workers x wall)."""
-    r = pool.run_iteration(_policy()[0], iteration, num_episodes=max(1, steps // 200))
+def service_rate(pool, steps: int, iteration: int, params=None) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+    """(env steps/s, the physics' share of the workers' wall time: `time/physics` over workers x wall), with the
+    policy `params` (default `_policy()`'s)."""
+    r = pool.run_iteration(params or _policy()[0], iteration, num_episodes=max(1, steps // 200))
     return r.steps / r.seconds, r.physics_seconds / (pool.num_workers * r.seconds)
 
 
-def worker_split(steps: int, envs_per_worker: int) -> dict[str, float]:
+def worker_split(steps: int, envs_per_worker: int, params=None) -> dict[str, float]:  # type: ignore[no-untyped-def]
     """Seconds per env step of one `RolloutRunner` in this process, by part (timers wrapped around mj_step,
     the policy's forward pass, `TaskBatch.evaluate` and the resets; each wrapper adds ~0.3 µs per call)."""
     import mujoco
@@ -211,7 +251,7 @@ def worker_split(steps: int, envs_per_worker: int) -> dict[str, float]:
 
         return timed
 
-    params, _ = _policy()
+    params = params or _policy()[0]
     runner = RolloutRunner(load_config(None, [f"rollout.envs_per_worker={envs_per_worker}"]))
     runner.run(params, 0, list(range(envs_per_worker)))  # warm-up
     for (owner, name, key), fn in zip(patched, originals, strict=True):
@@ -256,68 +296,88 @@ def main() -> None:
     parser.add_argument("--cores", type=int, default=os.cpu_count() or 2)
     parser.add_argument("--envs-per-worker", default="8", help="environments per worker; a list compares, e.g. 8,16,32")
     parser.add_argument("--rounds", type=int, default=3, help="interleaved (a), (d) measurement rounds")
+    parser.add_argument(
+        "--policies",
+        default="fresh",
+        help="policies measured side by side in the same rounds: fresh, bc, trained or policy files, e.g. "
+        "fresh,bc,trained",
+    )
     parser.add_argument("--skip-iteration", action="store_true")
     parser.add_argument("--skip-split", action="store_true", help="skip (e), the split of one worker's time")
     parser.add_argument(
         "--policy-file",
         type=Path,
-        help="measure (a)-(e) with this policy (RUN/policy.safetensors) instead of a fresh learner's; the "
-        "iteration keeps a fresh learner",
+        help="measure (a)-(e) with this policy (RUN/policy.safetensors) instead of a fresh learner's (the same as "
+        "--policies FILE, and (b), (c) with it too); the iteration keeps a fresh learner",
     )
     args = parser.parse_args()
+    names = [str(args.policy_file)] if args.policy_file is not None else args.policies.split(",")
     if args.policy_file is not None:
         os.environ[_POLICY_ENV] = str(args.policy_file.resolve())
         _policy()  # a bad file fails here, before any process starts
+    from learner.policy_io import load_policy
+
+    folder = Path(tempfile.mkdtemp(prefix="bench_rollout_"))
+    files = {name: policy_file(name, folder) for name in names}
+    params = {name: load_policy(path)[0] for name, path in files.items()}
 
     ks = [int(k) for k in args.envs_per_worker.split(",")]
-    print(f"{args.steps} env steps per measurement, {args.cores} cores, {args.rounds} interleaved rounds")
+    print(f"{args.steps} env steps per measurement, {args.cores} cores, {args.rounds} interleaved rounds, "
+          f"policies {', '.join(names)}")  # fmt: skip
     from service.rollout import cluster
 
     # Idle pools cost nothing, and only one runs at a time: a logical CPU count that lets all of them exist.
     cluster.connect(num_cpus=args.cores * len(ks))
     pools = {k: service_pool(args.cores, k) for k in ks}
-    physics = PhysicsLimit(args.steps, args.cores)
+    physics = {name: PhysicsLimit(args.steps, args.cores, files[name]) for name in names}
     # A shared machine's speed drifts by tens of per cent within minutes: (a) and (d) are measured in alternation,
     # a few seconds apart, and each round gives its own ratio.
-    a_rates: list[float] = []
-    d_rates: dict[int, list[float]] = {k: [] for k in ks}
-    ratios: dict[int, list[float]] = {k: [] for k in ks}
-    shares: dict[int, list[float]] = {k: [] for k in ks}  # the physics' share of the workers' time in (d)
+    cases = [(name, k) for name in names for k in ks]
+    a_rates: dict[str, list[float]] = {name: [] for name in names}
+    d_rates: dict[tuple[str, int], list[float]] = {c: [] for c in cases}
+    ratios: dict[tuple[str, int], list[float]] = {c: [] for c in cases}
+    shares: dict[tuple[str, int], list[float]] = {c: [] for c in cases}  # the physics' share of the workers' time
     for i in range(args.rounds):
-        for k in ks:
-            a_rates.append(physics.measure())
-            rate, share = service_rate(pools[k], args.steps, 1 + i)
-            d_rates[k].append(rate)
-            shares[k].append(share)
-            ratios[k].append(d_rates[k][-1] / a_rates[-1])
-    physics.close()
-    a = float(np.median(a_rates))
-    print(f"(a) physics limit, raw mj_step, {args.cores} processes: {a:8.0f} steps/s (median of {len(a_rates)}; "
-          f"{min(a_rates):.0f}-{max(a_rates):.0f})")  # fmt: skip
+        for name, k in cases:
+            a_rates[name].append(physics[name].measure())
+            rate, share = service_rate(pools[k], args.steps, 1 + i, params[name])
+            d_rates[name, k].append(rate)
+            shares[name, k].append(share)
+            ratios[name, k].append(rate / a_rates[name][-1])
+    for p in physics.values():
+        p.close()
     b = plain_loop(args.steps // args.cores)
     print(f"(b) plain gymnasium loop, 1 process:            {b:8.0f} steps/s")
     c = async_vector(args.steps, args.cores)
     print(f"(c) gymnasium AsyncVectorEnv, {args.cores} processes:     {c:8.0f} steps/s")
-    for k in ks:
-        d = float(np.median(d_rates[k]))
-        r = ratios[k]
-        print(f"(d) dexsafe rollout service, {args.cores} Ray workers x {k:2d} envs: {d:8.0f} steps/s   "
-              f"d/a = {np.median(r):.2f} (rounds {min(r):.2f}-{max(r):.2f})   "
-              f"d/c = {d / c:.2f}   d/b = {d / b:.2f}")  # fmt: skip
-        # Where (d)'s gap goes: the physics inside its workers per env step against (a)'s (the physics itself
-        # slower there: contention), and the physics' share of the workers' wall time (the rest: the service).
-        share = float(np.median(shares[k]))
-        print(f"    inside (d)'s workers: physics {1e6 * share * args.cores / d:.1f} µs per env step against "
-              f"(a)'s {1e6 * args.cores / a:.1f}; physics {100 * share:.0f} % of the workers' wall time")  # fmt: skip
-    print("goals: d/a >= 0.90 with the policy in the loop, shield off (EnvPool's C++ Adroit: about 0.70); d/c >= 1.3")
+    for name in names:
+        a = float(np.median(a_rates[name]))
+        print(f"policy {name}:")
+        print(f"(a) physics limit, raw mj_step, {args.cores} processes: {a:8.0f} steps/s (median of "
+              f"{len(a_rates[name])}; {min(a_rates[name]):.0f}-{max(a_rates[name]):.0f})")  # fmt: skip
+        for k in ks:
+            d = float(np.median(d_rates[name, k]))
+            r = ratios[name, k]
+            print(f"(d) dexsafe rollout service, {args.cores} Ray workers x {k:2d} envs: {d:8.0f} steps/s   "
+                  f"d/a = {np.median(r):.2f} (rounds {min(r):.2f}-{max(r):.2f})   "
+                  f"d/c = {d / c:.2f}   d/b = {d / b:.2f}")  # fmt: skip
+            # Where (d)'s gap goes: the physics inside its workers per env step against (a)'s (the physics itself
+            # slower there: contention), and the physics' share of the workers' wall time (the rest: the service).
+            share = float(np.median(shares[name, k]))
+            inside, alone = 1e6 * share * args.cores / d, 1e6 * args.cores / a
+            print(f"    inside (d)'s workers: physics {inside:.1f} µs per env step against (a)'s {alone:.1f}; "
+                  f"physics {100 * share:.0f} % of the workers' wall time")  # fmt: skip
+    print("goals: d/a >= 0.90 for a fresh policy and the BC start, >= 0.95 for a trained one (EnvPool's C++ "
+          "Adroit: about 0.70); d/c >= 1.3")  # fmt: skip
     pool = pools[ks[0]]
     for other in ks[1:]:
         pools[other].shutdown()
     if not args.skip_split:
-        split = worker_split(args.steps // args.cores, ks[0])
-        total = split.pop("total")
-        parts = ", ".join(f"{k} {1e6 * v:.1f} ({100 * v / total:.0f} %)" for k, v in split.items())
-        print(f"(e) one worker in this process, µs per env step: {1e6 * total:.1f} = {parts}")
+        for name in names:
+            split = worker_split(args.steps // args.cores, ks[0], params[name])
+            total = split.pop("total")
+            parts = ", ".join(f"{k} {1e6 * v:.1f} ({100 * v / total:.0f} %)" for k, v in split.items())
+            print(f"(e) one worker in this process, policy {name}, µs per env step: {1e6 * total:.1f} = {parts}")
     if not args.skip_iteration:
         it = training_iteration(pool)
         total = it["sampling_s"] + it["learner_s"]
