@@ -71,6 +71,25 @@ class _Pose(NamedTuple):
     quat: NDArray[np.float64]
 
 
+class _Pending(NamedTuple):
+    """A joint state that passed its own checks, in the model's joint order, waiting to be paired."""
+
+    stamp: Any
+    key: tuple[int, int]
+    t: float
+    qpos: NDArray[np.float64]
+    qvel: NDArray[np.float64]
+    arrived: float  # monotonic
+
+
+_POSES_KEPT = 32  # ball poses kept by stamp: 0.3 s at 100 Hz, far beyond any wait
+_TARGETS_KEPT = 4
+
+
+def _stamp_text(key: tuple[int, int] | None) -> str:
+    return "none" if key is None else f"{key[0]}.{key[1]:09d}"
+
+
 class BridgeCore:
     """Policy verification and swapping, input checks, the control step and the statuses (no network)."""
 
@@ -94,8 +113,11 @@ class BridgeCore:
         self._policy_lock = threading.RLock()  # _reject takes it again inside offer_policy
         self._lock = threading.Lock()
         self._orders: dict[tuple[str, ...], NDArray[np.intp] | None] = {}
-        self._ball: _Pose | None = None
-        self._target: _Pose | None = None
+        self._balls: dict[tuple[int, int], _Pose] = {}  # by stamp, the last _POSES_KEPT received
+        self._targets: dict[tuple[int, int], _Pose] = {}  # by stamp (a goal), the last _TARGETS_KEPT
+        self._target_key: tuple[int, int] | None = None  # the goal of the last paired state
+        self._pending: _Pending | None = None  # a checked joint state waiting for its ball pose
+        self._last_answer: tuple[tuple[int, int], Outgoing] | None = None  # the last command, by its stamp
         self._task_stamp: tuple[int, int] | None = None
         self._last_stamp: tuple[int, int] | None = None
         self._last_state_mono: float | None = None
@@ -112,6 +134,9 @@ class BridgeCore:
         self.watchdog_trips = 0
         self.shield_counts: Counter[str] = Counter()
         self.last_reject = ""
+        self.pose_pairs: Counter[str] = Counter()  # exact, within_skew, outside_skew (the last: stale_pose holds)
+        self.repeated_states = 0
+        self._period_skew_ms: list[float] = []
         self._period_commands = 0
         self._period_compute_us: list[float] = []
         self._period_start = time.monotonic()
@@ -161,7 +186,7 @@ class BridgeCore:
         """`offer_policy`, then the status that goes out at once for every policy event: accepted, refused or
         a duplicate (the contract says "at every policy event"; a duplicate's used to wait for the 1 Hz one)."""
         self.offer_policy(data, source)
-        return self.status()
+        return self.status(period=False)
 
     def _reject(self, reason: str, detail: str, source: str) -> str:
         with self._policy_lock:
@@ -183,11 +208,41 @@ class BridgeCore:
         return ", ".join(diffs)
 
     # -- robot inputs -------------------------------------------------------------------------------------
-    def on_object_pose(self, payload: bytes) -> None:
-        self._ball = self._pose(payload)
+    # Zenoh delivers each key's samples on its own thread, so a joint state may arrive before the ball pose
+    # published just before it (a probe here: 883 of 3,000 with Zenoh's default QoS). The bridge therefore
+    # pairs by stamp, not by arrival: a joint state waits (up to `pose_wait_s`) for the ball pose of its own
+    # stamp, and the step runs on whichever of the two arrives second. The target is the newest one stamped
+    # at or before the joint state.
+    def on_object_pose(self, payload: bytes) -> list[Outgoing]:
+        """Keep the ball pose; if a joint state is waiting for this very stamp, its answer."""
+        pose = self._pose(payload)
+        if pose is None:
+            return []
+        with self._lock:
+            self._balls[ros.stamp_key(pose.stamp)] = pose
+            while len(self._balls) > _POSES_KEPT:
+                del self._balls[next(iter(self._balls))]
+            pending = self._pending
+            if pending is not None and pending.key == ros.stamp_key(pose.stamp):
+                self._pending = None
+                return [self._answer(pending)]
+        return []
 
-    def on_target_pose(self, payload: bytes) -> None:
-        self._target = self._pose(payload)
+    def on_target_pose(self, payload: bytes) -> bytes | None:
+        """Keep the target pose; a goal not seen before is acknowledged at once with the status (whose
+        `task_stamp` names it), so a robot can wait for it before the first joint state of the task."""
+        pose = self._pose(payload)
+        if pose is None:
+            return None
+        key = ros.stamp_key(pose.stamp)
+        with self._lock:
+            # acknowledged when new, and again while no joint state has been paired with it (the robot is
+            # waiting for the acknowledgement and puts it again: the first status may have been dropped)
+            ack = key not in self._targets or key != self._target_key
+            self._targets[key] = pose
+            while len(self._targets) > _TARGETS_KEPT:
+                del self._targets[min(self._targets)]
+        return self.status(period=False) if ack else None
 
     @staticmethod
     def _pose(payload: bytes) -> _Pose | None:
@@ -197,9 +252,10 @@ class BridgeCore:
             return None
         return _Pose(p.stamp, ros.from_time(p.stamp), p.position, p.quat_wxyz)
 
-    def on_joint_state(self, payload: bytes) -> Outgoing:
-        """The command (or hold) answering one joint state, and its status."""
-        start = time.perf_counter()
+    def on_joint_state(self, payload: bytes) -> list[Outgoing]:
+        """The answers (commands or holds, each with its status) that this joint state completes: its own if
+        its ball pose is in (or it is refused), none while it waits for its pose, and first the answer of an
+        earlier state it supersedes in that wait."""
         now = time.time()
         with self._lock:
             self._last_state_mono = time.monotonic()
@@ -207,49 +263,82 @@ class BridgeCore:
             try:
                 msg = ros.deserialize(payload, ros.JOINT_STATE)
             except Exception:
-                return self._hold(None, StateError.UNDECODABLE, "not a CDR sensor_msgs/JointState")
+                return [self._hold(None, StateError.UNDECODABLE, "not a CDR sensor_msgs/JointState")]
             stamp = msg.header.stamp
+            key = ros.stamp_key(stamp)
+            if self._last_answer is not None and key == self._last_answer[0]:
+                self.repeated_states += 1  # the robot asks again (its answer was lost): the same answer
+                return [self._last_answer[1]]
+            if self._pending is not None and key == self._pending.key:
+                return []  # already waiting for this one's pose
+            out = []
+            if self._pending is not None:  # superseded while waiting: answered with the poses there are
+                out.append(self._answer(self._pending))
+                self._pending = None
             checked = self._check(msg, now)
-            if not isinstance(checked, HandState):
-                return self._hold(stamp, *checked)
-            state = checked
-            assert self._target is not None
-            target_key = ros.stamp_key(self._target.stamp)
-            if target_key != self._task_stamp:
-                self.controller.start_task(state)
-                self._task_stamp = target_key
-            running = self._running  # read once: a swap lands between steps
-            if running is None:
-                return self._hold(stamp, StateError.NO_POLICY, "no policy received yet")
-            decision = self.controller.step(running.policy, state)
-            if decision is None:
-                return self._hold(stamp, StateError.POLICY_NONFINITE, "the policy's action is not finite")
-            self._last_stamp = ros.stamp_key(stamp)
-            command = ros.command(stamp, self.command_joints, decision.targets, self.period_s)
-            self.commands += 1
-            self._period_commands += 1
-            if decision.constraint_active and self.config.shield.enabled:
-                self.shield_counts[decision.status] += 1
-            self._period_compute_us.append((time.perf_counter() - start) * 1e6)
-            level = ros.OK if decision.status == "inactive" else ros.WARN
-            status = ros.serialize(
-                ros.diagnostic(
-                    level,
-                    self.name,
-                    decision.status,
-                    self.config.robot,
-                    {
-                        "stamp": f"{stamp.sec}.{stamp.nanosec:09d}",
-                        "policy_version": running.header.version,
-                        "shield_status": decision.status,
-                        "shield_correction": decision.correction,
-                        "constraint_active": decision.constraint_active,
-                    },
-                )
-            )
-            return Outgoing(command, status)
+            if not isinstance(checked, _Pending):
+                return [*out, self._hold(stamp, *checked)]
+            if key in self._balls or self.config.pose_wait_s == 0:
+                return [*out, self._answer(checked)]
+            self._pending = checked
+            return out
 
-    def _check(self, msg: Any, now: float) -> HandState | tuple[StateError, str]:
+    def expire(self) -> list[Outgoing]:
+        """The answer of a joint state whose ball pose has not come within `pose_wait_s` (main thread)."""
+        with self._lock:
+            pending = self._pending
+            if pending is None or time.monotonic() - pending.arrived < self.config.pose_wait_s:
+                return []
+            self._pending = None
+            return [self._answer(pending)]
+
+    def _answer(self, state: _Pending) -> Outgoing:
+        """Pair a checked joint state with its poses and run the control step (under the lock)."""
+        start = time.perf_counter()
+        stamp = state.stamp
+        paired = self._pair(state)
+        if not isinstance(paired, HandState):
+            return self._hold(stamp, *paired)
+        target_key = self._target_key
+        if target_key != self._task_stamp:
+            self.controller.start_task(paired)
+            self._task_stamp = target_key
+        running = self._running  # read once: a swap lands between steps
+        if running is None:
+            return self._hold(stamp, StateError.NO_POLICY, "no policy received yet")
+        decision = self.controller.step(running.policy, paired)
+        if decision is None:
+            return self._hold(stamp, StateError.POLICY_NONFINITE, "the policy's action is not finite")
+        self._last_stamp = state.key
+        command = ros.command(stamp, self.command_joints, decision.targets, self.period_s)
+        self.commands += 1
+        self._period_commands += 1
+        if decision.constraint_active and self.config.shield.enabled:
+            self.shield_counts[decision.status] += 1
+        self._period_compute_us.append((time.perf_counter() - start) * 1e6)
+        level = ros.OK if decision.status == "inactive" else ros.WARN
+        status = ros.serialize(
+            ros.diagnostic(
+                level,
+                self.name,
+                decision.status,
+                self.config.robot,
+                {
+                    "stamp": f"{stamp.sec}.{stamp.nanosec:09d}",
+                    "policy_version": running.header.version,
+                    "task_stamp": _stamp_text(target_key),
+                    "shield_status": decision.status,
+                    "shield_correction": decision.correction,
+                    "constraint_active": decision.constraint_active,
+                },
+            )
+        )
+        out = Outgoing(command, status)
+        self._last_answer = (state.key, out)
+        return out
+
+    def _check(self, msg: Any, now: float) -> _Pending | tuple[StateError, str]:
+        """The joint state's own checks (names, count, finite, stamp)."""
         names = tuple(msg.name)
         n = len(names)
         if n != HAND_JOINTS or len(msg.position) != n or len(msg.velocity) != n:
@@ -271,21 +360,35 @@ class BridgeCore:
         key = ros.stamp_key(msg.header.stamp)
         if self._last_stamp is not None and key <= self._last_stamp:
             return StateError.STALE_STAMP, "not after the previous joint state's stamp"
-        ball, target = self._ball, self._target
+        return _Pending(msg.header.stamp, key, t, qpos, qvel, time.monotonic())
+
+    def _pair(self, state: _Pending) -> HandState | tuple[StateError, str]:
+        """The ball pose of the state's own stamp (else the nearest in time) and the newest target stamped at
+        or before it (else the newest), checked."""
+        ball = self._balls.get(state.key)
+        if ball is None and self._balls:
+            ball = min(self._balls.values(), key=lambda p: abs(p.t - state.t))
         if ball is None:
             return StateError.NO_OBJECT_POSE, "no object pose received yet"
-        if target is None:
+        if not self._targets:
             return StateError.NO_TARGET, "no target pose received yet"
-        if abs(ball.t - t) > self.config.max_pose_skew_s:
-            return StateError.STALE_POSE, f"the object pose is {abs(ball.t - t) * 1e3:.1f} ms from the joint state"
+        earlier = [k for k in self._targets if k <= state.key]
+        self._target_key = max(earlier) if earlier else max(self._targets)
+        target = self._targets[self._target_key]
+        skew = abs(ball.t - state.t)
+        if skew > self.config.max_pose_skew_s:
+            self.pose_pairs["outside_skew"] += 1
+            return StateError.STALE_POSE, f"the object pose is {skew * 1e3:.1f} ms from the joint state"
+        self.pose_pairs["exact" if ros.stamp_key(ball.stamp) == state.key else "within_skew"] += 1
+        self._period_skew_ms.append(skew * 1e3)
         poses = np.concatenate([ball.position, ball.quat, target.position])
         if not math.isfinite(float(poses.sum())) or not np.linalg.norm(ball.quat) > 0.5:
             return StateError.NONFINITE, "NaN, inf or a zero quaternion in the poses"
         quat = ball.quat / np.linalg.norm(ball.quat)
         if self._last_stamp_t is not None:
-            self.period_s = min(max(t - self._last_stamp_t, 1e-3), 0.1)
-        self._last_stamp_t = t
-        return HandState(qpos, qvel, ball.position, quat, target.position)
+            self.period_s = min(max(state.t - self._last_stamp_t, 1e-3), 0.1)
+        self._last_stamp_t = state.t
+        return HandState(state.qpos, state.qvel, ball.position, quat, target.position)
 
     def _order(self, names: tuple[str, ...]) -> NDArray[np.intp] | None:
         """Indices that put a message's joints in the model's order (None: not exactly the model's joints)."""
@@ -300,6 +403,9 @@ class BridgeCore:
         return self.hold_message(
             stamp, ros.ERROR if error is not StateError.NO_POLICY else ros.WARN, error.value, detail
         )
+
+    def _latest_target_text(self) -> str:
+        return _stamp_text(max(self._targets) if self._targets else None)
 
     def hold_message(self, stamp: Any, level: int, reason: str, detail: str) -> Outgoing:
         self.holds += 1
@@ -331,18 +437,26 @@ class BridgeCore:
             log.warning("no joint state for %.0f ms: commanding hold", silent * 1e3)
             return self.hold_message(None, ros.STALE, "watchdog", f"no joint state for {silent * 1e3:.0f} ms")
 
-    def status(self) -> bytes:
-        """diagnostic_msgs/DiagnosticArray: policy, rejects, input errors, shield statistics, control rate."""
+    def status(self, period: bool = True) -> bytes:
+        """diagnostic_msgs/DiagnosticArray: policy, rejects, input errors, shield statistics, control rate.
+
+        `period`: the once-a-second status, which closes the period of its rates, percentiles and telemetry;
+        an event's status (a policy, a goal) reports the period so far and leaves it open."""
         with self._lock:
             now = time.monotonic()
-            period = max(now - self._period_start, 1e-9)
-            rate = self._period_commands / period
+            rate = self._period_commands / max(now - self._period_start, 1e-9)
             compute = np.asarray(self._period_compute_us) if self._period_compute_us else np.full(1, math.nan)
-            self._period_start, self._period_commands, self._period_compute_us = now, 0, []
-            telemetry = self.controller.reset_telemetry().metrics()
+            skew = np.asarray(self._period_skew_ms) if self._period_skew_ms else np.zeros(1)
+            if period:
+                self._period_start, self._period_commands, self._period_compute_us = now, 0, []
+                self._period_skew_ms = []
+                telemetry = self.controller.reset_telemetry().metrics()
+            else:
+                telemetry = self.controller.telemetry.metrics()
             errors = dict(self.errors)
             counts = dict(self.shield_counts)
             commands, holds, trips, tripped = self.commands, self.holds, self.watchdog_trips, self.watchdog_tripped
+            pairs, repeated, task = dict(self.pose_pairs), self.repeated_states, self._latest_target_text()
         with self._policy_lock:
             running = self._running
             rejects = dict(self.rejects)
@@ -363,6 +477,10 @@ class BridgeCore:
             "commands": commands,
             "holds": holds,
             **{f"errors_{e.value}": errors.get(e.value, 0) for e in StateError},
+            **{f"pose_pairs_{k}": pairs.get(k, 0) for k in ("exact", "within_skew", "outside_skew")},
+            "pose_skew_ms_max_last_period": round(float(skew.max()), 3),
+            "repeated_states": repeated,
+            "task_stamp": task,
             "watchdog_trips": trips,
             "watchdog_tripped": tripped,
             "control_rate_hz": round(rate, 2),
@@ -404,6 +522,15 @@ def run_bridge(core: BridgeCore, stop: threading.Event, ready: Callable[[], None
                 command_pub.put(out.command)  # the command first: the status is not on the latency path
                 command_status_pub.put(out.status)
 
+        def put_all(outs: list[Outgoing]) -> None:
+            for out in outs:
+                put(out)
+
+        def on_target(payload: bytes) -> None:
+            ack = core.on_target_pose(payload)
+            if ack is not None:
+                status_pub.put(ack)
+
         def on_policy(sample: zenoh.Sample, source: str = "put") -> None:
             status_pub.put(core.policy_event(sample.payload.to_bytes(), source))
 
@@ -412,17 +539,18 @@ def run_bridge(core: BridgeCore, stop: threading.Event, ready: Callable[[], None
                 on_policy(reply.ok, "query")
 
         declared += [
-            session.declare_subscriber(k.object_pose, lambda s: core.on_object_pose(s.payload.to_bytes())),
-            session.declare_subscriber(k.target_pose, lambda s: core.on_target_pose(s.payload.to_bytes())),
-            session.declare_subscriber(k.joint_states, lambda s: put(core.on_joint_state(s.payload.to_bytes()))),
+            session.declare_subscriber(k.object_pose, lambda s: put_all(core.on_object_pose(s.payload.to_bytes()))),
+            session.declare_subscriber(k.target_pose, lambda s: on_target(s.payload.to_bytes())),
+            session.declare_subscriber(k.joint_states, lambda s: put_all(core.on_joint_state(s.payload.to_bytes()))),
             session.declare_subscriber(k.policy, on_policy),
             session.liveliness().declare_token(k.alive),
         ]
         next_status = next_query = time.monotonic()
         if ready is not None:
             ready()
-        while not stop.wait(0.005):
+        while not stop.wait(0.001 if core.config.pose_wait_s < 0.01 else 0.005):
             now = time.monotonic()
+            put_all(core.expire())
             put(core.watchdog())
             if core.running is None and now >= next_query:
                 session.get(k.policy_latest, on_reply, timeout=core.config.query_period_s)

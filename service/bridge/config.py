@@ -98,6 +98,13 @@ class BridgeConfig(Frozen):
     max_pose_skew_s: float = Field(
         0.05, gt=0, description="ball/target poses stamped further than this from the joint state are stale, seconds"
     )
+    pose_wait_s: float = Field(
+        0.01,
+        ge=0,
+        le=5.0,
+        description="a joint state waits this long for the ball pose of its own stamp (then takes the nearest "
+        "within max_pose_skew_s), seconds; 0 for a robot whose pose stamps never equal its joint states'",
+    )
     status_period_s: float = Field(1.0, gt=0, description="how often the bridge's status is published, seconds")
     query_period_s: float = Field(
         0.5, gt=0, description="until a policy arrives, ask dexsafe/ROBOT/policy/latest this often, seconds"

@@ -10,6 +10,7 @@ success and violations compare with `dexsafe eval` of the same policy and shield
 
 from __future__ import annotations
 
+import hashlib
 import json
 import signal
 import threading
@@ -37,6 +38,11 @@ class EpisodeResult(NamedTuple):
     holds: int  # hold commands applied
     missed: int  # ticks without the answering command in time
     policy_versions: list[int]  # the versions that produced this episode's commands (from command_status)
+    actions_sha256: str  # of every executed action's float64 bytes, in order: equal runs give equal digests
+
+
+#: Lockstep: how long to wait for an answer before putting the same joint state again.
+_RESEND_S = 0.2
 
 
 class _Answer(NamedTuple):
@@ -63,6 +69,9 @@ class RobotSim:
         self.late = 0
         self.bad_commands = 0
         self.bridge_policy: str = "none"
+        self.bridge_task: str = "none"  # the newest goal the bridge has acknowledged (its status's task_stamp)
+        self.resent = 0  # lockstep: joint states put again because no answer came
+        self.unacknowledged_goals = 0  # lockstep: goals the bridge did not acknowledge in time
         ros.warm_up()
 
     # -- inputs -------------------------------------------------------------------------------------------
@@ -96,9 +105,13 @@ class RobotSim:
     def on_status(self, payload: bytes) -> None:
         try:
             msg = ros.deserialize(payload, ros.DIAGNOSTIC_ARRAY)
-            self.bridge_policy = ros.read_values(msg.status[0]).get("policy_version", "none")
+            values = ros.read_values(msg.status[0])
         except Exception:
             return
+        with self._cond:
+            self.bridge_policy = values.get("policy_version", "none")
+            self.bridge_task = values.get("task_stamp", "none")
+            self._cond.notify_all()
 
     # -- the loop -----------------------------------------------------------------------------------------
     def _action(self, answer: _Answer | None, previous: np.ndarray) -> tuple[np.ndarray, str]:
@@ -125,6 +138,10 @@ class RobotSim:
         cost = 0.0
         info: dict[str, Any] = {}
         self._versions = set()
+        digest = hashlib.sha256()
+        identity = np.array([1.0, 0.0, 0.0, 0.0])
+        if c.lockstep:  # the bridge pairs a state with the newest goal it holds: let it hold this one first
+            self._announce_goal(pubs, ros.pose_stamped(goal, self.hand.measure().target_pos, identity), goal)
         next_tick = time.perf_counter()
         for _ in range(c.horizon):
             if stop.is_set():
@@ -133,18 +150,22 @@ class RobotSim:
             stamp = ros.to_time(time.time())
             with self._cond:
                 self._pending, self._answer = ros.stamp_key(stamp), None
-            pubs.object_pose.put(ros.pose_stamped(stamp, s.ball_pos, s.ball_quat))
-            pubs.target_pose.put(ros.pose_stamped(goal, s.target_pos, np.array([1.0, 0.0, 0.0, 0.0])))
-            payload = ros.joint_state(stamp, self.hand.joints, s.qpos, s.qvel)
+            inputs = (
+                (pubs.object_pose, ros.pose_stamped(stamp, s.ball_pos, s.ball_quat)),
+                (pubs.target_pose, ros.pose_stamped(goal, s.target_pos, identity)),
+                (pubs.joint_states, ros.joint_state(stamp, self.hand.joints, s.qpos, s.qvel)),
+            )
+            for pub, message in inputs[:2]:
+                pub.put(message)
             with self._cond:
                 self._sent[self._pending] = time.perf_counter()
                 if len(self._sent) > 50:
                     del self._sent[next(iter(self._sent))]
-            pubs.joint_states.put(payload)
+            inputs[2][0].put(inputs[2][1])
             next_tick += period
             with self._cond:
                 if c.lockstep:
-                    self._cond.wait_for(lambda: self._answer is not None, timeout=c.command_timeout_s)
+                    self._wait_in_lockstep(inputs)
                 else:
                     self._cond.wait_for(
                         lambda: self._answer is not None, timeout=max(next_tick - time.perf_counter(), 0)
@@ -160,6 +181,7 @@ class RobotSim:
             holds += kind == "hold"
             missed += kind == "missed"
             previous = action
+            digest.update(np.asarray(action, dtype=np.float64).tobytes())
             _, _, _, truncated, info = self.env.step(action)
             v = info["violations"]
             viol += v
@@ -170,8 +192,39 @@ class RobotSim:
                 break
         return EpisodeResult(
             index, seed, bool(info.get("episode_success", False)), viol, viol_steps, constrained, cost, holds, missed,
-            sorted(self._versions),
+            sorted(self._versions), digest.hexdigest(),
         )  # fmt: skip
+
+    def _announce_goal(self, pubs: Any, target: bytes, goal: Any) -> None:
+        """Lockstep: put the new goal's target pose until the bridge's status names it (bounded)."""
+        want = f"{goal.sec}.{goal.nanosec:09d}"
+        deadline = time.monotonic() + self.config.command_timeout_s
+        with self._cond:
+            while self.bridge_task != want:
+                if time.monotonic() > deadline:
+                    self.unacknowledged_goals += 1
+                    return
+                self._cond.release()
+                try:
+                    pubs.target_pose.put(target)
+                finally:
+                    self._cond.acquire()
+                self._cond.wait_for(lambda: self.bridge_task == want, timeout=0.05)
+
+    def _wait_in_lockstep(self, inputs: tuple[tuple[Any, bytes], ...]) -> None:
+        """Wait (under the condition) for the answer; if none comes, put the same inputs again: the bridge
+        answers a repeated stamp with the same command, so a lost message costs time, never a different run."""
+        deadline = time.monotonic() + self.config.command_timeout_s
+        while not self._cond.wait_for(lambda: self._answer is not None, timeout=_RESEND_S):
+            if time.monotonic() > deadline:
+                return
+            self.resent += 1
+            self._cond.release()
+            try:
+                for pub, message in inputs:
+                    pub.put(message)
+            finally:
+                self._cond.acquire()
 
     def wait_for_policy(self, stop: threading.Event) -> bool:
         deadline = time.monotonic() + self.config.start_timeout_s
@@ -189,7 +242,7 @@ class _Pubs(NamedTuple):
 
 def robot_sim_main(config: RobotSimConfig, out: Path | None = None, stop: threading.Event | None = None) -> int:
     """Run episodes until `config.episodes` are done or SIGINT/SIGTERM; print one line per episode."""
-    from service.bridge.session import CONTROL_QOS, open_session
+    from service.bridge.session import CONTROL_QOS, LOCKSTEP_QOS, open_session
     from service.training.stats import mean_ci95, wilson_ci95
 
     stop = stop or threading.Event()
@@ -202,9 +255,8 @@ def robot_sim_main(config: RobotSimConfig, out: Path | None = None, stop: thread
     results: list[EpisodeResult] = []
     declared: list[Any] = []
     try:
-        pubs = _Pubs(
-            *(session.declare_publisher(key, **CONTROL_QOS) for key in (k.joint_states, k.object_pose, k.target_pose))
-        )
+        qos = LOCKSTEP_QOS if config.lockstep else CONTROL_QOS  # lockstep: what runs must not depend on the load
+        pubs = _Pubs(*(session.declare_publisher(key, **qos) for key in (k.joint_states, k.object_pose, k.target_pose)))
         declared += list(pubs)
         declared += [
             session.declare_subscriber(k.command, lambda s: sim.on_command(s.payload.to_bytes())),
@@ -250,6 +302,8 @@ def robot_sim_main(config: RobotSimConfig, out: Path | None = None, stop: thread
         "round_trips": len(sim.round_trips_us),
         "late_commands": sim.late,
         "bad_commands": sim.bad_commands,
+        "resent_states": sim.resent,
+        "unacknowledged_goals": sim.unacknowledged_goals,
         "results": [r._asdict() for r in results],
     }
     if results:

@@ -48,3 +48,10 @@ CONTROL_QOS: dict[str, Any] = {
     "priority": zenoh.Priority.REAL_TIME,
     "express": True,
 }
+#: A lockstep robot's inputs: it waits for each answer anyway, so they block rather than drop (a dropped
+#: state or pose under load made two seeded runs differ).
+LOCKSTEP_QOS: dict[str, Any] = {
+    "congestion_control": zenoh.CongestionControl.BLOCK,
+    "reliability": zenoh.Reliability.RELIABLE,
+    "priority": zenoh.Priority.REAL_TIME,
+}

@@ -42,8 +42,17 @@ def _send_state(
     stamp = ros.to_time(time.time() if stamp_t is None else stamp_t)
     core.on_object_pose(ros.pose_stamped(stamp, s.ball_pos, s.ball_quat))
     core.on_target_pose(ros.pose_stamped(goal, s.target_pos, IDENTITY))
-    out = core.on_joint_state(ros.joint_state(stamp, HandModel(robot).joints, s.qpos, s.qvel))
+    [out] = core.on_joint_state(ros.joint_state(stamp, HandModel(robot).joints, s.qpos, s.qvel))
     return ros.read_command(out.command), ros.deserialize(out.status, ros.DIAGNOSTIC_STATUS)
+
+
+def _the_answer(core: BridgeCore, outs: list) -> ros.CommandReading:
+    """The one answer: at once, or (a state waiting for its ball pose) once the wait has run out."""
+    if not outs:
+        time.sleep(core.config.pose_wait_s)
+        outs = core.expire()
+    [out] = outs
+    return out
 
 
 @pytest.fixture(scope="module")
@@ -194,7 +203,7 @@ def _malformed(core, robot, **change):
     core.on_target_pose(ros.pose_stamped(ros.to_time(0.0), s.target_pos, IDENTITY))
     names = change.pop("names", hand.joints)
     qpos = change.pop("qpos", s.qpos)
-    out = core.on_joint_state(ros.joint_state(stamp, names, qpos, change.pop("qvel", s.qvel)))
+    out = _the_answer(core, core.on_joint_state(ros.joint_state(stamp, names, qpos, change.pop("qvel", s.qvel))))
     status = ros.deserialize(out.status, ros.DIAGNOSTIC_STATUS)
     return ros.read_command(out.command), status
 
@@ -268,3 +277,161 @@ def test_the_shield_keeps_the_palm_inside_through_the_bridge():
     off, on = (_closed_loop(cores[s], seed=6, steps=60) for s in (False, True))
     assert off >= 10, off
     assert on == 0, on
+
+
+# -- pairing poses with joint states by stamp (issue 37, item 3) ---------------------------------------------
+def _core(**settings) -> BridgeCore:
+    core = BridgeCore(BridgeConfig(robot="t", shield=ShieldConfig(enabled=False), max_state_age_s=5.0, **settings), KEY)
+    core.offer_policy(_message(core, 1, seed=5), "put")
+    return core
+
+
+def _inputs(robot: ConstrainedRelocateEnv, t: float, goal: float, ball_shift: float = 0.0) -> dict[str, bytes]:
+    s = HandModel(robot).measure()
+    stamp = ros.to_time(t)
+    return {
+        "ball": ros.pose_stamped(stamp, s.ball_pos + ball_shift, s.ball_quat),
+        "target": ros.pose_stamped(ros.to_time(goal), s.target_pos, IDENTITY),
+        "state": ros.joint_state(stamp, HandModel(robot).joints, s.qpos, s.qvel),
+    }
+
+
+def test_a_joint_state_that_arrives_before_its_pose_waits_for_it():
+    """The state of tick 2 arrives before tick 2's ball pose (Zenoh delivers each key on its own thread):
+    it is answered when that pose arrives, with the command the in-order delivery gives, not from tick 1's
+    pose (which is 10 ms older and 5 cm away, and which the old bridge used)."""
+    robot = ConstrainedRelocateEnv()
+    robot.reset(seed=1)
+    now = time.time()
+    tick1, tick2 = _inputs(robot, now - 0.01, now - 1, ball_shift=0.05), _inputs(robot, now, now - 1)
+    in_order = _core()
+    for msg in (tick1["target"], tick1["ball"], tick2["ball"]):
+        in_order.on_target_pose(msg) if msg is tick1["target"] else in_order.on_object_pose(msg)
+    [expected] = in_order.on_joint_state(tick2["state"])
+    late = _core(pose_wait_s=5.0)
+    late.on_target_pose(tick1["target"])
+    late.on_object_pose(tick1["ball"])
+    assert late.on_joint_state(tick2["state"]) == []  # waiting for its own pose
+    assert late.on_joint_state(tick2["state"]) == []  # asked again while waiting: still waiting, once
+    [answer] = late.on_object_pose(tick2["ball"])
+    np.testing.assert_array_equal(ros.read_command(answer.command).targets, ros.read_command(expected.command).targets)
+    assert late.pose_pairs == {"exact": 1} and late.commands == 1
+
+
+def test_a_pose_that_never_comes_pairs_with_the_nearest_within_the_skew_and_is_counted():
+    robot = ConstrainedRelocateEnv()
+    robot.reset(seed=1)
+    core = _core(pose_wait_s=0.02)
+    now = time.time()
+    core.on_target_pose(_inputs(robot, now, now - 1)["target"])
+    core.on_object_pose(_inputs(robot, now - 0.03, now - 1)["ball"])  # 30 ms before the state: within 50
+    assert core.on_joint_state(_inputs(robot, now, now - 1)["state"]) == []
+    assert core.expire() == []  # the wait has not run out
+    cmd = ros.read_command(_the_answer(core, []).command)
+    assert cmd.targets is not None and core.pose_pairs == {"within_skew": 1}
+    core.on_object_pose(_inputs(robot, now - 0.2, now - 1)["ball"])  # the only poses: 210 and 230 ms old
+    core._balls.pop(ros.stamp_key(ros.to_time(now - 0.03)))
+    assert _the_answer(core, core.on_joint_state(_inputs(robot, now + 0.01, now - 1)["state"])).command
+    assert core.pose_pairs == {"within_skew": 1, "outside_skew": 1} and core.errors["stale_pose"] == 1
+    values = _values(core.status())
+    assert values["pose_pairs_within_skew"] == "1" and values["pose_pairs_outside_skew"] == "1"
+    assert values["pose_pairs_exact"] == "0"
+    assert float(values["pose_skew_ms_max_last_period"]) == pytest.approx(30, rel=0.01)
+
+
+def test_a_repeated_joint_state_gets_the_same_answer():
+    """A lockstep robot whose answer was lost puts the same state again: the same command, not recomputed."""
+    robot = ConstrainedRelocateEnv()
+    robot.reset(seed=1)
+    core = _core()
+    tick = _inputs(robot, time.time(), 0.0)
+    core.on_target_pose(tick["target"])
+    core.on_object_pose(tick["ball"])
+    [first] = core.on_joint_state(tick["state"])
+    assert core.on_joint_state(tick["state"]) == [first]
+    assert core.commands == 1 and core.repeated_states == 1 and core.errors["stale_stamp"] == 0
+
+
+def test_a_new_goal_is_acknowledged_until_a_state_uses_it():
+    robot = ConstrainedRelocateEnv()
+    robot.reset(seed=1)
+    core = _core()
+    now = time.time()
+    tick = _inputs(robot, now, now - 0.5)
+    for _ in range(2):  # the robot puts it again until it sees the acknowledgement
+        assert _values(core.on_target_pose(tick["target"]))["task_stamp"] == _stamp(now - 0.5)
+    core.on_object_pose(tick["ball"])
+    [out] = core.on_joint_state(tick["state"])
+    assert ros.read_values(ros.deserialize(out.status, ros.DIAGNOSTIC_STATUS))["task_stamp"] == _stamp(now - 0.5)
+    assert core.on_target_pose(tick["target"]) is None  # in use: not acknowledged at every tick
+
+
+def _stamp(t: float) -> str:
+    s = ros.to_time(t)
+    return f"{s.sec}.{s.nanosec:09d}"
+
+
+class _ShuffledNetwork:
+    """Stands in for Zenoh between a `RobotSim` and a `BridgeCore`: each tick's three inputs are delivered in
+    an order drawn from `rng` (the joint state first as often as not), the bridge's answers straight back."""
+
+    def __init__(self, sim, core: BridgeCore, rng: np.random.Generator) -> None:
+        self.sim, self.core, self.rng = sim, core, rng
+        self.queue: list[tuple[str, bytes]] = []
+        self.commands: list[np.ndarray | None] = []
+        self.object_pose, self.target_pose = self._publisher("ball"), self._publisher("target")
+        self.joint_states = self._publisher("state")
+
+    def _publisher(self, kind: str):
+        class Pub:
+            put = staticmethod(lambda payload: self._put(kind, payload))
+
+        return Pub()
+
+    def _put(self, kind: str, payload: bytes) -> None:
+        self.queue.append((kind, payload))
+        if kind == "target" and len(self.queue) == 1:  # the goal announced before a task: nothing to reorder
+            self._deliver()
+        elif kind == "state":
+            self.rng.shuffle(self.queue)
+            self._deliver()
+
+    def _deliver(self) -> None:
+        queue, self.queue = self.queue, []
+        for kind, payload in queue:
+            if kind == "target":
+                ack = self.core.on_target_pose(payload)
+                if ack is not None:
+                    self.sim.on_status(ack)
+                continue
+            for out in (self.core.on_object_pose if kind == "ball" else self.core.on_joint_state)(payload):
+                self.commands.append(ros.read_command(out.command).targets)
+                self.sim.on_command_status(out.status)
+                self.sim.on_command(out.command)
+
+
+def _seeded_run(order_seed: int) -> tuple[list, list]:
+    import threading
+
+    from service.bridge.config import RobotSimConfig
+    from service.bridge.robot_sim import RobotSim
+
+    core = BridgeCore(BridgeConfig(robot="t", max_state_age_s=60.0, pose_wait_s=5.0), KEY)
+    core.offer_policy(_message(core, 1, seed=2, shift=0.3), "put")  # drives the arm out: the shield acts
+    sim = RobotSim(RobotSimConfig(robot="t", lockstep=True, horizon=25, seed=123))
+    net = _ShuffledNetwork(sim, core, np.random.default_rng(order_seed))
+    results = [sim.run_episode(i, net, threading.Event()) for i in range(2)]
+    return results, net.commands
+
+
+def test_a_seeded_run_through_the_bridge_repeats_exactly_whatever_the_arrival_order():
+    """Two runs of the same seeded episodes, their inputs delivered in two different random orders: the same
+    commands, bit for bit, and the same episodes. (Before the pairing, a state that arrived before its ball
+    pose was computed from the previous tick's, and the first state of an episode had none within 50 ms.)"""
+    (first, commands_a), (second, commands_b) = _seeded_run(1), _seeded_run(2)
+    assert len(commands_a) == len(commands_b) == 50 and all(c is not None for c in commands_a)
+    for a, b in zip(commands_a, commands_b, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert [r.actions_sha256 for r in first] == [r.actions_sha256 for r in second]
+    assert [r._replace(index=0) for r in first] == [r._replace(index=0) for r in second]
+    assert first[0].holds == first[0].missed == 0

@@ -329,3 +329,30 @@ def test_wire_format_with_rosbags_types_and_malformed_joint_states(net: dict[str
         "the errors in the status",
     )
     assert status["commands"] == "1" and int(status["holds"]) == len(cases)
+
+
+def test_two_seeded_robot_sim_runs_through_the_bridge_repeat_exactly(net: dict[str, Any]) -> None:
+    """The same seeded episodes, run twice by `dexsafe robot-sim` in lockstep through one bridge over Zenoh:
+    the same executed actions bit for bit (their SHA-256 per episode), the same successes and violations.
+    The bridge pairs each state with the ball pose of its stamp; the robot's inputs block instead of
+    dropping, it waits for the bridge to acknowledge each new goal, and puts a state again if its answer
+    was lost (the bridge answers a repeated stamp with the same command)."""
+    import json
+
+    robot = "repeat"
+    run_dir = net["tmp"] / "run"
+    write_run(run_dir, *make_policy(seed=2, shift=0.3))
+    bridge = _bridge(net, robot, "--set", "max_state_age_s=5", "--set", "pose_wait_s=1", "--set", "watchdog_s=5")
+    bridge.wait_for_line("ready", STARTUP_S)
+    _publisher(net, run_dir, robot, follow=False).wait_for_line("published v1", STARTUP_S)
+    runs = []
+    for i in range(2):
+        out = net["tmp"] / f"sim{i}.json"
+        args = ["robot-sim", "--robot", robot, "--connect", _endpoint(net), "--episodes", "2", "--out", str(out)]
+        sim = net["start"]([*args, "--set", "lockstep=true", "--set", "horizon=40"], f"sim{i}")
+        assert sim.proc.wait(timeout=STARTUP_S) == 0, sim.tail()
+        runs.append(json.loads(out.read_text()))
+    first, second = ([{k: r[k] for k in r if k != "policy_versions"} for r in run["results"]] for run in runs)
+    assert first == second, (first, second)
+    assert all(r["holds"] == 0 and r["missed"] == 0 for r in first), first
+    assert first[0]["actions_sha256"] != first[1]["actions_sha256"]  # two different episodes, not a constant
