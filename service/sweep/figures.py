@@ -1,13 +1,15 @@
 """The report's figures, after the paper's: Fig. 3 (training curves per radius), Fig. 4 (evaluation violations,
-with the paper's bars), Fig. 5 (Experiments 2-4: one column per single-algorithm sweep), the shield's
-comparison and each learner against CPO episode by episode. Each `fig_*` function returns a matplotlib Figure
+with the paper's bars), Fig. 5 (CPO over the radius, the cost limit and the penalty, beside the authors' logs),
+the shield's comparison, each learner against CPO episode by episode, J_C against the cost limit, and the
+violations summed over training. Each `fig_*` function returns a matplotlib Figure
 (tests read its panels), `draw_all` saves them."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import matplotlib
 
@@ -17,7 +19,17 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from service.sweep import paper
-from service.sweep.results import Group, paired, pooled, pooled_success, reference_for, relabel, unshielded_for
+from service.sweep.results import (
+    Group,
+    j_c,
+    limit_for,
+    paired,
+    pooled,
+    pooled_success,
+    reference_for,
+    training_violations,
+    unshielded_for,
+)
 
 SUCCESS, VIOLATIONS = "rollout/success_rate", "rollout/violations_per_episode"
 
@@ -198,26 +210,165 @@ def fig4_eval_violations(groups: Sequence[Group]) -> Figure | None:
     return fig
 
 
+class _Setting(NamedTuple):
+    """One line of a Fig. 5 column: CPO at these settings, ours and the authors'."""
+
+    label: str
+    radius: float
+    penalty: float
+    cost_limit: float
+
+    def matches(self, config: Any) -> bool:
+        c = config.constraint
+        return (
+            config.learner.algorithm == "cpo"
+            and not config.shield.enabled
+            and config.iterations > 0
+            and config.env.horizon == 200
+            and math.isclose(c.radius, self.radius)
+            and math.isclose(c.penalty, self.penalty)
+            and math.isclose(config.learner.cost_limit, self.cost_limit)
+        )
+
+    def log(self, logs: list[paper.PaperLog]) -> paper.PaperLog | None:
+        want = {"c": paper.code(self.penalty), "r": paper.code(self.radius), "cl": paper.code(self.cost_limit)}
+        found = [log for log in logs if log.algorithm == "cpo" and all(log.codes[k] == v for k, v in want.items())]
+        return found[0] if found else None
+
+
+FIG5_RADII = (0.03, 0.05, 0.1, 0.15)
+FIG5_LIMITS = (0.5, 0.25, 0.1)
+FIG5_PENALTIES = ((0.01, 0.25), (0.1, 2.5), (10.0, 250.0))  # (c, cl)
+#: The paper's Fig. 5, one column each: CPO over the radius (Experiment 1), the cost limit (Experiment 3, r = 0.05)
+#: and the penalty with its limit (Experiment 4, r = 0.05).
+FIG5_COLUMNS: list[tuple[str, list[_Setting]]] = [
+    ("radius (Experiment 1: c = 0.01, cl = 0.25)", [_Setting(f"r = {r:g}", r, 0.01, 0.25) for r in FIG5_RADII]),
+    ("cost limit (Experiment 3: r = 0.05, c = 0.01)", [_Setting(f"cl = {cl:g}", 0.05, 0.01, cl) for cl in FIG5_LIMITS]),
+    (
+        "penalty (Experiment 4: r = 0.05)",
+        [_Setting(f"c = {c:g}, cl = {cl:g}", 0.05, c, cl) for c, cl in FIG5_PENALTIES],
+    ),
+]
+
+
+def _ours(setting: _Setting, groups: Sequence[Group]) -> Group | None:
+    """The configuration with these settings that has the most trials with curves (the first of those)."""
+    found = [g for g in groups if setting.matches(g.config) and g.curves]
+    return max(found, key=lambda g: len(g.curves)) if found else None
+
+
 def fig5_experiments(groups: Sequence[Group], logs: list[paper.PaperLog]) -> Figure | None:
-    """Fig. 5: one column per sweep whose trials all share one algorithm (Experiments 2-4), one line per
-    configuration."""
-    sweeps = []
-    for sweep in dict.fromkeys(g.sweep for g in groups):
-        members = [g for g in groups if g.sweep == sweep and any(t.rows for t in g.trials)]
-        algorithms = {(g.config.learner.algorithm, g.config.shield.enabled) for g in members}
-        if len(members) > 1 and len(algorithms) == 1:
-            sweeps.append((sweep, relabel(members, with_radius=True)))
-    if not sweeps:
+    """Fig. 5 as the paper's: CPO's training success and violations per episode over the radius, the cost limit
+    and the penalty, ours (solid, mean over seeds, min-max band) beside the authors' logs (dashed, seed 123),
+    whatever sweep our trials are in. A setting we have not run says so in its column's legend. None if neither
+    ours nor the authors' exist for any setting."""
+    columns = [(title, [(s, _ours(s, groups), s.log(logs)) for s in settings]) for title, settings in FIG5_COLUMNS]
+    if not any(ours or log for _, lines in columns for _, ours, log in lines):
         return None
-    fig, axes = plt.subplots(
-        2, len(sweeps), figsize=(4.5 * len(sweeps), 7.5), sharex=True, squeeze=False, layout="constrained"
-    )
-    colours = _colours([g for _, members in sweeps for g in members])
-    for col, (sweep, members) in enumerate(sweeps):
-        axes[0, col].set_title(sweep)
-        for g in members:
-            _plot_group(axes[:, col], g, colours[g.label], logs)
-    _finish(axes)
+    fig, axes = plt.subplots(2, 3, figsize=(15, 7.5), sharex=True, squeeze=False, layout="constrained")
+    longest = max((len(t.rows) for g in groups for t in g.curves), default=0)
+    for col, (title, lines) in enumerate(columns):
+        axes[0, col].set_title(title, fontsize=9)
+        for k, (setting, ours, log) in enumerate(lines):
+            colour = f"C{k}"
+            if ours is not None:
+                for ax, key in zip(axes[:, col], (SUCCESS, VIOLATIONS), strict=True):
+                    curves = _curves(ours, key)
+                    assert curves is not None  # `_ours` keeps groups with curves only
+                    x, mean, lo, hi = curves
+                    seeds = len(ours.curves)
+                    ax.plot(x, mean, color=colour, label=f"{setting.label}: ours ({seeds} seed{'s' * (seeds > 1)})")
+                    if seeds > 1:
+                        ax.fill_between(x, lo, hi, color=colour, alpha=0.2, lw=0)
+            else:
+                axes[1, col].plot([], [], color=colour, label=f"{setting.label}: ours not run yet")
+            if col > 0:  # the limits differ (cost limit) or meet (penalty: cl / c = 25 each): drawn, dotted
+                axes[1, col].axhline(setting.cost_limit / setting.penalty, color=colour, ls=":", lw=1)
+            if log is not None:
+                curve = paper.read_curve(log, setting.penalty)
+                keep = [i for i, it in enumerate(curve.iterations) if it < max(200, longest)]
+                for ax, values in zip(axes[:, col], (curve.success, curve.violations), strict=True):
+                    ax.plot([curve.iterations[i] for i in keep], [values[i] for i in keep], "--", color=colour,
+                            alpha=0.8, lw=1, label=f"{setting.label}: authors' log")  # fmt: skip
+        axes[1, col].legend(fontsize=7, loc="upper right")
+    axes[0, 0].set_ylabel("training success (%)")
+    axes[1, 0].set_ylabel("violations per episode (cost / c)")
+    for ax in axes[1]:
+        ax.set_xlabel("iteration")
+    for ax in axes.flat:
+        ax.grid(alpha=0.3)
+    return fig
+
+
+def fig_limit_held(groups: Sequence[Group]) -> Figure | None:
+    """J_C per iteration against its cost limit (dotted; 1.1 x the limit faint), one panel per sweep and radius
+    with a constrained learner: each configuration's mean over seeds, each seed thin."""
+    panels: dict[tuple[str, float], list[tuple[Group, float]]] = {}
+    for g in groups:
+        limit = limit_for(g, groups)
+        if limit is not None and any(t.rows for t in g.trials):
+            panels.setdefault((g.sweep, g.radius), []).append((g, limit))
+    if not panels:
+        return None
+    n = len(panels)
+    ncols = min(n, 3)
+    nrows = math.ceil(n / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(5.5 * ncols, 4.2 * nrows), squeeze=False, layout="constrained")
+    colours = _colours([g for members in panels.values() for g, _ in members])
+    for ax, ((sweep, radius), members) in zip(axes.flat, panels.items(), strict=False):
+        limits = list(dict.fromkeys(limit for _, limit in members))
+        for g, _ in members:
+            runs = [t for t in g.trials if t.rows]
+            penalty = g.config.constraint.penalty
+            for t in runs:
+                ax.plot([r["iteration"] for r in t.rows], [j_c(r, penalty) for r in t.rows], color=colours[g.label],
+                        lw=0.6, alpha=0.35)  # fmt: skip
+            shortest = min(len(t.rows) for t in runs)
+            mean = np.mean([[j_c(r, penalty) for r in t.rows[:shortest]] for t in runs], axis=0)
+            seeds = len(runs)
+            ax.plot([r["iteration"] for r in runs[0].rows[:shortest]], mean, color=colours[g.label],
+                    label=f"{g.label} ({seeds} seed{'s' * (seeds > 1)})")  # fmt: skip
+        for limit in limits:
+            colour = "black" if len(limits) == 1 else colours[next(g.label for g, lim in members if lim == limit)]
+            ax.axhline(limit, color=colour, ls=":", lw=1.4, label=f"cl = {limit:g}")
+            ax.axhline(1.1 * limit, color=colour, ls=":", lw=0.8, alpha=0.5, label=f"1.1 cl = {1.1 * limit:.3g}")
+        ax.set_yscale("log")
+        ax.set_title(f"{sweep}: r = {radius:g} m", fontsize=9)
+        ax.set_xlabel("iteration")
+        ax.set_ylabel("J_C, batch mean episode cost")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7, loc="upper right")
+    for ax in list(axes.flat)[n:]:
+        ax.set_visible(False)
+    return fig
+
+
+def fig_safety(groups: Sequence[Group]) -> Figure | None:
+    """Violations (Eq. 1) summed over every training episode, per configuration (mean over seeds, seeds as dots),
+    and per million environment steps: TRPO, the constrained learners and the shielded runs side by side."""
+    drawn = []
+    for g in sorted(groups, key=lambda g: (g.radius, g.label)):
+        counted = [v for t in g.curves if (v := training_violations(t)) is not None]
+        if counted:
+            drawn.append((f"{g.label}, r = {g.radius:g}", g.label, counted))
+    if not drawn:
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(12, 1.5 + 0.4 * len(drawn)), sharey=True, layout="constrained")
+    colours = _colours([g for g in groups])
+    y = np.arange(len(drawn))[::-1]
+    for ax, value, title in (
+        (axes[0], lambda v: v.total, "violations summed over training"),
+        (axes[1], lambda v: v.per_million_steps, "per million environment steps"),
+    ):
+        for yi, (_, label, counted) in zip(y, drawn, strict=True):
+            values = [value(v) for v in counted]
+            ax.barh(yi, float(np.mean(values)), color=colours[label], alpha=0.8)
+            ax.plot(values, [yi] * len(values), "k.", ms=4)
+        ax.set_title(title, fontsize=9)
+        ax.grid(axis="x", alpha=0.3)
+    axes[0].set_yticks(y, [name for name, _, _ in drawn], fontsize=8)
+    axes[0].set_xlabel("violations (Eq. 1), mean over seeds; dots: each seed")
+    axes[1].set_xlabel("violations per 10^6 steps")
     return fig
 
 
@@ -305,6 +456,8 @@ def draw_all(groups: Sequence[Group], logs: list[paper.PaperLog], out: Path) -> 
         ("fig3_training", fig3_training(groups, logs)),
         ("fig4_eval_violations", fig4_eval_violations(groups)),
         ("fig5_experiments", fig5_experiments(groups, logs)),
+        ("limit_held", fig_limit_held(groups)),
+        ("safety_during_training", fig_safety(groups)),
         ("shield_comparison", fig_shield(groups)),
         ("cpo_against_the_others", fig_paired(groups)),
     ):

@@ -11,21 +11,27 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from service.sweep import figures, paper
 from service.sweep.results import (
+    ALGORITHMS,
+    LAMBDA,
+    LAST,
     Group,
     evaluation_of,
     group_trials,
     iterations_to,
+    limit_for,
+    limit_held,
     load_trials,
     paired,
     pooled,
     pooled_success,
     reference_for,
+    training_violations,
     trial_iterations_to,
     unshielded_for,
 )
@@ -353,6 +359,155 @@ Violations are counted twice on the same episodes: by Eq. 1 (the paper) and as t
 paper's Fig. 4 was counted. Training wall time: the sum of the iterations' times (sampling and learner)."""
 
 
+# -- issue 34: a limit that binds, the paper's Experiments 3 and 4, safety during training -----------------
+class Wanted(NamedTuple):
+    """Trials the report's binding-limit and Fig. 5 sections are drawn from (issue 34), to say which are missing.
+    `cost_limit` None: any (TRPO ignores it)."""
+
+    section: str
+    algorithm: str
+    radius: float
+    penalty: float
+    cost_limit: float | None
+    seeds: tuple[int, ...]
+
+    def matches(self, config: Any) -> bool:
+        c = config.constraint
+        return (
+            not config.shield.enabled
+            and config.iterations > 0
+            and config.learner.algorithm == self.algorithm
+            and math.isclose(c.radius, self.radius)
+            and math.isclose(c.penalty, self.penalty)
+            and (self.cost_limit is None or math.isclose(config.learner.cost_limit, self.cost_limit))
+        )
+
+    def text(self) -> str:
+        limit = "" if self.cost_limit is None else f", cl = {self.cost_limit:g}"
+        name = ALGORITHMS.get(self.algorithm, self.algorithm)
+        return f"{self.section}: {name} r = {self.radius:g}, c = {self.penalty:g}{limit}"
+
+
+SEEDS = (123, 1, 2)
+WANTED = [
+    *(Wanted("Fig. 5, radius (Experiment 1)", "cpo", r, 0.01, 0.25, (123,)) for r in figures.FIG5_RADII),
+    *(Wanted("Fig. 5, cost limit (Experiment 3)", "cpo", 0.05, 0.01, cl, (123,)) for cl in figures.FIG5_LIMITS),
+    *(Wanted("Fig. 5, penalty (Experiment 4)", "cpo", 0.05, c, cl, (123,)) for c, cl in figures.FIG5_PENALTIES),
+    *(
+        Wanted("binding limit", algorithm, r, 0.01, cl, SEEDS)
+        for algorithm in ("cpo", "trpo_pid")
+        for r, cl in ((0.03, 0.05), (0.05, 0.02))
+    ),
+    Wanted("binding limit", "trpo_lag", 0.03, 0.01, 0.05, (123,)),
+    Wanted("binding limit", "trpo", 0.03, 0.01, None, SEEDS),
+]
+
+
+def missing_lines(groups: Sequence[Group]) -> list[str]:
+    """Each wanted setting some of whose seeds have no trial, or only one still running, in the sweeps given."""
+    trials = [t for g in groups for t in g.trials]
+    lines = []
+    for wanted in WANTED:
+        found = [t for t in trials if wanted.matches(t.config)]
+        absent = [s for s in wanted.seeds if not any(t.seed == s for t in found)]
+        running = [s for s in wanted.seeds if s not in absent and not any(t.seed == s and t.trained for t in found)]
+        said = []
+        if absent:
+            said.append(f"no trial for seed{'s' * (len(absent) > 1)} {', '.join(map(str, absent))}")
+        if running:
+            said.append(f"seed{'s' * (len(running) > 1)} {', '.join(map(str, running))} not finished")
+        if said:
+            lines.append(f"- {wanted.text()}: {'; '.join(said)}")
+    return lines
+
+
+def _cell(values: Sequence[float | int | None], fmt: str) -> str:
+    """Per seed, in the order of the seeds column: `—` where a value does not exist."""
+    return " / ".join("—" if v is None else format(v, fmt) for v in values) or "—"
+
+
+def limit_rows(groups: Sequence[Group]) -> list[list[str]]:
+    """Each unshielded learner of a sweep with a constrained learner, against its cost limit (`limit_for`)."""
+    rows = []
+    for g in groups:
+        limit = limit_for(g, groups)
+        trials = [t for t in g.trials if t.rows]
+        if limit is None or not trials:
+            continue
+        held = [limit_held(t, limit) for t in trials]
+        rows.append(
+            [
+                g.label,
+                f"{g.radius:g}",
+                f"{limit:g} ({limit / g.config.constraint.penalty:g})",
+                ", ".join(f"{t.seed}" if t.trained else f"{t.seed} (unfinished)" for t in trials),
+                _cell([h.first_under if h else None for h in held], "d"),
+                _cell([h.over if h else None for h in held], ".1f"),
+                _cell([h.over_10 if h else None for h in held], ".1f"),
+                _cell([h.mean_last if h else None for h in held], ".4g"),
+                _cell([h.lambda_amplitude if h else None for h in held], ".3g"),
+                _cell([t.rows[-1]["rollout/success_rate"] for t in trials], ".1f"),
+                _cell([e["success_rate"] if (e := evaluation_of(t)) else None for t in trials], ".1f"),
+            ]
+        )
+    return rows
+
+
+LIMIT_COLUMNS = [
+    "configuration",
+    "r (m)",
+    "cost limit cl (violations / episode)",
+    "seeds",
+    "first iteration with J_C <= cl",
+    "% of later iterations over cl",
+    "over 1.1 cl",
+    f"mean J_C, last {LAST} iterations",
+    f"λ amplitude (max - min), last {LAST} iterations",
+    "final training success %",
+    "eval success %",
+]
+
+LIMIT_NOTES = f"""\
+J_C is each training batch's mean episode cost (cost units; cl / c is the limit in violations per episode). Per
+seed, in the order of the seeds column. "Later iterations" are those after the first one under the limit; — where
+there are none, or the limit was never met. TRPO and TRPO-RP ignore the limit: they are measured against that of
+the constrained learners of their sweep at their radius. λ: the Lagrangian learners' multiplier
+(`{LAMBDA}`), — for the others."""
+
+
+def safety_rows(groups: Sequence[Group]) -> list[list[str]]:
+    """Violations summed over every training episode, per configuration: what a robot would have suffered."""
+    rows = []
+    for g in sorted(groups, key=lambda g: g.radius):
+        counted = [(t, v) for t in g.curves if (v := training_violations(t)) is not None]
+        if not counted:
+            continue
+        totals = [v.total for _, v in counted]
+        rows.append(
+            [
+                g.label,
+                f"{g.radius:g}",
+                ", ".join(f"{t.seed}" if t.trained else f"{t.seed} (unfinished)" for t, _ in counted),
+                _spread(totals, 0),
+                _spread([v.per_million_steps for _, v in counted], 0),
+                _spread([v.total / v.episodes for _, v in counted], 2),
+                f"{np.mean([v.episodes for _, v in counted]):,.0f}",
+            ]
+        )
+    return rows
+
+
+SAFETY_COLUMNS = [
+    "configuration",
+    "r (m)",
+    "seeds",
+    "violations summed over training (Eq. 1)",
+    "per million env steps",
+    "per training episode",
+    "training episodes",
+]
+
+
 def write_report(sweep_dirs: Sequence[Path], out: Path, paper_logs: Path | None = None) -> list[Path]:
     """Figures and report.md for the sweeps into `out`; returns the files written. The authors' logs are those
     in `paper_logs`, by default the ones dexsafe ships (`paper.PAPER_LOGS_DIR`)."""
@@ -385,6 +540,20 @@ def write_report(sweep_dirs: Sequence[Path], out: Path, paper_logs: Path | None 
     rows = shield_goal_rows(groups)
     if rows:
         parts += ["## The shield against the same learner without it", markdown_table(SHIELD_GOAL_COLUMNS, rows)]
+    rows = limit_rows(groups)
+    if rows:
+        parts += ["## The limit held", LIMIT_NOTES, markdown_table(LIMIT_COLUMNS, rows)]
+    rows = safety_rows(groups)
+    if rows:
+        parts += ["## Safety during training", markdown_table(SAFETY_COLUMNS, rows)]
+    missing = missing_lines(groups)
+    if missing:
+        parts += [
+            "## Not run yet",
+            "The binding-limit and Fig. 5 sections are drawn from whatever trials exist. These have none here (or"
+            " only an unfinished one):",
+            "\n".join(missing),
+        ]
     parts += ["## Figures", *(f"![{p.stem}]({p.name})" for p in written)]
     report = out / REPORT_FILE
     report.write_text("\n\n".join(parts) + "\n")

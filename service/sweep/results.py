@@ -9,6 +9,7 @@ neither.
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -24,7 +25,7 @@ from service.training import runs
 from service.training.metrics import read_metrics
 from service.training.stats import mean_ci95, wilson_ci95
 
-ALGORITHMS = {"cpo": "CPO", "trpo": "TRPO", "trpo_rp": "TRPO-RP"}
+ALGORITHMS = {"cpo": "CPO", "trpo": "TRPO", "trpo_rp": "TRPO-RP", "trpo_lag": "TRPO-Lag", "trpo_pid": "TRPO-PID"}
 #: Config keys that the label's algorithm part already tells, or that every trial differs in.
 _NOT_IN_LABEL = {"seed", "name", "learner.algorithm", "shield.enabled", "constraint.radius", "iterations"}
 
@@ -261,3 +262,96 @@ def paired(group: Group, reference: Group) -> Paired | None:
         per_seed[count] = [mean_ci95(diffs(count, p)) for p in pairs]
     success = mean_ci95(100.0 * np.concatenate([diffs("success", p) for p in pairs]))
     return Paired([p[0] for p in pairs], violations, per_seed, success)
+
+
+# -- limits and safety during training -------------------------------------------------------------------
+#: The learners that are given a cost limit to hold; TRPO and TRPO-RP are set beside them at their radius.
+CONSTRAINED = ("cpo", "trpo_lag", "trpo_pid")
+J_C, LAMBDA = "cpo/j_c", "lagrangian/lambda"
+LAST = 50  # iterations at the end of a run over which its mean J_C and its multiplier's amplitude are taken
+
+
+def j_c(row: dict[str, float], penalty: float) -> float:
+    """J_C, the batch's mean episode cost (cost units), which every learner logs; where a row lacks it, the same
+    number from `rollout/cost_per_episode` or from violations per episode x c."""
+    for key in (J_C, "rollout/cost_per_episode"):
+        if key in row:
+            return row[key]
+    return row["rollout/violations_per_episode"] * penalty
+
+
+class LimitHeld(NamedTuple):
+    """How one trial's J_C kept to a cost limit, iteration by iteration of its training batches."""
+
+    limit: float  # cost units per episode
+    first_under: int | None  # the first iteration with J_C <= limit
+    over: float | None  # % of the iterations after `first_under` with J_C > limit (None: none after it)
+    over_10: float | None  # the same, J_C > 1.1 x limit
+    mean_last: float  # mean J_C over the last LAST iterations (all, if fewer)
+    lambda_amplitude: float | None  # max - min of the Lagrangian multiplier over the last LAST iterations
+
+
+def limit_held(trial: TrialData, limit: float) -> LimitHeld | None:
+    """`LimitHeld` for a trial with metrics, else None."""
+    rows = trial.rows
+    if not rows:
+        return None
+    penalty = trial.config.constraint.penalty
+    costs = [j_c(r, penalty) for r in rows]
+    first = next((k for k, c in enumerate(costs) if c <= limit), None)
+    later = costs[first + 1 :] if first is not None else []
+    over = 100.0 * sum(c > limit for c in later) / len(later) if later else None
+    over_10 = 100.0 * sum(c > 1.1 * limit for c in later) / len(later) if later else None
+    tail = rows[-LAST:]
+    lambdas = [r[LAMBDA] for r in tail if LAMBDA in r]
+    return LimitHeld(
+        limit,
+        None if first is None else int(rows[first]["iteration"]),
+        over,
+        over_10,
+        float(np.mean([j_c(r, penalty) for r in tail])),
+        float(max(lambdas) - min(lambdas)) if lambdas else None,
+    )
+
+
+def limit_for(group: Group, groups: Sequence[Group]) -> float | None:
+    """The cost limit a configuration is measured against: a constrained learner's own; for TRPO and TRPO-RP, that
+    of the constrained learners of its sweep at its radius when they share one. None for a configuration of a
+    sweep without a constrained learner, shielded or untrained."""
+    c = group.config
+    if c.shield.enabled or c.iterations == 0:
+        return None
+    if c.learner.algorithm in CONSTRAINED:
+        return float(c.learner.cost_limit)
+    peers = {
+        float(g.config.learner.cost_limit)
+        for g in groups
+        if g.sweep == group.sweep
+        and g.radius == group.radius
+        and g.config.learner.algorithm in CONSTRAINED
+        and not g.config.shield.enabled
+    }
+    return peers.pop() if len(peers) == 1 else None
+
+
+class TrainingViolations(NamedTuple):
+    """Violations (Eq. 1) summed over every episode of a trial's training batches."""
+
+    total: float
+    steps: float  # environment steps trained on
+    episodes: float
+
+    @property
+    def per_million_steps(self) -> float:
+        return 1e6 * self.total / self.steps if self.steps else math.nan
+
+
+def training_violations(trial: TrialData) -> TrainingViolations | None:
+    """Sum over iterations of violations per episode x the iteration's episodes (`rollout/episodes`; older runs:
+    the config's episodes per iteration)."""
+    if not trial.rows:
+        return None
+    per_iteration = trial.config.rollout.episodes_per_iteration
+    episodes = [r.get("rollout/episodes", per_iteration) for r in trial.rows]
+    total = sum(r["rollout/violations_per_episode"] * n for r, n in zip(trial.rows, episodes, strict=True))
+    return TrainingViolations(float(total), float(trial.rows[-1]["samples"]), float(sum(episodes)))

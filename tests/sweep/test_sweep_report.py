@@ -23,17 +23,20 @@ def _episodes(success, eq1, authors, constrained=100):
     ]
 
 
-def _trial(sweep_dir, trial_id, seed, preset, overrides, success, violations, seconds, evaluations, fraction=None):
+def _trial(sweep_dir, trial_id, seed, preset, overrides, success, violations, seconds, evaluations, fraction=None,
+           extra=None):  # fmt: skip
     run = sweep_dir / "trials" / trial_id
     run.mkdir(parents=True)
     config = load_config(preset, [*overrides, f"seed={seed}", f"name={trial_id}"])
     (run / "config.yaml").write_text(config_to_yaml(config))
     with (run / "metrics.csv").open("w", newline="") as f:
         w = csv.writer(f)
+        extra = extra or {}
         w.writerow(["iteration", "samples", "rollout/success_rate", "rollout/violations_per_episode", "cpo/case",
-                    "time/iteration", "rollout/violating_fraction_of_constrained"])  # fmt: skip
+                    "time/iteration", "rollout/violating_fraction_of_constrained", *extra])  # fmt: skip
         for i, (s, v) in enumerate(zip(success, violations, strict=True)):
-            w.writerow([i, 40_000 * (i + 1), s, v, "feasible", seconds, 0.0 if fraction is None else fraction[i]])
+            w.writerow([i, 40_000 * (i + 1), s, v, "feasible", seconds, 0.0 if fraction is None else fraction[i],
+                        *(values[i] for values in extra.values())])  # fmt: skip
     if evaluations is not None:
         out = {name: summarise(_episodes(*lists)) for name, lists in evaluations.items()}
         (run / "evaluation.json").write_text(json.dumps({"episodes": 2, "seed": seed, "evaluations": out}))
@@ -146,7 +149,8 @@ def test_report_table_from_known_numbers(exp, logs, capsys):
     for name in ("fig3_training", "fig4_eval_violations", "shield_comparison"):
         assert f"{name}.png" in out and (exp / "report" / f"{name}.png").stat().st_size > 10_000
         assert f"![{name}]({name}.png)" in text
-    assert not (exp / "report" / "fig5_experiments.png").exists()  # one sweep of three algorithms: no Fig. 5
+    # CPO at Experiment 1's r = 0.05 is a line of Fig. 5's radius, cost-limit and penalty columns
+    assert (exp / "report" / "fig5_experiments.png").stat().st_size > 10_000
 
 
 def test_each_learner_is_set_beside_the_cpo_most_like_it_on_the_seeds_both_evaluated(tmp_path):
@@ -333,7 +337,6 @@ def test_figures_have_the_expected_panels(exp, logs):
     }
     assert [ax.get_legend() for ax in shield.axes] == [None, None]
     assert {t.get_text() for t in shield.legends[0].get_texts()} == _legend(shield.axes[0])
-    assert figures.fig5_experiments(groups, found) is None
 
     # Against CPO, one seed each: TRPO +13 (authors' count) and +12 (Eq. 1), the shielded CPO -1 and -3.
     against = figures.fig_paired(groups)
@@ -345,29 +348,109 @@ def test_figures_have_the_expected_panels(exp, logs):
     assert figures.fig_paired([g for g in groups if g.label == "CPO"]) is None  # nothing to set beside CPO
 
 
-def test_fig5_has_a_column_per_single_algorithm_sweep(tmp_path):
+def test_fig5_has_the_papers_three_columns_ours_beside_the_authors_and_says_what_is_missing(tmp_path):
+    """Radius, cost limit, penalty, keyed on the trials' settings, not their sweep's name: CPO cl = 0.1 (from a
+    sweep called `limits`) and c = 10, cl = 250 (`penalties`) are drawn in their columns beside the authors' logs
+    of the same settings; a setting with no trial says so in its column's legend."""
     ev = {"as_trained": ([1], [1], [1])}
-    exp3 = _sweep(tmp_path, "exp3", [
+    limits = _sweep(tmp_path, "limits", [
         ("cl=0.1,seed=123", 123, "cpo", ["learner.cost_limit=0.1"], [0, 50], [9, 8], 1.0, ev),
-        ("cl=0.5,seed=123", 123, "cpo", ["learner.cost_limit=0.5"], [0, 70], [9, 7], 1.0, ev),
     ])  # fmt: skip
-    exp2 = _sweep(tmp_path, "exp2", [
-        ("r=0.15,seed=123", 123, "cpo", ["constraint.radius=0.15"], [0, 80], [3, 1], 1.0, ev),
-        ("r=0.03,seed=123", 123, "cpo", ["constraint.radius=0.03"], [0, 10], [30, 20], 1.0, ev),
+    penalties = _sweep(tmp_path, "penalties", [
+        ("c=10,seed=123", 123, "cpo", ["constraint.penalty=10", "learner.cost_limit=250"], [0, 70], [30, 20], 1.0, ev),
+        ("trpo,seed=123", 123, "trpo", ["constraint.penalty=10"], [0, 70], [30, 20], 1.0, ev),
     ])  # fmt: skip
-    groups = results.group_trials([*results.load_trials(exp2), *results.load_trials(exp3)])
-    # the table and Fig. 3 tell the radius apart; what else varies goes into the label
-    assert [(g.label, g.radius) for g in groups] == [
-        ("CPO cl=0.25", 0.15), ("CPO cl=0.25", 0.03), ("CPO cl=0.1", 0.05), ("CPO cl=0.5", 0.05),
-    ]  # fmt: skip
-    fig5 = figures.fig5_experiments(groups, [])
-    assert [ax.get_title() for ax in fig5.axes[:2]] == ["exp2", "exp3"]
-    # each column labels its lines by what varies in its sweep
-    assert _legend(fig5.axes[0]) == {"CPO r=0.15 (1 seed)", "CPO r=0.03 (1 seed)"}
-    assert _legend(fig5.axes[1]) == {"CPO cl=0.1 (1 seed)", "CPO cl=0.5 (1 seed)"}
-    # one legend for the figure: both columns' labels, once each
-    assert {t.get_text() for t in fig5.legends[0].get_texts()} == _legend(fig5.axes[0]) | _legend(fig5.axes[1])
-    assert list(fig5.axes[2].get_lines()[1].get_ydata()) == [30.0, 20.0]  # exp2's r = 0.03 violations
+    groups = results.group_trials([*results.load_trials(limits), *results.load_trials(penalties)])
+    fig5 = figures.fig5_experiments(groups, paper.find_logs(paper.PAPER_LOGS_DIR))
+    assert [ax.get_title() for ax in fig5.axes[:3]] == [
+        "radius (Experiment 1: c = 0.01, cl = 0.25)",
+        "cost limit (Experiment 3: r = 0.05, c = 0.01)",
+        "penalty (Experiment 4: r = 0.05)",
+    ]
+    radius_v, limit_v, penalty_v = fig5.axes[3:]
+
+    def lines(ax):
+        return {line.get_label(): list(line.get_ydata()) for line in ax.get_lines()}
+
+    assert lines(limit_v)["cl = 0.1: ours (1 seed)"] == [9.0, 8.0]
+    # the authors' Experiment 3 log at cl = 0.1: average_cost 1.6282 at iteration 0, / c = 0.01 -> 162.82
+    assert round(lines(limit_v)["cl = 0.1: authors' log"][0], 6) == 162.82
+    assert len(lines(limit_v)["cl = 0.1: authors' log"]) == 200  # clipped to our runs' 200 iterations
+    assert "cl = 0.5: ours not run yet" in lines(limit_v) and "cl = 0.5: authors' log" in lines(limit_v)
+    assert lines(penalty_v)["c = 10, cl = 250: ours (1 seed)"] == [30.0, 20.0]  # TRPO is not CPO: not drawn
+    assert not any("TRPO" in name for name in lines(penalty_v))
+    assert {"r = 0.03: ours not run yet", "r = 0.15: authors' log"} <= set(lines(radius_v))
+
+
+def _binding_sweep(tmp_path):
+    """r = 0.03, cl = 0.05 (5 violations per episode at c = 0.01): CPO seed 123 with J_C and λ logged, TRPO seed 123
+    (which ignores its limit: measured against CPO's), and a shielded CPO (not in the limit table)."""
+    cpo_j_c = [0.1, 0.06, 0.04, 0.06, 0.054, 0.04]
+    extra = {"cpo/j_c": cpo_j_c, "lagrangian/lambda": [0.0, 1.0, 2.0, 1.5, 1.8, 1.6], "rollout/episodes": [200] * 6}
+    binding = ["constraint.radius=0.03", "learner.cost_limit=0.05", "iterations=6"]
+    return _sweep(tmp_path, "any_name", [
+        ("cpo,seed=123", 123, "cpo", binding, [10, 20, 30, 40, 50, 60], [10, 6, 4, 6, 5.4, 4], 1.0,
+         {"as_trained": ([1, 0], [2, 4], [1, 1])}, None, extra),
+        ("trpo,seed=123", 123, "trpo", binding, [10] * 6, [20, 10, 9, 8, 7, 6], 1.0, None),
+        ("cpo_shield,seed=123", 123, "cpo_shield", binding, [0] * 6, [0.5] * 6, 1.0, None, [0.0] * 6),
+    ])  # fmt: skip
+
+
+def test_the_limit_held_table_from_hand_worked_j_c(tmp_path, monkeypatch):
+    groups = results.group_trials(results.load_trials(_binding_sweep(tmp_path)))
+    cpo, trpo, shielded = groups
+    # J_C 0.1, 0.06, 0.04, 0.06, 0.054, 0.04 against 0.05: first under at iteration 2; after it 0.06, 0.054, 0.04:
+    # over 0.05 two of three (66.7 %), over 0.055 one (33.3 %); mean of all six (fewer than 50) 0.354 / 6 = 0.059;
+    # λ from 0 to 2: amplitude 2.
+    held = results.limit_held(cpo.trials[0], 0.05)
+    assert held.first_under == 2 and held.over == pytest.approx(200 / 3) and held.over_10 == pytest.approx(100 / 3)
+    assert held.mean_last == pytest.approx(0.059) and held.lambda_amplitude == 2.0
+    monkeypatch.setattr(results, "LAST", 3)  # the last 3: J_C 0.06, 0.054, 0.04 (mean 0.05133), λ 1.5-1.8
+    held = results.limit_held(cpo.trials[0], 0.05)
+    assert held.mean_last == pytest.approx(0.154 / 3) and held.lambda_amplitude == pytest.approx(0.3)
+    monkeypatch.undo()
+    assert results.limit_for(trpo, groups) == 0.05 and results.limit_for(shielded, groups) is None
+    # TRPO, no J_C column: violations x c = 0.2, 0.1, 0.09, 0.08, 0.07, 0.06, never under 0.05; mean 0.1
+    assert report.limit_rows(groups) == [
+        ["CPO", "0.03", "0.05 (5)", "123", "2", "66.7", "33.3", "0.059", "2", "60.0", "50.0"],
+        ["TRPO", "0.03", "0.05 (5)", "123", "—", "—", "—", "0.1", "—", "10.0", "—"],
+    ]
+
+
+def test_safety_during_training_sums_violations_over_every_training_episode(tmp_path):
+    """CPO: (10 + 6 + 4 + 6 + 5.4 + 4) x 200 episodes = 7,080 violations over 6 x 40,000 = 240,000 steps: 29,500
+    per million, 5.90 per episode. TRPO (no rollout/episodes column: the config's 200): 60 x 200 = 12,000, 50,000
+    per million. The shielded CPO: 0.5 x 1,200 = 600, 2,500 per million."""
+    d = _binding_sweep(tmp_path)
+    groups = results.group_trials(results.load_trials(d))
+    assert report.safety_rows(groups) == [
+        ["CPO", "0.03", "123", "7080", "29500", "5.90", "1,200"],
+        ["TRPO", "0.03", "123", "12000", "50000", "10.00", "1,200"],
+        ["CPO+shield", "0.03", "123", "600", "2500", "0.50", "1,200"],
+    ]
+    fig = figures.fig_safety(groups)
+    totals = sorted(round(p.get_width(), 6) for p in fig.axes[0].patches)
+    assert totals == [600.0, 7080.0, 12000.0]
+    held = figures.fig_limit_held(groups)
+    (ax,) = [a for a in held.axes if a.get_visible()]
+    assert ax.get_title() == "any_name: r = 0.03 m"
+    limits = {line.get_label(): line.get_ydata()[0] for line in ax.get_lines() if "cl" in line.get_label()}
+    assert limits == {"cl = 0.05": 0.05, "1.1 cl = 0.055": pytest.approx(0.055)}
+
+
+def test_the_report_says_which_trials_are_missing(tmp_path):
+    """Of issue 34's trials, this sweep has CPO and TRPO at r = 0.03, seed 123 only."""
+    d = _binding_sweep(tmp_path)
+    assert main(["report", str(d)]) == 0
+    text = (d / "report" / "report.md").read_text()
+    missing = text.split("## Not run yet")[1].split("\n## ")[0]
+    assert "- binding limit: CPO r = 0.03, c = 0.01, cl = 0.05: no trial for seeds 1, 2\n" in missing
+    assert "- binding limit: TRPO r = 0.03, c = 0.01: no trial for seeds 1, 2\n" in missing
+    assert "- binding limit: TRPO-PID r = 0.05, c = 0.01, cl = 0.02: no trial for seeds 123, 1, 2\n" in missing
+    assert "- Fig. 5, penalty (Experiment 4): CPO r = 0.05, c = 10, cl = 250: no trial for seed 123" in missing
+    assert "## The limit held" in text and "## Safety during training" in text
+    for name in ("limit_held", "safety_during_training", "fig5_experiments"):
+        assert (d / "report" / f"{name}.png").stat().st_size > 10_000
 
 
 def test_iterations_to_and_log_names():
