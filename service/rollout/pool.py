@@ -28,8 +28,8 @@ import ray
 from numpy.typing import NDArray
 from ray.exceptions import GetTimeoutError, RayActorError, RayError
 
-from learner.networks import load_policy_kernels
 from service.config import RunConfig
+from service.rollout import buffers
 from service.rollout.runner import EpisodeRecord, RolloutRunner, TaskResult
 from shield.telemetry import ShieldTelemetry
 
@@ -119,7 +119,7 @@ class RolloutPool:
             # placement group the group decides, and an explicit strategy would take the workers out of it.)
             options["scheduling_strategy"] = "SPREAD"
         self._actor_cls = ray.remote(runner).options(**options)
-        load_policy_kernels()  # the workers' compiled forward pass, compiled once here (a first use after an install)
+        buffers.load_kernels()  # the workers' compiled steps, compiled once here (a first use after an install)
         if config.shield.enabled:
             from service.task.shielded import load_kernels
 

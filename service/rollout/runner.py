@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from learner.batch import Episode
 from learner.networks import NumpyPolicy
 from service.config import RunConfig
+from service.rollout import buffers
 from service.task.batched_env import BatchedRelocateEnv
 from service.task.env import ACT_DIM, OBS_DIM, ConstrainedRelocateEnv
 from shield.telemetry import ShieldTelemetry
@@ -181,28 +182,29 @@ class RolloutRunner:
         for k in range(K):
             begin(k)
         total_steps = 0
+        x = np.zeros((K, OBS_DIM), dtype=np.float32)  # the live rows' observations, the policy's input
+        where = np.zeros((K, 2), dtype=np.int64)  # the live rows' (task position, step)
+        ended = np.zeros(K, dtype=np.int64)
         while env.live.any():
             rows = np.flatnonzero(env.live)
-            every = len(rows) == K
-            ep, t = episode[rows], task.steps[rows]
-            current = env.obs if every else env.obs[rows]
-            obs_buf[ep, t] = current
-            a = policy.mean(current)
-            if not deterministic:
-                a += noise[rows, t] * policy.std
-            actions[rows] = a
+            live = len(rows)
+            buffers.observe(env.obs, rows, episode, task.steps, obs_buf, x, where)
+            a = policy.mean(x[:live])
+            buffers.act(a, noise, policy.std, rows, where, not deterministic, actions)
             env.step(actions)
-            act_buf[ep, t] = env.executed[rows] if learn_executed else a
-            rew_buf[ep, t] = task.reward[rows]
-            cost_buf[ep, t] = task.cost[rows]
-            total_steps += len(rows)
+            learned = env.executed if learn_executed else a
+            n_ended = buffers.record(
+                rows, where, learned, learn_executed, task.reward, task.cost, task.truncated, act_buf, rew_buf,
+                cost_buf, ended,
+            )  # fmt: skip
+            total_steps += live
             if self._crash_after_steps is not None:
-                self._crash_after_steps -= len(rows)
+                self._crash_after_steps -= live
                 if self._crash_after_steps <= 0:
                     import os
 
                     os._exit(17)
-            for k in rows[task.truncated[rows]].tolist():  # the task has no terminal states, only the horizon
+            for k in ended[:n_ended].tolist():  # the task has no terminal states, only the horizon
                 pos = episode[k]
                 last_obs[pos] = env.obs[k]
                 tallies[pos] = (
