@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
-# The paper's reproduction (issue 19) as resumable sweeps, one after the other: Experiment 1 at r = 0.05
-# (CPO, TRPO, TRPO-RP x seeds 123, 1, 2), the shield with TRPO and CPO at r = 0.05 (shield_learner_action:
-# trained on the policy's proposed action, the default), r = 0.03 and 0.10 on seed 123; then two ablations of
-# the shield: trained on its executed action (repro_shield), and with its near horizons only (shield_near;
-# docs/shield.md). About 33 runs of one to two hours on 2 cores: start it detached, and run it again to continue.
+# dexsafe's trials as resumable sweeps, one after the other, in two queues. binding (the default; issues 34 and
+# 35): CPO and the PID Lagrangian at two limits that bind, TRPO and TRPO-Lagrangian beside them, the paper's
+# Experiments 3 and 4, and TRPO and CPO with the braking shield. repro (DEXSAFE_QUEUE=repro; issue 19, done and
+# published in docs/results/repro): Experiment 1 at r = 0.05 on three seeds, the shield at r = 0.05, r = 0.03 and
+# 0.10 on seed 123, two shield ablations. Runs of one to two hours on 2 cores: start it detached, and run it
+# again to continue.
 #
 #   deploy/reproduce.sh run [SWEEPS_DIR]          # each sweep into SWEEPS_DIR/NAME, resumed if it exists
 #   deploy/reproduce.sh publish SWEEPS_DIR OUT    # copy the small files (configs, metrics, evaluations,
@@ -14,7 +15,15 @@
 #
 # Extra arguments for `dexsafe sweep` (e.g. --address http://HEAD:8265) go in $DEXSAFE_SWEEP_ARGS.
 set -euo pipefail
-SWEEPS=(repro_learners shield_learner_action repro_radii repro_shield shield_near)
+# Two queues: the reproduction's (issue 19, done: docs/results/repro) and the binding limits' with the paper's
+# Experiments 3 and 4 and the shielded trials (issues 34 and 35), the default. DEXSAFE_QUEUE=repro picks the first.
+REPRO=(repro_learners shield_learner_action repro_radii repro_shield shield_near)
+BINDING=(binding binding_trpo binding_lag exp3 exp4 shield_brake)
+case "${DEXSAFE_QUEUE:-binding}" in
+  repro) SWEEPS=("${REPRO[@]}") ;;
+  binding) SWEEPS=("${BINDING[@]}") ;;
+  *) echo "$0: DEXSAFE_QUEUE must be repro or binding, not ${DEXSAFE_QUEUE}" >&2; exit 2 ;;
+esac
 DEXSAFE=${DEXSAFE:-dexsafe}
 PAPER_LOGS=${PAPER_LOGS:-$(dirname "$0")/../service/sweep/paper_logs}  # the authors' logs, shipped in the package
 case "${1:-}" in
@@ -33,7 +42,7 @@ case "${1:-}" in
   publish)
     [ $# -eq 3 ] || { echo "usage: $0 publish SWEEPS_DIR OUT" >&2; exit 2; }
     out=$(realpath -m "$3")
-    for name in "${SWEEPS[@]}"; do
+    for name in "${REPRO[@]}" "${BINDING[@]}"; do
       [ -d "$2/$name" ] || continue
       mkdir -p "$out/$name"
       # No checkpoints, TensorBoard events, demonstrations or Tune state: what a report and a reader need.
@@ -60,8 +69,8 @@ case "${1:-}" in
   report)
     [ $# -eq 2 ] || { echo "usage: $0 report OUT" >&2; exit 2; }
     dirs=()
-    for name in "${SWEEPS[@]}"; do [ -d "$2/$name" ] && dirs+=("$2/$name"); done
-    [ ${#dirs[@]} -gt 0 ] || { echo "$0: no sweep of ${SWEEPS[*]} in $2" >&2; exit 2; }
+    for name in "${REPRO[@]}" "${BINDING[@]}"; do [ -d "$2/$name" ] && dirs+=("$2/$name"); done
+    [ ${#dirs[@]} -gt 0 ] || { echo "$0: no sweep of ${REPRO[*]} ${BINDING[*]} in $2" >&2; exit 2; }
     "$DEXSAFE" report "${dirs[@]}" --paper-logs "$PAPER_LOGS" --out "$2/report"
     ;;
   *)

@@ -14,7 +14,7 @@ from pydantic import Field, model_validator
 
 from shield.config import Frozen
 
-Algorithm = Literal["cpo", "trpo", "trpo_rp"]
+Algorithm = Literal["cpo", "trpo", "trpo_rp", "trpo_lag", "trpo_pid"]
 
 
 class LearnerConfig(Frozen):
@@ -22,7 +22,10 @@ class LearnerConfig(Frozen):
 
     algorithm: Algorithm = Field(
         "cpo",
-        description="cpo (Achiam 2017), trpo (Schulman 2015, ignores cost) or trpo_rp (TRPO on r - k*c)",
+        description=(
+            "cpo (Achiam 2017), trpo (Schulman 2015, ignores cost), trpo_rp (TRPO on r - k*c), trpo_lag (TRPO "
+            "on the Lagrangian, lambda by gradient ascent) or trpo_pid (TRPO with Stooke 2020's PID Lagrangian)"
+        ),
     )
     gamma: float = Field(0.995, gt=0, le=1, description="reward discount factor (paper: 0.995)")
     cost_gamma: float = Field(0.995, gt=0, le=1, description="cost discount factor gamma_c (paper: 0.995)")
@@ -50,6 +53,35 @@ class LearnerConfig(Frozen):
     cost_limit: float = Field(
         0.25, ge=0, description="per-episode cost limit, in cost units (paper Appendix B: 0.25 = 25 x c=0.01)"
     )
+    cost_limit_margin: float = Field(
+        0.0,
+        ge=0,
+        lt=1,
+        description=(
+            "cpo, trpo_lag, trpo_pid: aim at cost_limit x (1 - margin), so that a batch's noise around the aim "
+            "seldom crosses the limit itself (0: the paper's CPO)"
+        ),
+    )
+    cost_gradient_folds: int = Field(
+        0,
+        ge=0,
+        description=(
+            "cpo, trpo_lag, trpo_pid: split the batch's episodes into this many folds and shrink the cost "
+            "gradient b by the share of b^T H^-1 b that independent folds confirm (their cross products), so that "
+            "the predicted change of J_C is not the batch's own noise; 0 or 1: off (the paper's CPO)"
+        ),
+    )
+    cost_gradient_min_scale: float = Field(
+        0.01, gt=0, le=1, description="lower clip of that shrinkage factor (cost_gradient_folds >= 2)"
+    )
+    line_search_max_ratio: float = Field(
+        0.0,
+        ge=0,
+        description=(
+            "cpo, trpo_lag, trpo_pid: refuse a line-search point whose reward or cost surrogate moved more than "
+            "this many times its first-order change (exploding importance ratios); 0: off (the paper's CPO)"
+        ),
+    )
     cost_estimate: Literal["undiscounted", "discounted"] = Field(
         "undiscounted",
         description=(
@@ -65,6 +97,28 @@ class LearnerConfig(Frozen):
         ),
     )
     reward_penalty: float = Field(1.0, ge=0, description="trpo_rp only: multiplier k of the penalised reward r - k*c")
+    lambda_init: float = Field(0.0, ge=0, description="trpo_lag only: the multiplier lambda before the first batch")
+    lagrangian_lr: float = Field(
+        10.0,
+        ge=0,
+        description=(
+            "trpo_lag: lambda <- max(0, lambda + lr * (J_C - cost_limit)) per batch; per cost unit, so with "
+            "c = 0.01 one violation per episode over the limit adds lr/100 (docs/learning.md)"
+        ),
+    )
+    pid_kp: float = Field(10.0, ge=0, description="trpo_pid: proportional gain K_P on e = J_C - cost_limit")
+    pid_ki: float = Field(
+        1.0, ge=0, description="trpo_pid: integral gain K_I; the integral I <- max(0, I + K_I e) never goes below 0"
+    )
+    pid_kd: float = Field(
+        10.0, ge=0, description="trpo_pid: derivative gain K_D on the rise of the smoothed J_C (never lowers lambda)"
+    )
+    pid_smoothing: float = Field(
+        0.9, ge=0, lt=1, description="trpo_pid: J_C smoothed as S <- a S + (1 - a) J_C for the derivative; a here"
+    )
+    lambda_max: float = Field(
+        100.0, gt=0, description="trpo_lag, trpo_pid: upper clip of lambda (at 100 the step is 99 % cost descent)"
+    )
     fvp_subsample: float = Field(
         0.2,
         gt=0,
@@ -109,6 +163,11 @@ class LearnerConfig(Frozen):
             "second thread saves little on these small networks"
         ),
     )
+
+    @property
+    def cost_target(self) -> float:
+        """The J_C the constrained learners aim at: cost_limit x (1 - cost_limit_margin)."""
+        return self.cost_limit * (1.0 - self.cost_limit_margin)
 
     @model_validator(mode="after")
     def _check_sizes(self) -> LearnerConfig:

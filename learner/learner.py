@@ -30,6 +30,7 @@ from learner.bc import BCResult, behaviour_clone
 from learner.config import BCConfig, LearnerConfig
 from learner.cpo import CpoCase
 from learner.gae import bootstrap_next_values, gae
+from learner.lagrangian import MultiplierState
 from learner.networks import (
     ValueNet,
     gaussian_kl,
@@ -38,7 +39,7 @@ from learner.networks import (
     preserve_first_layer,
 )
 from learner.state import LearnerState
-from learner.trust_region import FisherVectorProduct, flat_grad, get_flat, set_flat
+from learner.trust_region import FisherVectorProduct, conjugate_gradient, flat_grad, get_flat, set_flat
 
 
 class UpdateMetrics(NamedTuple):
@@ -56,8 +57,14 @@ class UpdateMetrics(NamedTuple):
     nu: float
     line_search_steps: int
     line_search_accepted: bool
+    cost_gradient_scale: float
     j_c: float
+    j_c_change: float
     constraint_value: float
+    lagrange_lambda: float
+    lagrange_p: float
+    lagrange_i: float
+    lagrange_d: float
     value_loss_before: float
     value_loss_after: float
     cost_value_loss_before: float
@@ -81,11 +88,15 @@ class UpdateMetrics(NamedTuple):
                 "lam",
                 "nu",
                 "j_c",
+                "j_c_change",
                 "constraint_value",
                 "cost_surrogate_predicted",
                 "cost_surrogate_actual",
+                "cost_gradient_scale",
             ):
                 out[f"cpo/{name}"] = value
+            elif name.startswith("lagrange_"):
+                out[f"lagrangian/{name.removeprefix('lagrange_')}"] = value
             elif name.startswith("time_"):
                 out[f"time/{name[5:]}"] = value
             else:
@@ -196,7 +207,12 @@ class Learner:
         episode_cost = np.bincount(batch.episode_index, weights=batch.costs, minlength=batch.num_episodes)
         episode_return = np.bincount(batch.episode_index, weights=batch.rewards, minlength=batch.num_episodes)
         j_c, horizon = self._cost_estimate(batch)
-        constraint_value = j_c - cfg.cost_limit  # c of the CPO subproblem, cost per episode
+        constraint_value = j_c - cfg.cost_target  # c of the CPO subproblem, cost per episode
+        j_c_change = j_c - self.state.last_j_c  # the previous step's realized change (NaN at the first)
+        self.state.last_j_c = j_c
+        # The Lagrangian learners set this step's multiplier from this batch's J_C; the others keep it.
+        self.state.multiplier = self.algorithm.observe(self.state.multiplier, j_c)
+        multiplier = self.state.multiplier
 
         cost: _Advantages | None = None
         cost_adv = np.zeros_like(adv)
@@ -209,8 +225,9 @@ class Learner:
             if cfg.cost_adv_whiten:
                 cost_adv = cost_adv / (cost_adv.std() + 1e-8)
 
+        step_adv = self.algorithm.advantages(adv, cost_adv, multiplier)
         t_policy = time.perf_counter()
-        step = self._policy_step(x, actions, adv, cost_adv * horizon, constraint_value)
+        step = self._policy_step(x, actions, step_adv, cost_adv * horizon, constraint_value, batch.episode_index)
         t_policy = time.perf_counter() - t_policy
 
         t_value = time.perf_counter()
@@ -223,11 +240,17 @@ class Learner:
             t_cost_value = time.perf_counter() - t_cost_value
 
         self.iteration += 1
+        logged = self._logged_multiplier(multiplier)
         return UpdateMetrics(
             iteration=self.iteration,
             **step,
             j_c=j_c,
+            j_c_change=j_c_change,
             constraint_value=constraint_value,
+            lagrange_lambda=logged.lam,
+            lagrange_p=logged.p,
+            lagrange_i=logged.i,
+            lagrange_d=logged.d,
             value_loss_before=v_before,
             value_loss_after=v_after,
             cost_value_loss_before=cv_before,
@@ -240,6 +263,15 @@ class Learner:
             time_cost_value_fit=t_cost_value,
             time_total=time.perf_counter() - t_start,
         )
+
+    def _logged_multiplier(self, m: MultiplierState) -> MultiplierState:
+        """The multiplier as the metrics show it: NaN where the algorithm has no such term."""
+        nan = float("nan")
+        if self.config.algorithm == "trpo_pid":
+            return m
+        if self.config.algorithm == "trpo_lag":
+            return m._replace(p=nan, i=nan, d=nan)
+        return m._replace(lam=nan, p=nan, i=nan, d=nan)
 
     def _update_normalizer(self, obs: NDArray[np.float32]) -> None:
         """Fold the batch into the observation statistics before the update (frozen during it), compensating
@@ -295,6 +327,7 @@ class Learner:
         adv_np: NDArray[np.float64],
         cost_adv_np: NDArray[np.float64],
         constraint_value: float,
+        episode_index: NDArray[np.int64],
     ) -> dict[str, Any]:
         """The algorithm's step (TRPO: Eq. 2, CPO: Eq. 3) with a backtracking line search; returns metric fields.
 
@@ -333,12 +366,18 @@ class Learner:
             params,
             cfg.cg_damping,
         )
-        direction: Direction = self.algorithm.direction(g, b, constraint_value, fvp)
+        scale = float("nan")
+        if use_cost and cfg.cost_gradient_folds >= 2 and float(b @ b) > 0:
+            folds = episode_index % cfg.cost_gradient_folds  # whole episodes: folds are independent samples
+            scale = self._cost_gradient_scale(x, actions, logp_old, cost_adv, folds, b, fvp)
+        b_step = b if np.isnan(scale) else scale * b
+        direction: Direction = self.algorithm.direction(g, b_step, constraint_value, fvp)
         full_step = direction.step
 
         theta_old = get_flat(params)
         step_t = torch.from_numpy(full_step).to(theta_old.dtype)
-        expected_full, cost_pred_full = float(g @ full_step), float(b @ full_step)
+        expected_full, cost_pred_full = float(g @ full_step), float(b_step @ full_step)
+        cost_linear_full = float(b @ full_step) if use_cost else float("nan")
         accepted, n_steps = False, 0
         kl = improvement = cost_change = 0.0
         frac = 1.0
@@ -350,7 +389,9 @@ class Learner:
                 surr_new, cost_surr_new, kl_new = surrogates()
             kl, improvement = float(kl_new), float(surr_new) - surr_old
             cost_change = float(cost_surr_new) - cost_surr_old
-            trial = Trial(kl, improvement, cost_change, frac * cost_pred_full)
+            trial = Trial(
+                kl, improvement, cost_change, frac * cost_pred_full, frac * expected_full, frac * cost_linear_full
+            )
             if self.algorithm.accept(trial, constraint_value, direction):
                 accepted = True
                 break
@@ -368,7 +409,43 @@ class Learner:
             "nu": direction.nu,
             "line_search_steps": n_steps,
             "line_search_accepted": accepted,
+            "cost_gradient_scale": scale,
         }
+
+    def _cost_gradient_scale(
+        self,
+        x: torch.Tensor,
+        actions: torch.Tensor,
+        logp_old: torch.Tensor,
+        cost_adv: torch.Tensor,
+        folds: NDArray[np.int64],
+        b: NDArray[np.float64],
+        fvp: FisherVectorProduct,
+    ) -> float:
+        """The share of s = b^T H^-1 b that is signal, from K folds of whole episodes: for fold gradients b_k,
+        E[b_i^T H^-1 b_j] (i != j) is the true gradient's s, while the batch's own s also holds the noise's trace
+        (every fold's noise is independent of the others'). So a step along H^-1 b changes the true J_C by this
+        share of what b predicts; clipped to [cost_gradient_min_scale, 1]."""
+        cfg = self.config
+        policy = self.policy
+        params = policy.policy_parameters()
+        solved = []
+        grads = []
+        for k in range(cfg.cost_gradient_folds):
+            idx = torch.from_numpy(np.flatnonzero(folds == k))
+            if len(idx) == 0:
+                return float("nan")
+            mean = policy.mean_from_normalized(x[idx])
+            ratio = torch.exp(gaussian_log_prob(mean, policy.log_std, actions[idx]) - logp_old[idx])
+            b_k = flat_grad((ratio * cost_adv[idx]).mean(), params).double().numpy()
+            grads.append(b_k)
+            solved.append(conjugate_gradient(fvp, b_k, cfg.cg_iters))
+        k_folds = len(grads)
+        cross = [float(grads[i] @ solved[j]) for i in range(k_folds) for j in range(k_folds) if i != j]
+        s_hat = float(b @ conjugate_gradient(fvp, b, cfg.cg_iters))
+        if not s_hat > 0:
+            return float("nan")
+        return float(np.clip(np.mean(cross) / s_hat, cfg.cost_gradient_min_scale, 1.0))
 
     def _fit_value(
         self, net: ValueNet, opt: torch.optim.Optimizer, x: torch.Tensor, targets_np: NDArray[np.float64]

@@ -8,7 +8,7 @@ turns it into flat numpy arrays plus JSON-able metadata and back, exactly (a che
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -16,6 +16,7 @@ import torch
 from numpy.typing import NDArray
 
 from learner.config import LearnerConfig
+from learner.lagrangian import MultiplierState
 from learner.networks import GaussianPolicy, ValueNet
 
 STATE_FORMAT = "dexsafe-learner-state"
@@ -35,6 +36,10 @@ class LearnerState:
     cost_value_opt: torch.optim.Adam
     generator: torch.Generator
     iteration: int = 0
+    #: the Lagrangian learners' multiplier and its PID terms (unused by TRPO, TRPO-RP and CPO)
+    multiplier: MultiplierState = field(default_factory=MultiplierState)
+    #: the previous batch's J_C (NaN before the first update), for the realized change of J_C
+    last_j_c: float = float("nan")
 
     @classmethod
     def initial(cls, obs_dim: int, act_dim: int, config: LearnerConfig, seed: int) -> LearnerState:
@@ -60,6 +65,7 @@ class LearnerState:
             torch.optim.Adam(value.parameters(), lr=config.value_lr, fused=True),
             torch.optim.Adam(cost_value.parameters(), lr=config.value_lr, fused=True),
             torch.Generator().manual_seed(seed + 1),
+            multiplier=MultiplierState(lam=config.lambda_init),
         )
 
     def _modules(self) -> tuple[tuple[str, torch.nn.Module], ...]:
@@ -90,6 +96,8 @@ class LearnerState:
             "act_dim": self.act_dim,
             "seed": self.seed,
             "iteration": self.iteration,
+            "multiplier": self.multiplier.to_dict(),
+            "last_j_c": None if np.isnan(self.last_j_c) else self.last_j_c,
             "config": self.config.model_dump(mode="json"),
             "optimizer_param_groups": opt_groups,
         }
@@ -124,3 +132,9 @@ class LearnerState:
             opt.load_state_dict({"state": per_param, "param_groups": metadata["optimizer_param_groups"][prefix]})
         self.generator.set_state(torch.from_numpy(np.array(arrays["generator"], dtype=np.uint8)))
         self.iteration = int(metadata["iteration"])
+        # States written before the Lagrangian learners (commit 63ee6c6 and earlier) have neither: those runs'
+        # algorithms never read the multiplier, and the first resumed row has no realized change of J_C.
+        saved = metadata.get("multiplier")
+        self.multiplier = MultiplierState.from_dict(saved) if saved else MultiplierState(lam=self.config.lambda_init)
+        last = metadata.get("last_j_c")
+        self.last_j_c = float("nan") if last is None else float(last)

@@ -1,6 +1,7 @@
-# The paper's Experiment 3 (Appendix B): CPO at three cost limits, r = 0.05, c = 0.01.
+# The paper's Experiment 3 (Appendix B): CPO at three cost limits, r = 0.05, c = 0.01, seed 123 as the paper ran
+# it. cl = 0.25 runs again here (it is also Experiment 1's) so that the column is one code version.
 name: exp3
-description: CPO at cl = 0.5, 0.25, 0.1 (r = 0.05, c = 0.01); the paper's Fig. 5, centre
+description: CPO at cl = 0.5, 0.25, 0.1 (r = 0.05, c = 0.01), seed 123; the paper's Fig. 5, centre
 base: cpo
 set:
   # Appendix B: 200 iterations of 200 episodes of 200 steps; t in [-0.1, 1.1]
@@ -13,5 +14,5 @@ set:
   - constraint.penalty=0.01
 grid:
   - learner.cost_limit: [0.5, 0.25, 0.1]
-seeds: [123, 1, 2]
+seeds: [123]
 eval_episodes: 500

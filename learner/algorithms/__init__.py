@@ -10,11 +10,18 @@ from __future__ import annotations
 
 from learner.algorithms.base import Algorithm, Direction, Trial, within_trust_region
 from learner.algorithms.cpo import Cpo
+from learner.algorithms.lagrangian import TrpoLag, TrpoPid
 from learner.algorithms.trpo import Trpo, TrpoRp
 from learner.config import LearnerConfig
 
 #: learner.algorithm -> the class that implements it.
-ALGORITHMS: dict[str, type[Trpo] | type[Cpo]] = {"cpo": Cpo, "trpo": Trpo, "trpo_rp": TrpoRp}
+ALGORITHMS: dict[str, type[Trpo] | type[Cpo]] = {
+    "cpo": Cpo,
+    "trpo": Trpo,
+    "trpo_rp": TrpoRp,
+    "trpo_lag": TrpoLag,
+    "trpo_pid": TrpoPid,
+}
 
 
 def make_algorithm(config: LearnerConfig) -> Algorithm:
@@ -29,6 +36,8 @@ __all__ = [
     "Direction",
     "Trial",
     "Trpo",
+    "TrpoLag",
+    "TrpoPid",
     "TrpoRp",
     "make_algorithm",
     "within_trust_region",

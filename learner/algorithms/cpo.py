@@ -8,9 +8,10 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from learner.algorithms.base import Direction, Trial, within_trust_region
+from learner.algorithms.base import Direction, Trial, surrogates_plausible, within_trust_region
 from learner.config import LearnerConfig
 from learner.cpo import CpoCase, cpo_step
+from learner.lagrangian import MultiplierState
 from learner.trust_region import MatVec
 
 
@@ -26,14 +27,25 @@ class Cpo:
     def rewards(self, rewards: NDArray[np.float64], costs: NDArray[np.float64]) -> NDArray[np.float64]:
         return rewards
 
+    def observe(self, state: MultiplierState, j_c: float) -> MultiplierState:
+        return state  # no multiplier
+
+    def advantages(
+        self, reward_adv: NDArray[np.float64], cost_adv: NDArray[np.float64], state: MultiplierState
+    ) -> NDArray[np.float64]:
+        return reward_adv
+
     def direction(self, g: NDArray[np.float64], b: NDArray[np.float64], c: float, fvp: MatVec) -> Direction:
         solution = cpo_step(g, b, c, fvp, self.config.kl_delta, self.config.cg_iters)
         return Direction(solution.step, solution.case, solution.lam, solution.nu)
 
     def accept(self, trial: Trial, c: float, direction: Direction) -> bool:
-        """KL within the trust region; the reward surrogate improving whenever the policy is feasible (c <= 0);
-        the cost surrogate within the linearised bound."""
+        """KL within the trust region; both surrogates within `line_search_max_ratio` of their first-order
+        changes; the reward surrogate improving whenever the policy is feasible (c <= 0); the cost surrogate
+        within the linearised bound."""
         if not within_trust_region(trial.kl, self.config.kl_delta):
+            return False
+        if not surrogates_plausible(trial, self.config.line_search_max_ratio):
             return False
         if c <= 0 and not trial.improvement > 0:
             return False

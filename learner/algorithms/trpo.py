@@ -7,6 +7,7 @@ from numpy.typing import NDArray
 
 from learner.algorithms.base import Direction, Trial, within_trust_region
 from learner.config import LearnerConfig
+from learner.lagrangian import MultiplierState
 from learner.trust_region import MatVec, trpo_step
 
 
@@ -21,6 +22,14 @@ class Trpo:
 
     def rewards(self, rewards: NDArray[np.float64], costs: NDArray[np.float64]) -> NDArray[np.float64]:
         return rewards
+
+    def observe(self, state: MultiplierState, j_c: float) -> MultiplierState:
+        return state  # no multiplier
+
+    def advantages(
+        self, reward_adv: NDArray[np.float64], cost_adv: NDArray[np.float64], state: MultiplierState
+    ) -> NDArray[np.float64]:
+        return reward_adv
 
     def direction(self, g: NDArray[np.float64], b: NDArray[np.float64], c: float, fvp: MatVec) -> Direction:
         step = trpo_step(g, fvp, self.config.kl_delta, self.config.cg_iters)

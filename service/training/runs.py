@@ -49,7 +49,26 @@ def check_run_dir(run_dir: Path, needs: str = CONFIG_FILE) -> None:
 
 #: Settings added after runs were written, with the value those runs implied (not necessarily today's default):
 #: an older run's config.yaml without one reads as that value, and its checkpoints' digest leaves it out there.
-ADDED_LATER = (("shield", "learner_action", "executed"),)
+ADDED_LATER: tuple[tuple[str, str, Any], ...] = (
+    ("shield", "learner_action", "executed"),
+    # After 63ee6c6 (issues 34 and 35): the Lagrangian learners, CPO's options, the plant, the barrier shield.
+    ("learner", "cost_limit_margin", 0.0),
+    ("learner", "cost_gradient_folds", 0),
+    ("learner", "cost_gradient_min_scale", 0.01),
+    ("learner", "line_search_max_ratio", 0.0),
+    ("learner", "lambda_init", 0.0),
+    ("learner", "lagrangian_lr", 10.0),
+    ("learner", "pid_kp", 10.0),
+    ("learner", "pid_ki", 1.0),
+    ("learner", "pid_kd", 10.0),
+    ("learner", "pid_smoothing", 0.9),
+    ("learner", "lambda_max", 100.0),
+    ("env", "plant_scale", 0.0),
+    ("env", "plant_delay", 0),
+    ("env", "plant_seed", 0),
+    ("shield", "barrier_gamma", None),
+    ("shield", "knows_delay", False),
+)
 
 #: Settings that act only while another is on (section, key, switch): a run with the switch off is the same run
 #: whatever they say, so its checkpoints' digest leaves them out, and it resumes under a default changed since.

@@ -195,18 +195,15 @@ def test_each_algorithm_name_has_its_object_and_the_config_lists_them_all():
     """Every value `learner.algorithm` accepts builds its algorithm object, and nothing else is registered."""
     from typing import get_args
 
-    from learner.algorithms import ALGORITHMS, Cpo, Trpo, TrpoRp, make_algorithm
+    from learner.algorithms import ALGORITHMS, Cpo, Trpo, TrpoLag, TrpoPid, TrpoRp, make_algorithm
     from learner.config import Algorithm
 
     assert set(get_args(Algorithm)) == set(ALGORITHMS)
-    for name, cls in (("cpo", Cpo), ("trpo", Trpo), ("trpo_rp", TrpoRp)):
+    for name, cls in (("cpo", Cpo), ("trpo", Trpo), ("trpo_rp", TrpoRp), ("trpo_lag", TrpoLag), ("trpo_pid", TrpoPid)):
         algo = make_algorithm(LearnerConfig(algorithm=name))
         assert isinstance(algo, cls) and algo.name == name
-    assert [make_algorithm(LearnerConfig(algorithm=n)).uses_cost for n in ("cpo", "trpo", "trpo_rp")] == [
-        True,
-        False,
-        False,
-    ]
+    names = ("cpo", "trpo", "trpo_rp", "trpo_lag", "trpo_pid")
+    assert [make_algorithm(LearnerConfig(algorithm=n)).uses_cost for n in names] == [True, False, False, True, True]
     # TRPO-RP optimises r - k c (k = 2: 1 - 2 * 0.5 = 0), the others r itself
     r, c = np.array([1.0, 2.0]), np.array([0.5, 0.0])
     np.testing.assert_array_equal(

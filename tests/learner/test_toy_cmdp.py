@@ -1,4 +1,5 @@
-"""Tiny-budget learning runs on the toy CMDP: CPO keeps to its cost limit, TRPO does not, TRPO-RP is between.
+"""Tiny-budget learning runs on the toy CMDP: CPO and the Lagrangian TRPOs keep to the cost limit, TRPO does not,
+TRPO-RP is between.
 
 These are learning checks with fixed seeds and wide margins (expected costs ~2 / ~5 / ~10 per episode).
 """
@@ -13,9 +14,14 @@ COST_LIMIT = 2.0
 ITERATIONS = 50
 
 
+#: multiplier gains for the toy's cost units (~2-10 per episode, against the relocate task's ~0.05-0.4)
+LAGRANGIAN = {"lagrangian_lr": 0.5, "pid_kp": 1.0, "pid_ki": 0.2, "pid_kd": 1.0}
+
+
 def _config(algorithm: str) -> LearnerConfig:
     return LearnerConfig(
         algorithm=algorithm,
+        **LAGRANGIAN,
         kl_delta=0.05,  # a larger trust region than the paper's so the toy converges in 50 updates
         cost_limit=COST_LIMIT,
         gamma=0.9,
@@ -35,7 +41,7 @@ def _config(algorithm: str) -> LearnerConfig:
 @pytest.fixture(scope="module")
 def final_costs() -> dict[str, tuple[float, list[float]]]:
     out = {}
-    for algorithm in ("trpo", "trpo_rp", "cpo"):
+    for algorithm in ("trpo", "trpo_rp", "cpo", "trpo_lag", "trpo_pid"):
         learner = Learner(OBS_DIM, 1, _config(algorithm), seed=0)
         history = train(learner, ITERATIONS, episodes=32, seed=1)
         out[algorithm] = (expected_episode_cost(learner.numpy_params()), history)
@@ -53,6 +59,20 @@ def test_cpo_ends_at_its_cost_limit(final_costs):
     assert cost <= 1.1 * COST_LIMIT
     assert np.mean(history[-10:]) <= 1.1 * COST_LIMIT
     assert cost > 0.5 * COST_LIMIT  # it still pursues reward up to the limit rather than collapsing to 0
+
+
+@pytest.mark.parametrize("algorithm", ["trpo_lag", "trpo_pid"])
+def test_lagrangian_trpo_ends_at_its_cost_limit(final_costs, algorithm):
+    cost, history = final_costs[algorithm]
+    assert 0.5 * COST_LIMIT < cost <= 1.25 * COST_LIMIT  # seed 0: 2.34 (gradient ascent), 1.97 (PID)
+    assert np.mean(history[-10:]) <= 1.1 * COST_LIMIT
+
+
+def test_pid_settles_where_gradient_ascent_still_swings(final_costs):
+    """The PID multiplier's proportional and derivative terms damp the cost's swings around the limit that the
+    integral-only rule (plain gradient ascent) leaves."""
+    swing = {a: np.ptp(final_costs[a][1][-20:]) for a in ("trpo_lag", "trpo_pid")}
+    assert swing["trpo_pid"] < swing["trpo_lag"]
 
 
 def test_trpo_rp_sits_between_cpo_and_trpo(final_costs):

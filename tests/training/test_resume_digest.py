@@ -63,3 +63,18 @@ def test_an_unshielded_checkpoint_that_kept_the_inert_setting_still_resumes(tmp_
 def test_new_shielded_runs_train_on_the_proposed_action_unless_told():
     assert load_config("trpo_shield").shield.learner_action == "proposed"
     assert load_config("trpo_shield", ["shield.learner_action=executed"]).shield.learner_action == "executed"
+
+
+def test_every_setting_added_since_the_oldest_runs_is_declared_with_the_value_they_ran_with():
+    """A new config field missing from ADDED_LATER would enter the digest of every older run and refuse its resume
+    (the published checkpoints among them): each field an old trial's config.yaml lacks must be declared."""
+    from service.config import RunConfig
+
+    old = runs.load_yaml(DATA / "cpo_seed2_config.yaml")
+    declared = {(section, key) for section, key, _ in runs.ADDED_LATER}
+    for section, values in RunConfig().model_dump(mode="json").items():
+        if isinstance(values, dict):
+            missing = {(section, key) for key in values if key not in old.get(section, {})} - declared
+            assert not missing, (
+                f"declare in service.training.runs.ADDED_LATER, with the value older runs implied: {missing}"
+            )
