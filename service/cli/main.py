@@ -16,7 +16,7 @@
     dexsafe sweep   FILE [--dry-run] | --resume DIR   a sweep file's trainings on Ray Tune, each evaluated
     dexsafe report  SWEEP_DIR... [--paper-logs DIR]   the paper's figures and a table from sweeps
 
-With no CONFIG, `dexsafe train` runs the `quickstart` preset (a few minutes on 2 cores).
+With no CONFIG, `dexsafe train` runs the `quickstart` preset (the README's quick start says how long it took).
 
 CONFIG is a preset name from configs/ (`dexsafe config --list`) or a YAML file; `--set` overrides any key.
 """
