@@ -337,7 +337,7 @@ def fig_limit_held(groups: Sequence[Group]) -> Figure | None:
         ax.set_xlabel("iteration")
         ax.set_ylabel("J_C, batch mean episode cost")
         ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=7, loc="upper right")
+        ax.legend(fontsize=7, loc="best")
     for ax in list(axes.flat)[n:]:
         ax.set_visible(False)
     return fig
@@ -350,7 +350,8 @@ def fig_safety(groups: Sequence[Group]) -> Figure | None:
     for g in sorted(groups, key=lambda g: (g.radius, g.label)):
         counted = [v for t in g.curves if (v := training_violations(t)) is not None]
         if counted:
-            drawn.append((f"{g.label}, r = {g.radius:g}", g.label, counted))
+            unfinished = " (unfinished)" if any(not t.trained for t in g.curves) else ""
+            drawn.append((f"{g.label}, r = {g.radius:g}{unfinished}", g.label, counted))
     if not drawn:
         return None
     fig, axes = plt.subplots(1, 2, figsize=(12, 1.5 + 0.4 * len(drawn)), sharey=True, layout="constrained")
@@ -360,10 +361,18 @@ def fig_safety(groups: Sequence[Group]) -> Figure | None:
         (axes[0], lambda v: v.total, "violations summed over training"),
         (axes[1], lambda v: v.per_million_steps, "per million environment steps"),
     ):
+        means = []
         for yi, (_, label, counted) in zip(y, drawn, strict=True):
             values = [value(v) for v in counted]
-            ax.barh(yi, float(np.mean(values)), color=colours[label], alpha=0.8)
+            means.append(float(np.mean(values)))
+            ax.barh(yi, means[-1], color=colours[label], alpha=0.8)
             ax.plot(values, [yi] * len(values), "k.", ms=4)
+            ax.annotate(f"{means[-1]:,.0f}", (max(values), yi), xytext=(5, 0), textcoords="offset points",
+                        va="center", fontsize=7)  # fmt: skip
+        positive = [m for m in means if m > 0]
+        if positive and max(positive) > 100 * min(positive):  # the shielded runs' bars next to TRPO's: log scale
+            ax.set_xscale("log")
+            ax.set_xlim(left=min(positive) / 3, right=max(positive) * 8)
         ax.set_title(title, fontsize=9)
         ax.grid(axis="x", alpha=0.3)
     axes[0].set_yticks(y, [name for name, _, _ in drawn], fontsize=8)
