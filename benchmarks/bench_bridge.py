@@ -53,10 +53,11 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def dexsafe(args: list[str], log: Path, key_file: Path) -> subprocess.Popen[bytes]:
+def dexsafe(args: list[str], log: Path, key_file: Path, prefix: tuple[str, ...] = ()) -> subprocess.Popen[bytes]:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    key = ["--key", str(key_file)] if args[0] == "bridge" else []
     return subprocess.Popen(
-        [sys.executable, "-m", "service.cli", *args, *(["--key", str(key_file)] if args[0] == "bridge" else [])],
+        [*prefix, sys.executable, "-m", "service.cli", *args, *key],
         cwd=REPO,
         env=env,
         stdout=log.open("w"),
@@ -81,6 +82,24 @@ def stop(proc: subprocess.Popen[bytes]) -> None:
             proc.kill()
 
 
+#: Where the bridge process runs in `--variants` (item 4 of issue 37): a launch prefix, and whether all its
+#: threads get SCHED_FIFO once it is ready. CPU 1 is the bridge's; the robot stays unpinned and at normal
+#: priority except in "fifo-both". Needs root (or CAP_SYS_NICE) for nice -5 and SCHED_FIFO.
+FIFO_PRIORITY = 50
+VARIANTS: dict[str, tuple[tuple[str, ...], bool]] = {
+    "plain": ((), False),
+    "taskset": (("taskset", "-c", "1"), False),
+    "nice-5": (("nice", "-n", "-5"), False),
+    "fifo": ((), True),
+    "fifo+taskset": (("taskset", "-c", "1"), True),
+    "fifo-both": ((), True),  # the robot process too: the whole control path real-time
+}
+
+
+def load() -> str:
+    return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+
+
 def pct(values: list[float] | np.ndarray, q: float) -> float:
     return float(np.percentile(np.asarray(values, dtype=np.float64), q))
 
@@ -88,14 +107,20 @@ def pct(values: list[float] | np.ndarray, q: float) -> float:
 class Bridge:
     """A bridge process and this process's session watching its statuses (and publishing policies)."""
 
-    def __init__(self, tmp: Path, robot: str, port: int, constraint: str, shield: bool, tag: str) -> None:
+    def __init__(
+        self, tmp: Path, robot: str, port: int, constraint: str, shield: bool, tag: str, variant: str = "plain"
+    ) -> None:
         self.log = tmp / f"bridge-{tag}.log"
         self.key_file = tmp / "key"
         self.key_file.write_bytes(KEY)
         args = ["bridge", "--robot", robot, "--listen", f"tcp/127.0.0.1:{port}", "--set", f"constraint={constraint}"]
         args += ["--set", f"shield.enabled={'true' if shield else 'false'}"]
-        self.proc = dexsafe(args, self.log, self.key_file)
+        prefix, realtime = VARIANTS[variant]
+        self.proc = dexsafe(args, self.log, self.key_file, prefix)
         wait_line(self.log, "ready", 600, self.proc)
+        if realtime:  # after start-up (numba, imports), so a real-time start-up never starves the machine
+            chrt = ["chrt", "--all-tasks", "--fifo", "--pid", str(FIFO_PRIORITY), str(self.proc.pid)]
+            subprocess.run(chrt, check=True)
         self.publisher = PolicyPublisher(
             StreamConfig.model_validate(
                 {
@@ -131,7 +156,9 @@ class Bridge:
         stop(self.proc)
 
 
-def robot_sim(tmp: Path, robot: str, port: int, constraint: str, tag: str, *sets: str) -> dict[str, Any]:
+def robot_sim(
+    tmp: Path, robot: str, port: int, constraint: str, tag: str, *sets: str, realtime: bool = False
+) -> dict[str, Any]:
     out, log = tmp / f"sim-{tag}.json", tmp / f"sim-{tag}.log"
     args = ["robot-sim", "--robot", robot, "--connect", f"tcp/127.0.0.1:{port}", "--out", str(out)]
     args += ["--set", f"constraint={constraint}"]
@@ -139,6 +166,9 @@ def robot_sim(tmp: Path, robot: str, port: int, constraint: str, tag: str, *sets
         args += ["--set", s]
     proc = dexsafe(args, log, tmp / "key")
     try:
+        if realtime:  # once started (its first line), before its first episode (which waits for a status)
+            wait_line(log, "dexsafe: robot-sim", 600, proc)
+            subprocess.run(["chrt", "--all-tasks", "--fifo", "--pid", str(FIFO_PRIORITY), str(proc.pid)], check=True)
         proc.wait(timeout=3600)
     finally:
         stop(proc)
@@ -167,13 +197,61 @@ def fmt(s: dict[str, float]) -> str:
     return f"{success}, violations/episode {s['viol']:.2f} ± {s['viol_ci']:.2f}"
 
 
+def variants(args: argparse.Namespace) -> None:
+    """The round trip with the bridge process placed and prioritised each way, interleaved in rounds so that
+    the machine's load drifts over all of them alike; shield on, the robot at 100 Hz on the real clock."""
+    params, meta = runs.load_final_policy(args.run_dir)
+    base = runs.read_config(args.run_dir)
+    constraint = base.constraint.model_dump_json()
+    names = args.variants.split(",")
+    rtts: dict[str, list[float]] = {v: [] for v in names}
+    missed: dict[str, int] = dict.fromkeys(names, 0)
+    per_round: dict[str, list[float]] = {v: [] for v in names}
+    steps = int(args.seconds * 100)
+    print(f"start {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}, load average {load()}", flush=True)
+    with tempfile.TemporaryDirectory(prefix="bench_bridge_") as tmp_name:
+        tmp = Path(tmp_name)
+        for r in range(args.rounds):
+            for v in names:
+                robot, port, tag = f"bench{os.getpid()}r{r}{v.replace('+', '')}", free_port(), f"{v}-{r}"
+                bridge = Bridge(tmp, robot, port, constraint, True, tag, variant=v)
+                try:
+                    bridge.publish_and_wait(PolicySource(params, meta, str(args.run_dir)))
+                    horizon = min(steps, base.env.horizon)
+                    rt = robot_sim(
+                        tmp, robot, port, constraint, f"rt-{tag}", "rate_hz=100", f"horizon={horizon}",
+                        f"episodes={max(1, steps // horizon)}", realtime=v == "fifo-both",
+                    )  # fmt: skip
+                finally:
+                    bridge.close()
+                rtts[v] += rt["round_trips_us"]
+                missed[v] += rt.get("missed", 0)
+                per_round[v].append(rt["round_trip_us_p99"] / 1e3)
+                print(f"round {r} {v:13s} p99 {per_round[v][-1]:.2f} ms, load {load()}", flush=True)
+    print(f"end {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())}, load average {load()}")
+    print(f"\nround trip, shield on, 100 Hz, {args.rounds} rounds x {args.seconds:g} s per variant:")
+    for v in names:
+        ms = np.asarray(rtts[v]) / 1e3
+        print(
+            f"{v:13s} p50 {pct(ms, 50):.2f} ms, p99 {pct(ms, 99):.2f} ms, max {ms.max():.1f} ms over {len(ms)}; "
+            f"missed the 10 ms tick {missed[v]}; p99 per round {', '.join(f'{x:.2f}' for x in per_round[v])}"
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run_dir", type=Path, help="a run directory with a final policy")
     parser.add_argument("--deliveries", type=int, default=50)
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--episodes", type=int, default=40)
+    parser.add_argument(
+        "--variants", default=None, help=f"only the round trip, for these bridge placements: {','.join(VARIANTS)}"
+    )
+    parser.add_argument("--rounds", type=int, default=2, help="with --variants: interleaved rounds")
     args = parser.parse_args()
+    if args.variants:
+        variants(args)
+        return
 
     params, meta = runs.load_final_policy(args.run_dir)
     base = runs.read_config(args.run_dir)

@@ -6,6 +6,11 @@ stamp is a new task) and then the joint states, all stamped now; the command tha
 is counted as missed and the previous setpoint is kept, as a servo would; the hold command (a trajectory
 with no point) applies the gravity-compensated hold. Episode k resets with `dexsafe eval`'s seed k, so
 success and violations compare with `dexsafe eval` of the same policy and shield.
+
+In lockstep (`lockstep=true`) the run does not depend on the machine's load: the inputs block rather than
+drop, each new goal is put until the bridge's status acknowledges it (`task_stamp`), and a state whose
+answer does not come within 0.2 s is put again (the bridge answers a repeated stamp with the same
+command). Each episode records the SHA-256 of its executed actions, so two runs can be compared exactly.
 """
 
 from __future__ import annotations
@@ -300,6 +305,7 @@ def robot_sim_main(config: RobotSimConfig, out: Path | None = None, stop: thread
         "round_trip_us_p99": float(np.percentile(rtt, 99)),
         "round_trip_us_max": float(np.max(rtt)),
         "round_trips": len(sim.round_trips_us),
+        "round_trips_us": [round(x, 1) for x in sim.round_trips_us],  # every one, for pooled percentiles
         "late_commands": sim.late,
         "bad_commands": sim.bad_commands,
         "resent_states": sim.resent,
