@@ -22,7 +22,7 @@ from service.sweep import paper
 from service.sweep.results import (
     Group,
     j_c,
-    limit_for,
+    limits_for,
     paired,
     pooled,
     pooled_success,
@@ -301,23 +301,24 @@ def fig5_experiments(groups: Sequence[Group], logs: list[paper.PaperLog]) -> Fig
 
 
 def fig_limit_held(groups: Sequence[Group]) -> Figure | None:
-    """J_C per iteration against its cost limit (dotted; 1.1 x the limit faint), one panel per sweep and radius
-    with a constrained learner: each configuration's mean over seeds, each seed thin."""
-    panels: dict[tuple[str, float], list[tuple[Group, float]]] = {}
+    """J_C per iteration against a cost limit (dotted; 1.1 x the limit faint), one panel per radius and limit that
+    a constrained learner was given: each configuration measured by it (`limits_for`: TRPO too), its mean over
+    seeds, each seed thin."""
+    panels: dict[tuple[float, float], list[Group]] = {}
     for g in groups:
-        limit = limit_for(g, groups)
-        if limit is not None and any(t.rows for t in g.trials):
-            panels.setdefault((g.sweep, g.radius), []).append((g, limit))
+        if any(t.rows for t in g.trials):
+            for limit in limits_for(g, groups):
+                panels.setdefault((g.radius, limit), []).append(g)
+    panels = dict(sorted(panels.items()))
     if not panels:
         return None
     n = len(panels)
     ncols = min(n, 3)
     nrows = math.ceil(n / ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(5.5 * ncols, 4.2 * nrows), squeeze=False, layout="constrained")
-    colours = _colours([g for members in panels.values() for g, _ in members])
-    for ax, ((sweep, radius), members) in zip(axes.flat, panels.items(), strict=False):
-        limits = list(dict.fromkeys(limit for _, limit in members))
-        for g, _ in members:
+    colours = _colours([g for members in panels.values() for g in members])
+    for ax, ((radius, limit), members) in zip(axes.flat, panels.items(), strict=False):
+        for g in members:
             runs = [t for t in g.trials if t.rows]
             penalty = g.config.constraint.penalty
             for t in runs:
@@ -328,12 +329,10 @@ def fig_limit_held(groups: Sequence[Group]) -> Figure | None:
             seeds = len(runs)
             ax.plot([r["iteration"] for r in runs[0].rows[:shortest]], mean, color=colours[g.label],
                     label=f"{g.label} ({seeds} seed{'s' * (seeds > 1)})")  # fmt: skip
-        for limit in limits:
-            colour = "black" if len(limits) == 1 else colours[next(g.label for g, lim in members if lim == limit)]
-            ax.axhline(limit, color=colour, ls=":", lw=1.4, label=f"cl = {limit:g}")
-            ax.axhline(1.1 * limit, color=colour, ls=":", lw=0.8, alpha=0.5, label=f"1.1 cl = {1.1 * limit:.3g}")
+        ax.axhline(limit, color="black", ls=":", lw=1.4, label=f"cl = {limit:g}")
+        ax.axhline(1.1 * limit, color="black", ls=":", lw=0.8, alpha=0.5, label=f"1.1 cl = {1.1 * limit:.3g}")
         ax.set_yscale("log")
-        ax.set_title(f"{sweep}: r = {radius:g} m", fontsize=9)
+        ax.set_title(f"r = {radius:g} m, cost limit {limit:g}", fontsize=9)
         ax.set_xlabel("iteration")
         ax.set_ylabel("J_C, batch mean episode cost")
         ax.grid(alpha=0.3, which="both")

@@ -24,8 +24,8 @@ from service.sweep.results import (
     evaluation_of,
     group_trials,
     iterations_to,
-    limit_for,
     limit_held,
+    limits_for,
     load_trials,
     paired,
     pooled,
@@ -427,12 +427,12 @@ def _cell(values: Sequence[float | int | None], fmt: str) -> str:
 
 
 def limit_rows(groups: Sequence[Group]) -> list[list[str]]:
-    """Each unshielded learner of a sweep with a constrained learner, against its cost limit (`limit_for`)."""
+    """Each unshielded learner against each cost limit it is measured by (`limits_for`), by radius and limit."""
     rows = []
-    for g in groups:
-        limit = limit_for(g, groups)
+    measured = [(g, limit) for g in groups for limit in limits_for(g, groups)]
+    for g, limit in sorted(measured, key=lambda pair: (pair[0].radius, pair[1])):
         trials = [t for t in g.trials if t.rows]
-        if limit is None or not trials:
+        if not trials:
             continue
         held = [limit_held(t, limit) for t in trials]
         rows.append(
@@ -470,9 +470,9 @@ LIMIT_COLUMNS = [
 LIMIT_NOTES = f"""\
 J_C is each training batch's mean episode cost (cost units; cl / c is the limit in violations per episode). Per
 seed, in the order of the seeds column. "Later iterations" are those after the first one under the limit; — where
-there are none, or the limit was never met. TRPO and TRPO-RP ignore the limit: they are measured against that of
-the constrained learners of their sweep at their radius. λ: the Lagrangian learners' multiplier
-(`{LAMBDA}`), — for the others."""
+there are none, or the limit was never met. TRPO and TRPO-RP ignore the limit: they are measured against each
+limit a constrained learner was given at their radius, in any of the sweeps reported. λ: the Lagrangian
+learners' multiplier (`{LAMBDA}`), — for the others."""
 
 
 def safety_rows(groups: Sequence[Group]) -> list[list[str]]:

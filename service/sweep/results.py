@@ -314,24 +314,26 @@ def limit_held(trial: TrialData, limit: float) -> LimitHeld | None:
     )
 
 
-def limit_for(group: Group, groups: Sequence[Group]) -> float | None:
-    """The cost limit a configuration is measured against: a constrained learner's own; for TRPO and TRPO-RP, that
-    of the constrained learners of its sweep at its radius when they share one. None for a configuration of a
-    sweep without a constrained learner, shielded or untrained."""
+def limits_for(group: Group, groups: Sequence[Group]) -> list[float]:
+    """The cost limits a configuration is measured against: a constrained learner's own; for TRPO and TRPO-RP
+    (which ignore theirs), each limit of an unshielded constrained learner at its radius, from any sweep given, so
+    that the reference runs of a binding limit may sit in a sweep of their own. None for shielded or untrained
+    configurations."""
     c = group.config
     if c.shield.enabled or c.iterations == 0:
-        return None
+        return []
     if c.learner.algorithm in CONSTRAINED:
-        return float(c.learner.cost_limit)
-    peers = {
-        float(g.config.learner.cost_limit)
-        for g in groups
-        if g.sweep == group.sweep
-        and g.radius == group.radius
-        and g.config.learner.algorithm in CONSTRAINED
-        and not g.config.shield.enabled
-    }
-    return peers.pop() if len(peers) == 1 else None
+        return [float(c.learner.cost_limit)]
+    return sorted(
+        {
+            float(g.config.learner.cost_limit)
+            for g in groups
+            if g.radius == group.radius
+            and g.config.learner.algorithm in CONSTRAINED
+            and not g.config.shield.enabled
+            and g.config.iterations > 0
+        }
+    )
 
 
 class TrainingViolations(NamedTuple):

@@ -409,7 +409,7 @@ def test_the_limit_held_table_from_hand_worked_j_c(tmp_path, monkeypatch):
     held = results.limit_held(cpo.trials[0], 0.05)
     assert held.mean_last == pytest.approx(0.154 / 3) and held.lambda_amplitude == pytest.approx(0.3)
     monkeypatch.undo()
-    assert results.limit_for(trpo, groups) == 0.05 and results.limit_for(shielded, groups) is None
+    assert results.limits_for(trpo, groups) == [0.05] and results.limits_for(shielded, groups) == []
     # TRPO, no J_C column: violations x c = 0.2, 0.1, 0.09, 0.08, 0.07, 0.06, never under 0.05; mean 0.1
     assert report.limit_rows(groups) == [
         ["CPO", "0.03", "0.05 (5)", "123", "2", "66.7", "33.3", "0.059", "2", "60.0", "50.0"],
@@ -433,7 +433,7 @@ def test_safety_during_training_sums_violations_over_every_training_episode(tmp_
     assert totals == [600.0, 7080.0, 12000.0]
     held = figures.fig_limit_held(groups)
     (ax,) = [a for a in held.axes if a.get_visible()]
-    assert ax.get_title() == "any_name: r = 0.03 m"
+    assert ax.get_title() == "r = 0.03 m, cost limit 0.05"
     limits = {line.get_label(): line.get_ydata()[0] for line in ax.get_lines() if "cl" in line.get_label()}
     assert limits == {"cl = 0.05": 0.05, "1.1 cl = 0.055": pytest.approx(0.055)}
 
@@ -527,3 +527,30 @@ def test_the_authors_logs_give_the_reference_readmes_numbers(preset, radius, at_
     assert log is not None and log.experiment == 1
     curve = paper.read_curve(log, config.constraint.penalty)
     assert results.iterations_to(curve.iterations, curve.success, 90) == at_90
+
+
+def test_trpo_in_a_sweep_of_its_own_is_measured_against_every_limit_at_its_radius(tmp_path):
+    """Keyed on contents, not sweeps: the binding sweep's CPO (cl = 0.05) and the reproduction's (cl = 0.25) at
+    r = 0.03 give TRPO from a third sweep two rows and two panels; the TRPO at r = 0.05 has no limit to meet."""
+    one = {"as_trained": ([1], [1], [1])}
+    at_003 = ["constraint.radius=0.03", "iterations=2"]
+    binding = _sweep(tmp_path, "b", [("cpo", 123, "cpo", [*at_003, "learner.cost_limit=0.05"], [0, 9], [9, 4], 1, one)])
+    repro = _sweep(tmp_path, "r", [("cpo", 123, "cpo", at_003, [0, 9], [30, 20], 1.0, one)])
+    reference = _sweep(tmp_path, "t", [
+        ("trpo,seed=1", 1, "trpo", at_003, [0, 9], [30, 10], 1.0, one),
+        ("trpo_r5,seed=1", 1, "trpo", ["iterations=2"], [0, 9], [30, 10], 1.0, one),
+    ])  # fmt: skip
+    groups = results.group_trials([t for d in (binding, repro, reference) for t in results.load_trials(d)])
+    trpo = next(g for g in groups if g.sweep == "t" and g.radius == 0.03)
+    assert results.limits_for(trpo, groups) == [0.05, 0.25]
+    assert results.limits_for(next(g for g in groups if g.radius == 0.05), groups) == []
+    rows = report.limit_rows(groups)
+    # TRPO's violations 30, 10 x c = 0.3, 0.1: never under 0.05; under 0.25 at iteration 1
+    assert [(r[0].split()[0], r[2], r[4]) for r in rows if r[0].startswith("TRPO")] == [
+        ("TRPO", "0.05 (5)", "—"), ("TRPO", "0.25 (25)", "1"),
+    ]  # fmt: skip
+    fig = figures.fig_limit_held(groups)
+    assert [ax.get_title() for ax in fig.axes if ax.get_visible()] == [
+        "r = 0.03 m, cost limit 0.05",
+        "r = 0.03 m, cost limit 0.25",
+    ]
