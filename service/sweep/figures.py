@@ -20,6 +20,8 @@ from matplotlib.figure import Figure
 
 from service.sweep import paper
 from service.sweep.results import (
+    ALGORITHMS,
+    CONSTRAINED,
     Group,
     j_c,
     limits_for,
@@ -99,15 +101,21 @@ def _legend_below(axes: Sequence[Any] | np.ndarray, ncols: int) -> None:
 
 
 def _cost_limits(ax: Any, groups: Sequence[Group]) -> None:
-    """CPO's cost limit in violations per episode (J_C <= limit is limit / c violations), dotted: where the
-    curves stay below it, the constraint is slack and CPO's step is TRPO's."""
+    """The constrained learners' cost limits in violations per episode (J_C <= limit is limit / c violations),
+    dotted: where the curves stay below one, the constraint is slack and CPO's step is TRPO's."""
     limits: dict[float, float] = {}
+    names: dict[float, list[str]] = {}
     for g in groups:
         c = g.config
-        if c.learner.algorithm == "cpo" and c.constraint.penalty > 0:
-            limits.setdefault(c.learner.cost_limit / c.constraint.penalty, c.learner.cost_limit)
+        if c.learner.algorithm in CONSTRAINED and not c.shield.enabled and c.constraint.penalty > 0:
+            per_episode = c.learner.cost_limit / c.constraint.penalty
+            limits.setdefault(per_episode, c.learner.cost_limit)
+            name = ALGORITHMS.get(c.learner.algorithm, c.learner.algorithm)
+            names.setdefault(per_episode, [])
+            if name not in names[per_episode]:
+                names[per_episode].append(name)
     for per_episode, limit in sorted(limits.items()):
-        text = f"CPO's limit, J_C ≤ {limit:g}"
+        text = f"{', '.join(names[per_episode])}'s limit, J_C ≤ {limit:g}"
         ax.axhline(per_episode, color="grey", ls=":", lw=1.2, label=text)
         ax.text(0.25, per_episode, text, transform=ax.get_yaxis_transform(), ha="left", va="bottom", fontsize=7,
                 color="grey")  # fmt: skip
