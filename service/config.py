@@ -39,8 +39,8 @@ class EnvConfig(Frozen):
         lt=1,
         description=(
             "p: the simulated plant differs from the model the shield predicts with: every body's mass and inertia, "
-            "every dof's damping and armature, every actuator's gain and bias each scaled by its own factor in "
-            "[1 - p, 1 + p], drawn per episode (service/task/plant.py); 0: the model itself (default)"
+            "every dof's damping and armature, every servo's kp (its gain and bias together) each scaled by its "
+            "own factor in [1 - p, 1 + p], drawn per episode (service/task/plant.py); 0: the model itself (default)"
         ),
     )
     plant_delay: int = Field(

@@ -4,9 +4,13 @@ The relocate environment simulates its hand with the model it was built from, an
 that same model. A real hand's masses, damping and servo gains differ from any model of it by tens of per
 cent, and its commands arrive late. `Plant` makes the simulation such a hand, seeded per episode:
 
-- every body's mass and inertia, every dof's damping and armature, every actuator's gain (`gainprm[0]`, the
-  position servo's kp) and bias (`biasprm[1]`, its −stiffness) are each multiplied by their own factor drawn
-  uniformly in [1 − p, 1 + p] (`PlantSpec.scale` = p; `draw_factors`);
+- every body's mass and inertia, every dof's damping and armature, and every actuator's servo gain kp are each
+  multiplied by their own factor drawn uniformly in [1 − p, 1 + p] (`PlantSpec.scale` = p; `draw_factors`). The
+  kp factor scales the actuator's gain (`gainprm[0]`) and bias (`biasprm[1]`, its −stiffness) together, so a
+  servo's setpoint stays where its command puts it and only its stiffness is off: drawn apart, gain and bias
+  would move every setpoint by up to ±p/(1 ∓ p) of its range, a calibration error, and the reproduction's CPO
+  (seed 123) then succeeded in 45 % of episodes at p = 0.2 against 95 % with one kp factor (20 episodes each,
+  2026-12-24);
 - each command is applied `PlantSpec.delay` = k control steps after it was computed (`DelayLine`); the first
   k steps of an episode apply the control the plant holds at reset (`MjData.ctrl` after the reset: zeros).
 
@@ -67,13 +71,12 @@ class PlantFactors(NamedTuple):
     body_inertia: Array  # [nbody] (one factor for a body's three principal moments)
     dof_damping: Array  # [nv]
     dof_armature: Array  # [nv]
-    actuator_gain: Array  # [nu] gainprm[:, 0]
-    actuator_bias: Array  # [nu] biasprm[:, 1]
+    actuator_kp: Array  # [nu] gainprm[:, 0] and biasprm[:, 1] together
 
     @staticmethod
     def nominal(model: mujoco.MjModel) -> PlantFactors:
-        b, v, u = np.ones(model.nbody), np.ones(model.nv), np.ones(model.nu)
-        return PlantFactors(b, b.copy(), v, v.copy(), u, u.copy())
+        b, v = np.ones(model.nbody), np.ones(model.nv)
+        return PlantFactors(b, b.copy(), v, v.copy(), np.ones(model.nu))
 
 
 class NominalParameters(NamedTuple):
@@ -106,8 +109,7 @@ def draw_factors(model: mujoco.MjModel, scale: float, seed: int | tuple[int, ...
     mass, inertia = rng.uniform(lo, hi, model.nbody), rng.uniform(lo, hi, model.nbody)
     mass[0] = inertia[0] = 1.0  # the world body
     damping, armature = rng.uniform(lo, hi, model.nv), rng.uniform(lo, hi, model.nv)
-    gain, bias = rng.uniform(lo, hi, model.nu), rng.uniform(lo, hi, model.nu)
-    return PlantFactors(mass, inertia, damping, armature, gain, bias)
+    return PlantFactors(mass, inertia, damping, armature, rng.uniform(lo, hi, model.nu))
 
 
 def apply_factors(
@@ -120,8 +122,8 @@ def apply_factors(
     model.body_inertia[:] = nominal.body_inertia * factors.body_inertia[:, None]
     model.dof_damping[:] = nominal.dof_damping * factors.dof_damping
     model.dof_armature[:] = nominal.dof_armature * factors.dof_armature
-    model.actuator_gainprm[:, 0] = nominal.actuator_gain * factors.actuator_gain
-    model.actuator_biasprm[:, 1] = nominal.actuator_bias * factors.actuator_bias
+    model.actuator_gainprm[:, 0] = nominal.actuator_gain * factors.actuator_kp
+    model.actuator_biasprm[:, 1] = nominal.actuator_bias * factors.actuator_kp
     if any(np.any(f != 1.0) for f in factors):
         mujoco.mj_setConst(model, scratch if scratch is not None else mujoco.MjData(model))
 

@@ -67,8 +67,10 @@ def test_episode_plant_scales_the_model():
     np.testing.assert_array_equal(m.body_inertia, nominal.body_inertia * f.body_inertia[:, None])
     np.testing.assert_array_equal(m.dof_damping, nominal.dof_damping * f.dof_damping)
     np.testing.assert_array_equal(m.dof_armature, nominal.dof_armature * f.dof_armature)
-    np.testing.assert_array_equal(m.actuator_gainprm[:, 0], nominal.actuator_gain * f.actuator_gain)
-    np.testing.assert_array_equal(m.actuator_biasprm[:, 1], nominal.actuator_bias * f.actuator_bias)
+    np.testing.assert_array_equal(m.actuator_gainprm[:, 0], nominal.actuator_gain * f.actuator_kp)
+    np.testing.assert_array_equal(m.actuator_biasprm[:, 1], nominal.actuator_bias * f.actuator_kp)
+    # One kp factor per servo: the setpoint gain / stiffness (500 / 200 for the arm) is the nominal one.
+    np.testing.assert_allclose(m.actuator_gainprm[:6, 0] / -m.actuator_biasprm[:6, 1], 2.5, rtol=1e-14)
     # The forearm (body 3, 4 kg) is 30 % heavier or lighter at most; MuJoCo's derived subtree mass follows.
     assert 0.7 * 4.0 <= m.body_mass[3] <= 1.3 * 4.0
     assert m.body_subtreemass[3] == pytest.approx(m.body_mass[3:28].sum())
