@@ -3,6 +3,7 @@ RLlib's module, and one RLlib PPO iteration on the task with the shield."""
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -104,7 +105,7 @@ def _policy_with_normaliser(seed: int) -> dict[str, np.ndarray]:
     return params
 
 
-@pytest.mark.parametrize("source", ["normalised", "trained"])
+@pytest.mark.parametrize("source", ["normalised", pytest.param("trained", marks=pytest.mark.mujoco)])
 def test_rllib_module_mean_equals_dexsafe_policy_mean(source: str) -> None:
     if source == "trained":
         from learner.policy_io import load_policy
@@ -188,3 +189,22 @@ def test_one_ppo_iteration_with_the_shield_and_the_bc_start(ray_cluster: str) ->
         assert DEFAULT_MODULE_ID in result["learners"]
     finally:
         algo.stop()
+
+
+def test_example_config_is_dexsafe_iteration_sized(monkeypatch: pytest.MonkeyPatch) -> None:
+    """examples/rllib_ppo.py's defaults: one PPO iteration samples what a dexsafe iteration samples (200 episodes
+    of 200 steps), with dexsafe's policy sizes and gamma / GAE lambda; its flags reach env_config."""
+    import importlib.util
+
+    path = Path(__file__).parents[2] / "examples/rllib_ppo.py"
+    spec = importlib.util.spec_from_file_location("rllib_ppo", path)
+    assert spec is not None and spec.loader is not None
+    example = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "rllib_ppo", example)  # dataclasses look their module up there
+    spec.loader.exec_module(example)
+    args = example.Args(shield=True, radius=0.03)
+    config = example.ppo_config(args)
+    assert config.train_batch_size_per_learner == 200 * 200
+    assert (config.gamma, config.lambda_) == (0.995, 0.97)
+    assert config.env_config == {"horizon": 200, "constraint": {"radius": 0.03}, "shield": {"enabled": True}}
+    assert config.model_config["fcnet_hiddens"] == [32, 32] and config.model_config["free_log_std"]
