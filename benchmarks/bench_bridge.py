@@ -13,6 +13,12 @@
    (`RolloutRunner`, what `dexsafe eval` runs on each worker) on the same seeded episodes, same shield, with
    95 % confidence intervals.
 
+    python benchmarks/bench_bridge.py RUN_DIR --variants plain,taskset,nice-5,fifo,fifo+taskset,fifo-both
+
+4. Only the round trip (shield on), with the bridge process as it is, pinned to CPU 1, at nice -5, at
+   SCHED_FIFO 50, both, and SCHED_FIFO for the robot process too; `--rounds` interleaved rounds so the
+   machine's load drifts over every variant alike (issue 37; needs root or CAP_SYS_NICE).
+
 Everything listens on 127.0.0.1 only. The machine is shared and noisy: timings are only comparable within
 one run.
 """
