@@ -208,22 +208,24 @@ def async_vector(steps: int, cores: int) -> float:
     return calls * cores / wall
 
 
-def service_pool(cores: int, envs_per_worker: int):  # type: ignore[no-untyped-def]
-    """(d)'s pool: one Ray worker per core, each stepping `envs_per_worker` environments, warmed up."""
+def service_pool(cores: int, envs_per_worker: int, pin_cores: bool = False):  # type: ignore[no-untyped-def]
+    """(d)'s pool: one Ray worker per core, each stepping `envs_per_worker` environments, warmed up; `pin_cores`:
+    worker w pinned to core w (`RolloutPool(pin_cores=True)`)."""
     from service.config import load_config
     from service.rollout.pool import RolloutPool
 
     config = load_config(None, [f"rollout.num_workers={cores}", f"rollout.envs_per_worker={envs_per_worker}"])
-    pool = RolloutPool(config)
+    pool = RolloutPool(config, pin_cores=pin_cores)
     pool.run_iteration(_policy()[0], 0, num_episodes=2 * cores * envs_per_worker)  # warm-up
     return pool
 
 
-def service_rate(pool, steps: int, iteration: int, params=None) -> tuple[float, float]:  # type: ignore[no-untyped-def]
-    """(env steps/s, the physics' share of the workers' wall time: `time/physics` over workers x wall), with the
-    policy `params` (default `_policy()`'s)."""
+def service_rate(pool, steps: int, iteration: int, params=None) -> tuple[float, float, float]:  # type: ignore[no-untyped-def]
+    """(env steps/s, the physics' share of the workers' wall time: `time/physics` over workers x wall, the tasks'
+    share of it: busy workers over workers x wall), with the policy `params` (default `_policy()`'s)."""
     r = pool.run_iteration(params or _policy()[0], iteration, num_episodes=max(1, steps // 200))
-    return r.steps / r.seconds, r.physics_seconds / (pool.num_workers * r.seconds)
+    wall = pool.num_workers * r.seconds
+    return r.steps / r.seconds, r.physics_seconds / wall, r.busy_seconds / wall
 
 
 def worker_split(steps: int, envs_per_worker: int, params=None) -> dict[str, float]:  # type: ignore[no-untyped-def]
@@ -302,6 +304,11 @@ def main() -> None:
         help="policies measured side by side in the same rounds: fresh, bc, trained or policy files, e.g. "
         "fresh,bc,trained",
     )
+    parser.add_argument(
+        "--pin-cores",
+        action="store_true",
+        help="also measure (d) with worker w pinned to core w (RolloutPool(pin_cores=True)), in the same rounds",
+    )
     parser.add_argument("--skip-iteration", action="store_true")
     parser.add_argument("--skip-split", action="store_true", help="skip (e), the split of one worker's time")
     parser.add_argument(
@@ -327,23 +334,26 @@ def main() -> None:
     from service.rollout import cluster
 
     # Idle pools cost nothing, and only one runs at a time: a logical CPU count that lets all of them exist.
-    cluster.connect(num_cpus=args.cores * len(ks))
-    pools = {k: service_pool(args.cores, k) for k in ks}
+    pinnings = [False, True] if args.pin_cores else [False]
+    cluster.connect(num_cpus=args.cores * len(ks) * len(pinnings))
+    pools = {(k, pin): service_pool(args.cores, k, pin) for k in ks for pin in pinnings}
     physics = {name: PhysicsLimit(args.steps, args.cores, files[name]) for name in names}
     # A shared machine's speed drifts by tens of per cent within minutes: (a) and (d) are measured in alternation,
     # a few seconds apart, and each round gives its own ratio.
-    cases = [(name, k) for name in names for k in ks]
+    cases = [(name, k, pin) for name in names for k in ks for pin in pinnings]
     a_rates: dict[str, list[float]] = {name: [] for name in names}
-    d_rates: dict[tuple[str, int], list[float]] = {c: [] for c in cases}
-    ratios: dict[tuple[str, int], list[float]] = {c: [] for c in cases}
-    shares: dict[tuple[str, int], list[float]] = {c: [] for c in cases}  # the physics' share of the workers' time
+    d_rates: dict[tuple[str, int, bool], list[float]] = {c: [] for c in cases}
+    ratios: dict[tuple[str, int, bool], list[float]] = {c: [] for c in cases}
+    shares: dict[tuple[str, int, bool], list[float]] = {c: [] for c in cases}  # physics' share of the workers' time
+    busy: dict[tuple[str, int, bool], list[float]] = {c: [] for c in cases}  # the tasks' share of the workers' time
     for i in range(args.rounds):
-        for name, k in cases:
+        for name, k, pin in cases:
             a_rates[name].append(physics[name].measure())
-            rate, share = service_rate(pools[k], args.steps, 1 + i, params[name])
-            d_rates[name, k].append(rate)
-            shares[name, k].append(share)
-            ratios[name, k].append(rate / a_rates[name][-1])
+            rate, share, in_tasks = service_rate(pools[k, pin], args.steps, 1 + i, params[name])
+            d_rates[name, k, pin].append(rate)
+            shares[name, k, pin].append(share)
+            busy[name, k, pin].append(in_tasks)
+            ratios[name, k, pin].append(rate / a_rates[name][-1])
     for p in physics.values():
         p.close()
     b = plain_loop(args.steps // args.cores)
@@ -355,23 +365,26 @@ def main() -> None:
         print(f"policy {name}:")
         print(f"(a) physics limit, raw mj_step, {args.cores} processes: {a:8.0f} steps/s (median of "
               f"{len(a_rates[name])}; {min(a_rates[name]):.0f}-{max(a_rates[name]):.0f})")  # fmt: skip
-        for k in ks:
-            d = float(np.median(d_rates[name, k]))
-            r = ratios[name, k]
-            print(f"(d) dexsafe rollout service, {args.cores} Ray workers x {k:2d} envs: {d:8.0f} steps/s   "
+        for case in [(name, k, pin) for k in ks for pin in pinnings]:
+            k, pin = case[1:]
+            d = float(np.median(d_rates[case]))
+            r = ratios[case]
+            pinned = ", pinned" if pin else ""
+            print(f"(d) dexsafe rollout service, {args.cores} Ray workers x {k:2d} envs{pinned}: {d:8.0f} steps/s   "
                   f"d/a = {np.median(r):.2f} (rounds {min(r):.2f}-{max(r):.2f})   "
                   f"d/c = {d / c:.2f}   d/b = {d / b:.2f}")  # fmt: skip
             # Where (d)'s gap goes: the physics inside its workers per env step against (a)'s (the physics itself
             # slower there: contention), and the physics' share of the workers' wall time (the rest: the service).
-            share = float(np.median(shares[name, k]))
+            share, in_tasks = float(np.median(shares[case])), float(np.median(busy[case]))
             inside, alone = 1e6 * share * args.cores / d, 1e6 * args.cores / a
             print(f"    inside (d)'s workers: physics {inside:.1f} µs per env step against (a)'s {alone:.1f}; "
-                  f"physics {100 * share:.0f} % of the workers' wall time")  # fmt: skip
+                  f"workers' wall time: physics {100 * share:.1f} %, in tasks {100 * in_tasks:.1f} %")  # fmt: skip
     print("goals: d/a >= 0.90 for a fresh policy and the BC start, >= 0.95 for a trained one (EnvPool's C++ "
           "Adroit: about 0.70); d/c >= 1.3")  # fmt: skip
-    pool = pools[ks[0]]
-    for other in ks[1:]:
-        pools[other].shutdown()
+    pool = pools[ks[0], False]
+    for key, other in pools.items():
+        if key != (ks[0], False):
+            other.shutdown()
     if not args.skip_split:
         for name in names:
             split = worker_split(args.steps // args.cores, ks[0], params[name])

@@ -66,6 +66,8 @@ class IterationResult(NamedTuple):
     nodes_alive: int = 0  # nodes of the cluster alive when the iteration ended
     nodes_lost: tuple[str, ...] = ()  # nodes with workers of this pool found dead during the iteration
     physics_seconds: float = 0.0  # wall time inside mj_step, summed over the tasks kept (s)
+    busy_seconds: float = 0.0  # the tasks that returned, their wall time in the workers summed (s): against workers x
+    # seconds, what the iteration's tail and the task hand-offs leave idle
 
 
 class NodeWatch:
@@ -104,10 +106,18 @@ class RolloutPool:
     """`num_workers` `RolloutRunner` actors, each reserving `rollout.worker_cpus` CPUs."""
 
     def __init__(
-        self, config: RunConfig, num_workers: int | None = None, runner: type[RolloutRunner] = RolloutRunner
+        self,
+        config: RunConfig,
+        num_workers: int | None = None,
+        runner: type[RolloutRunner] = RolloutRunner,
+        pin_cores: bool = False,
     ) -> None:
-        """`runner`: the workers' class, a `RolloutRunner` or a subclass (the sweep's evaluation counts more)."""
+        """`runner`: the workers' class, a `RolloutRunner` or a subclass (the sweep's evaluation counts more).
+        `pin_cores`: pin worker w's rollouts to its node's w-th core (`RolloutRunner.pin`), replacements too;
+        an experiment, off by default (on a machine shared with other work, a pinned worker cannot move away
+        from a busy core)."""
         self.config = config
+        self.pin_cores = pin_cores
         self.num_workers = num_workers or config.rollout.num_workers
         options: dict[str, Any] = {
             "num_cpus": config.rollout.worker_cpus,
@@ -143,6 +153,8 @@ class RolloutPool:
                 f"({free:g} free): lower rollout.num_workers or rollout.worker_cpus, or add nodes"
             ) from None
         self.nodes = list(nodes)
+        if pin_cores:
+            ray.get([w.pin.remote(i) for i, w in enumerate(self.workers)], timeout=config.rollout.start_timeout_s)
 
     def _spawn(self) -> Any:
         return self._actor_cls.remote(self.config)
@@ -177,6 +189,8 @@ class RolloutPool:
             del self._starting[w]
             try:
                 self.nodes[w] = ray.get(ref)
+                if self.pin_cores:
+                    self.workers[w].pin.remote(w)  # before its first task (an actor runs its calls in order)
             except RayError as e:
                 died += self._replace(w, self.workers[w], f"died starting: {type(e).__name__}")
         return died
@@ -233,7 +247,7 @@ class RolloutPool:
         in_flight: dict[Any, _Task] = {}
         done: dict[int, EpisodeRecord] = {}
         failures = rerun = steps = 0
-        physics = 0.0
+        physics = busy = 0.0
         shield: Any = None
         start = time.perf_counter()
         deadline = start + cfg.timeout_s
@@ -289,6 +303,7 @@ class RolloutPool:
                         per_node[name] = per_node.get(name, 0) + 1
                 steps += result.steps
                 physics += result.physics_seconds
+                busy += result.seconds
                 if result.shield is not None:
                     shield = result.shield if shield is None else shield.merge(result.shield)
                 if on_progress is not None:
@@ -309,7 +324,7 @@ class RolloutPool:
         records = [done[k] for k in range(n)]
         seconds = time.perf_counter() - start
         alive, lost = self._check_nodes(had | {node for node in self.nodes if node is not None})
-        return IterationResult(records, steps, seconds, failures, rerun, shield, per_node, alive, lost, physics)
+        return IterationResult(records, steps, seconds, failures, rerun, shield, per_node, alive, lost, physics, busy)
 
     def shutdown(self) -> None:
         for w in self.workers:

@@ -9,6 +9,7 @@ worker died. With the shield, every environment's action goes through one `shiel
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Mapping, Sequence
 from typing import NamedTuple
@@ -101,6 +102,7 @@ class RolloutRunner:
         self._policy_version: object = None
         self._crash_after_steps: int | None = None
         self._hang_s = 0.0
+        self._cpu: int | None = None  # the core this runner's rollouts are pinned to (`pin`)
 
     # -- test hook ---------------------------------------------------------------------------------------
     def inject_crash(self, after_steps: int) -> None:
@@ -119,6 +121,15 @@ class RolloutRunner:
         import ray
 
         return str(ray.get_runtime_context().get_node_id()) if ray.is_initialized() else "local"
+
+    def pin(self, rank: int) -> int:
+        """Pin this runner's rollouts to one core: the `rank`-th (modulo their number) of the cores this process
+        may run on; returns it. Set on the thread that runs each task, at its start (Ray's own threads stay
+        free to run elsewhere). `RolloutPool(pin_cores=True)` pins worker w to rank w."""
+        allowed = sorted(os.sched_getaffinity(0))
+        self._cpu = allowed[rank % len(allowed)]
+        os.sched_setaffinity(0, {self._cpu})
+        return self._cpu
 
     # -- rollouts ----------------------------------------------------------------------------------------
     def set_policy(self, params: Mapping[str, NDArray[np.floating]], version: object = None) -> None:
@@ -140,6 +151,8 @@ class RolloutRunner:
         its own noise generator.
         """
         self.set_policy(params, version)
+        if self._cpu is not None:
+            os.sched_setaffinity(0, {self._cpu})
         if self._hang_s:
             time.sleep(self._hang_s)
             self._hang_s = 0.0
@@ -201,8 +214,6 @@ class RolloutRunner:
             if self._crash_after_steps is not None:
                 self._crash_after_steps -= live
                 if self._crash_after_steps <= 0:
-                    import os
-
                     os._exit(17)
             for k in ended[:n_ended].tolist():  # the task has no terminal states, only the horizon
                 pos = episode[k]
