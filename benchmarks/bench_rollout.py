@@ -13,13 +13,13 @@ machine's speed drifts by tens of per cent within minutes, and a few seconds apa
 fresh,bc,trained` several policies (a fresh learner's, the behaviour-cloned start of a TRPO run, a trained TRPO
 policy; or policy files): each has its own (a), replaying its own episodes, and its own d/a.
 
-Prints env steps per second for each and the ratios d/a and d/c (goals: d/a >= 0.90 with the policy in the
-loop, shield off; d/c >= 1.3 on 2 cores). d/a is the service's throughput as a share of the physics limit, the
-unit to compare with other simulators' batched environments (issue 18: EnvPool's C++ Adroit reaches about
-0.70 of the same limit on this machine). Then (e), where one worker's time goes, in this process: the physics,
-the policy, the batched environment's vectorised pass, the resets, and the rest (the runner's bookkeeping,
-controls, copies). Then one full training iteration of 40,000 steps (200 episodes x 200 steps): sampling vs
-learner.
+Prints env steps per second for each and the ratios d/a and d/c (goals, issue 36: d/a >= 0.90 for a fresh
+policy and the BC start, >= 0.95 for a trained one, shield off; d/c >= 1.3 on 2 cores). d/a is the service's
+throughput as a share of the physics limit, the unit to compare with other simulators' batched environments
+(issue 18: EnvPool's C++ Adroit reaches about 0.70 of the same limit on this machine). Then (e), where one
+worker's CPU time goes, in this process: the physics, the policy, the batched environment's vectorised pass, the
+resets, the runner's copies and the rest (the runner's loop, controls, the environment's copies). Then one full
+training iteration of 40,000 steps (200 episodes x 200 steps): sampling vs learner.
 
     python benchmarks/bench_rollout.py [--steps 20000] [--cores 2] [--rounds 3] [--envs-per-worker 8[,16,...]]
                                        [--policies fresh[,bc,trained,RUN/policy.safetensors]]
@@ -229,26 +229,30 @@ def service_rate(pool, steps: int, iteration: int, params=None) -> tuple[float, 
 
 
 def worker_split(steps: int, envs_per_worker: int, params=None) -> dict[str, float]:  # type: ignore[no-untyped-def]
-    """Seconds per env step of one `RolloutRunner` in this process, by part (timers wrapped around mj_step,
-    the policy's forward pass, `TaskBatch.evaluate` and the resets; each wrapper adds ~0.3 µs per call)."""
+    """CPU seconds per env step of one `RolloutRunner` in this process, by part (timers wrapped around mj_step,
+    the policy's forward pass, `TaskBatch.evaluate`, the resets and the runner's copies, `service.rollout.buffers`;
+    each wrapper adds ~0.3 µs per call). CPU time of this thread (`time.thread_time`), not wall time: what the
+    work costs, whatever else runs on the machine (which still slows it through the caches it shares)."""
     import mujoco
 
     from learner.networks import NumpyPolicy
     from service.config import load_config
+    from service.rollout import buffers
     from service.rollout.runner import RolloutRunner
     from service.task.batch import TaskBatch
     from service.task.batched_env import BatchedRelocateEnv
 
-    spent = {"physics": 0.0, "policy": 0.0, "env pass": 0.0, "resets": 0.0}
+    spent = {"physics": 0.0, "policy": 0.0, "env pass": 0.0, "resets": 0.0, "runner copies": 0.0}
     patched = [(mujoco, "mj_step", "physics"), (NumpyPolicy, "mean", "policy"), (TaskBatch, "evaluate", "env pass"),
-               (BatchedRelocateEnv, "reset", "resets")]  # fmt: skip
+               (BatchedRelocateEnv, "reset", "resets"), (buffers, "observe", "runner copies"),
+               (buffers, "act", "runner copies"), (buffers, "record", "runner copies")]  # fmt: skip
     originals = [getattr(owner, name) for owner, name, _ in patched]
 
     def timer(fn, key):  # type: ignore[no-untyped-def]
         def timed(*args, **kwargs):  # type: ignore[no-untyped-def]
-            t0 = time.perf_counter()
+            t0 = time.thread_time()
             out = fn(*args, **kwargs)
-            spent[key] += time.perf_counter() - t0
+            spent[key] += time.thread_time() - t0
             return out
 
         return timed
@@ -259,9 +263,9 @@ def worker_split(steps: int, envs_per_worker: int, params=None) -> dict[str, flo
     for (owner, name, key), fn in zip(patched, originals, strict=True):
         setattr(owner, name, timer(fn, key))
     try:
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         result = runner.run(params, 1, list(range(max(envs_per_worker, steps // 200))))
-        wall = time.perf_counter() - t0
+        wall = time.thread_time() - t0
     finally:
         for (owner, name, _), fn in zip(patched, originals, strict=True):
             setattr(owner, name, fn)
@@ -390,7 +394,7 @@ def main() -> None:
             split = worker_split(args.steps // args.cores, ks[0], params[name])
             total = split.pop("total")
             parts = ", ".join(f"{k} {1e6 * v:.1f} ({100 * v / total:.0f} %)" for k, v in split.items())
-            print(f"(e) one worker in this process, policy {name}, µs per env step: {1e6 * total:.1f} = {parts}")
+            print(f"(e) one worker in this process, policy {name}, CPU µs per env step: {1e6 * total:.1f} = {parts}")
     if not args.skip_iteration:
         it = training_iteration(pool)
         total = it["sampling_s"] + it["learner_s"]
