@@ -66,6 +66,7 @@ def main() -> None:
         "--variant", action="append", default=[], help=f"NAME:key=value,... (config overrides; {PURE_COST}: see below)"
     )
     ap.add_argument("--episodes", type=int, default=200, help="episodes of each evaluation roll-out")
+    ap.add_argument("--fresh", type=int, default=FRESH, help="iteration offset of the evaluation seeds")
     ap.add_argument("--out", type=Path, help="append JSON lines here")
     args = ap.parse_args()
 
@@ -81,7 +82,7 @@ def main() -> None:
             base.load_state_dict(arrays, meta)
             old_params = base.numpy_params()
             batch = Batch.from_episodes([r.episode for r in pool.run_iteration(old_params, k).records])
-            old = batch_stats(pool.run_iteration(old_params, FRESH + k, num_episodes=args.episodes).records)
+            old = batch_stats(pool.run_iteration(old_params, args.fresh + k, num_episodes=args.episodes).records)
             for name, overrides in variants:
                 pure_cost = PURE_COST in overrides
                 overrides = [o for o in overrides if o != PURE_COST]
@@ -94,10 +95,11 @@ def main() -> None:
                 m = learner.update(batch).to_log_dict()
                 t_update = time.perf_counter() - t0
                 new = batch_stats(
-                    pool.run_iteration(learner.numpy_params(), FRESH + k, num_episodes=args.episodes).records
+                    pool.run_iteration(learner.numpy_params(), args.fresh + k, num_episodes=args.episodes).records
                 )
                 row = {
                     "checkpoint": k,
+                    "fresh": args.fresh,
                     "variant": name,
                     "j_c": m["cpo/j_c"],
                     "case": m["cpo/case"],

@@ -24,3 +24,21 @@ def wilson_ci95(successes: int, n: int) -> tuple[float, float]:
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
     return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def prediction_score(predicted: NDArray[np.floating], j_c: NDArray[np.floating]) -> tuple[float, float, int]:
+    """How well a learner's predicted changes of J_C foretold the next batches': (median of realized / predicted,
+    Pearson correlation of the two, steps scored).
+
+    predicted[i] is iteration i's `cpo/cost_surrogate_predicted` (NaN where no step was taken), j_c[i] its batch's
+    J_C; the realized change of step i is j_c[i + 1] - j_c[i]. Steps with no prediction, a zero one, or no next
+    batch are left out. A ratio of 1 is a calibrated prediction; 0.04 one that is 25 times too optimistic."""
+    p = np.asarray(predicted, dtype=np.float64)[:-1]
+    realized = np.diff(np.asarray(j_c, dtype=np.float64))
+    keep = np.isfinite(p) & np.isfinite(realized) & (p != 0)
+    p, realized = p[keep], realized[keep]
+    if p.size == 0:
+        return math.nan, math.nan, 0
+    ratio = float(np.median(realized / p))
+    corr = float(np.corrcoef(p, realized)[0, 1]) if p.size > 2 and p.std() > 0 and realized.std() > 0 else math.nan
+    return ratio, corr, int(p.size)
