@@ -1,7 +1,8 @@
 """RLlib's EnvRunners against dexsafe's roll-out pool on the same work, beside the physics limit (issue 36).
 
 Both sample the constrained relocate task with the same policy (dexsafe's Gaussian MLP 32x32; in RLlib the default
-PPO module with the weights loaded by `service.rllib.module`, the normaliser folded into its first layer), the same
+PPO module with the weights loaded by `service.rllib.module`, the normaliser folded into its first layer, so that
+one RLlib algorithm serves every policy; the exact connector would add one small numpy call per step), the same
 number of processes (`--cores` Ray actors each) and environments per process (`--envs-per-worker`), the same number
 of env steps per measurement (`--steps`, whole 200-step episodes), sampled actions, shield off and on:
 
@@ -134,7 +135,7 @@ def main() -> None:
         physics = PhysicsLimit(args.steps, cores)
         rates: dict[str, list[float]] = {"physics": []}
         for shield in (False, True):
-            load_into_algorithm(algos[shield], params[name])
+            load_into_algorithm(algos[shield], params[name], fold=True)
             pool_rate(pools[shield], params[name], 2 * cores * envs * 200, 0)  # warm-up
             rllib_rate(algos[shield], 2 * cores * envs * 200, cores)
         for r in range(args.rounds):

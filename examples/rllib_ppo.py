@@ -80,15 +80,17 @@ def start_params(args: Args) -> dict[str, Any] | None:
     return load_policy(Path(args.start))[0]
 
 
-def ppo_config(args: Args) -> Any:
+def ppo_config(args: Args, params: dict[str, Any] | None = None) -> Any:
+    """PPO on the task; with dexsafe's policy `params`, its observation normaliser as the env-to-module connector."""
     from ray.rllib.algorithms.ppo import PPOConfig
 
     from service.rllib.callbacks import DexsafeMetrics
+    from service.rllib.connector import with_normaliser
     from service.rllib.env import register
     from service.rllib.module import model_config
 
     env_config = {"horizon": args.horizon, "constraint": {"radius": args.radius}, "shield": {"enabled": args.shield}}
-    return (
+    config = (
         PPOConfig()
         .environment(register(), env_config=env_config)
         .env_runners(
@@ -114,6 +116,7 @@ def ppo_config(args: Args) -> Any:
         .callbacks(DexsafeMetrics)
         .debugging(seed=args.seed)
     )
+    return config if params is None else with_normaliser(config, params)
 
 
 def main() -> None:
@@ -124,9 +127,9 @@ def main() -> None:
 
     cluster.connect()  # the job's cluster under `ray job submit` (RAY_ADDRESS), else a new local instance
     params = start_params(args)
-    algo = ppo_config(args).build_algo()
+    algo = ppo_config(args, params).build_algo()
     if params is not None:
-        load_into_algorithm(algo, params)
+        load_into_algorithm(algo, params, fold=False)  # the normaliser is the connector's
     columns = ["iteration", "samples", "return", *METRICS, "seconds"]
     rows = []
     try:

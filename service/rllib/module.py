@@ -2,14 +2,20 @@
 
 RLlib's default MLP module with `model_config()` below has the same sizes as dexsafe's policy: an actor encoder
 39 -> 32 -> 32 (tanh), a linear head 32 -> 30 and, with `free_log_std=True`, a state-independent log-std. What it
-lacks is dexsafe's observation normaliser, clip((obs - mean) / std, ±obs_clip). It is folded into the first layer:
+lacks is dexsafe's observation normaliser, clip((obs - mean) / std, ±obs_clip). Two ways to carry it:
 
-    W0 (obs - m) / s + b0  =  (W0 diag(1/s)) obs + (b0 - W0 (m / s))
+- exactly (`fold=False`): the normaliser as an env-to-module connector (`service.rllib.connector.with_normaliser`),
+  the layers copied as they are: RLlib's mean equals dexsafe's for every observation (tested);
+- folded into the first layer (`fold=True`), for a config without that connector:
 
-which is exact for every observation the clip leaves alone, |obs - m| / s <= obs_clip in every dimension (the
-clip is 10 standard deviations of the demonstrations; `clipped_share` measures how often it binds) and equal up
-to float32 rounding. The critic (PPO's value function) is not part of dexsafe's policy and keeps RLlib's
-initialisation, as dexsafe's own value networks start untrained after behaviour cloning.
+      W0 (obs - m) / s + b0  =  (W0 diag(1/s)) obs + (b0 - W0 (m / s))
+
+  exact only for observations the clip leaves alone, |obs - m| / s <= obs_clip in every dimension, up to float32
+  rounding. The clip does bind: 3.7 % of the steps of the behaviour-cloned policy's own episodes have a dimension
+  beyond it (`clipped_share`; docs/rllib.md), and there the folded policy acts differently.
+
+The critic (PPO's value function) is not part of dexsafe's policy and keeps RLlib's initialisation, as dexsafe's
+own value networks start untrained after behaviour cloning.
 """
 
 from __future__ import annotations
@@ -39,9 +45,9 @@ def model_config(hidden: tuple[int, ...] = (32, 32)) -> Any:
     )
 
 
-def fold_normaliser(params: Mapping[str, NDArray[np.floating]]) -> dict[str, NDArray[np.float32]]:
+def actor_weights(params: Mapping[str, NDArray[np.floating]], *, fold: bool) -> dict[str, NDArray[np.float32]]:
     """dexsafe policy parameters (`GaussianPolicy.numpy_params()`, or a loaded policy file) as RLlib actor
-    weights: {RLlib parameter name: float32 array}, the normaliser folded into the first layer (see module doc).
+    weights: {RLlib parameter name: float32 array}; with `fold`, the normaliser folded into the first layer.
 
     Only dexsafe's default depth (two hidden layers) maps onto `ACTOR_KEYS`; ValueError for another."""
     n_layers = sum(1 for k in params if k.startswith("layers.") and k.endswith(".weight"))
@@ -56,7 +62,7 @@ def fold_normaliser(params: Mapping[str, NDArray[np.floating]]) -> dict[str, NDA
     for i, (w_key, b_key) in enumerate(ACTOR_KEYS):
         w = np.asarray(params[f"layers.{i}.weight"], dtype=np.float64)
         b = np.asarray(params[f"layers.{i}.bias"], dtype=np.float64)
-        if i == 0:
+        if i == 0 and fold:
             w, b = w / std[None, :], b - w @ (mean / std)  # float64, then rounded once
         out[w_key], out[b_key] = w.astype(np.float32), b.astype(np.float32)
     out[LOG_STD_KEY] = np.asarray(params["log_std"], dtype=np.float32).copy()
@@ -64,17 +70,18 @@ def fold_normaliser(params: Mapping[str, NDArray[np.floating]]) -> dict[str, NDA
 
 
 def clipped_share(params: Mapping[str, NDArray[np.floating]], obs: NDArray[np.floating]) -> float:
-    """Share of observations obs[N, D] with some dimension that dexsafe's normaliser clips (where the folded
-    first layer differs from dexsafe's policy)."""
+    """Share of observations obs[N, D] with some dimension that dexsafe's normaliser clips (where a folded first
+    layer differs from dexsafe's policy)."""
     z = (np.asarray(obs, dtype=np.float64) - params["obs_mean"]) / params["obs_std"]
     return float(np.mean(np.any(np.abs(z) > float(np.asarray(params["obs_clip"])), axis=-1)))
 
 
-def load_into_module(module: Any, params: Mapping[str, NDArray[np.floating]]) -> None:
-    """Write the folded actor weights into an RLlib torch RLModule in place (its critic is left as it is).
+def load_into_module(module: Any, params: Mapping[str, NDArray[np.floating]], *, fold: bool) -> None:
+    """Write the actor weights into an RLlib torch RLModule in place (its critic is left as it is); `fold=False`
+    for a module behind `ObsNormaliser`, `fold=True` for one that sees raw observations.
 
     Checks that every actor parameter exists with the same shape; ValueError naming the first that does not."""
-    weights = fold_normaliser(params)
+    weights = actor_weights(params, fold=fold)
     state = module.state_dict()
     for key, value in weights.items():
         if key not in state:
@@ -86,15 +93,16 @@ def load_into_module(module: Any, params: Mapping[str, NDArray[np.floating]]) ->
             state[key].copy_(torch.from_numpy(value))
 
 
-def load_into_algorithm(algorithm: Any, params: Mapping[str, NDArray[np.floating]]) -> None:
+def load_into_algorithm(algorithm: Any, params: Mapping[str, NDArray[np.floating]], *, fold: bool) -> None:
     """Set the policy as the actor of a built RLlib Algorithm's learners, then send the weights to every
-    EnvRunner (so the first iteration samples with it)."""
+    EnvRunner (so the first iteration samples with it). `fold=False` if the algorithm's config was made with
+    `with_normaliser(config, params)` (exact), `fold=True` otherwise."""
     from ray.rllib.core import DEFAULT_MODULE_ID
 
     plain = {k: np.asarray(v) for k, v in params.items()}  # travels to the learner actors, if any
 
     def load(learner: Any) -> None:
-        load_into_module(learner.module[DEFAULT_MODULE_ID], plain)
+        load_into_module(learner.module[DEFAULT_MODULE_ID], plain, fold=fold)
 
     algorithm.learner_group.foreach_learner(load)
     algorithm.env_runner_group.sync_weights(

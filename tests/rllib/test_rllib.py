@@ -13,8 +13,9 @@ from learner.config import LearnerConfig
 from learner.learner import Learner
 from learner.networks import NumpyPolicy
 from service.rllib.callbacks import METRICS, figures
+from service.rllib.connector import NormaliserFactory, normalise
 from service.rllib.env import INFO_KEY, make_env, task_config
-from service.rllib.module import action_mean, clipped_share, fold_normaliser, load_into_module, model_config
+from service.rllib.module import action_mean, actor_weights, clipped_share, load_into_module, model_config
 from service.task import ACT_DIM, OBS_DIM
 
 TRAINED = Path(__file__).parents[2] / "docs/results/repro/repro_learners/trials/trpo,seed=123/policy.safetensors"
@@ -107,6 +108,8 @@ def _policy_with_normaliser(seed: int) -> dict[str, np.ndarray]:
 
 @pytest.mark.parametrize("source", ["normalised", pytest.param("trained", marks=pytest.mark.mujoco)])
 def test_rllib_module_mean_equals_dexsafe_policy_mean(source: str) -> None:
+    """Behind the normaliser connector, RLlib's mean equals dexsafe's on every observation, clipped ones included;
+    folded, on those the clip leaves alone."""
     if source == "trained":
         from learner.policy_io import load_policy
 
@@ -116,21 +119,41 @@ def test_rllib_module_mean_equals_dexsafe_policy_mean(source: str) -> None:
     else:
         params = _policy_with_normaliser(1)
         rng = np.random.default_rng(2)
-        z = rng.uniform(-3, 3, (256, OBS_DIM))  # within the clip: where the fold is exact
-        obs = params["obs_mean"] + z * params["obs_std"]
-    assert clipped_share(params, obs) == 0.0
-    module = _rllib_module()
-    before = action_mean(module, obs)
-    load_into_module(module, params)
-    expected = NumpyPolicy(params, dtype=np.float64).mean(obs)
+        obs = params["obs_mean"] + rng.uniform(-3, 3, (256, OBS_DIM)) * params["obs_std"]  # within the clip
+    far = params["obs_mean"] + np.random.default_rng(3).uniform(-40, 40, (64, OBS_DIM)) * params["obs_std"]
+    assert clipped_share(params, obs) == 0.0 and clipped_share(params, far) == 1.0
+    expected, expected_far = (NumpyPolicy(params, dtype=np.float64).mean(x) for x in (obs, far))
+    connector = NormaliserFactory(params)()
+    exact, folded = _rllib_module(), _rllib_module()
+    before = action_mean(exact, connector.preprocess(obs, None))
+    load_into_module(exact, params, fold=False)
+    load_into_module(folded, params, fold=True)
     assert np.abs(before - expected).max() > 1e-2  # RLlib's own initialisation is another policy
-    np.testing.assert_allclose(action_mean(module, obs), expected, rtol=0, atol=2e-5)
-    np.testing.assert_array_equal(module.state_dict()["pi.log_std"].numpy(), params["log_std"])
+    for x, want in ((obs, expected), (far, expected_far)):
+        np.testing.assert_allclose(action_mean(exact, connector.preprocess(x, None)), want, rtol=0, atol=2e-5)
+    np.testing.assert_allclose(action_mean(folded, obs), expected, rtol=0, atol=2e-5)
+    assert np.abs(action_mean(folded, far) - expected_far).max() > 1e-2  # the fold cannot clip
+    np.testing.assert_array_equal(exact.state_dict()["pi.log_std"].numpy(), params["log_std"])
+
+
+def test_normalise_is_dexsafes_normaliser() -> None:
+    """The connector's arithmetic against dexsafe's torch `RunningNorm` forward, bit for bit."""
+    import torch
+
+    learner = Learner(OBS_DIM, ACT_DIM, LearnerConfig(), seed=0)
+    rng = np.random.default_rng(4)
+    learner.policy.norm.update(rng.normal(1.0, 0.05, (100, OBS_DIM)))
+    params = learner.numpy_params()
+    obs = rng.normal(1.0, 0.5, (50, OBS_DIM))  # many dimensions past the clip
+    want = learner.policy.norm(torch.from_numpy(obs.astype(np.float32))).numpy()
+    got = normalise(obs, params["obs_mean"], params["obs_std"], float(params["obs_clip"]))
+    assert np.abs(want).max() == float(params["obs_clip"])
+    np.testing.assert_array_equal(got, want)
 
 
 def test_fold_is_exact_in_float64_and_checks_depth() -> None:
     params = _policy_with_normaliser(5)
-    w = fold_normaliser(params)
+    w = actor_weights(params, fold=True)
     x = params["obs_mean"] + np.random.default_rng(0).uniform(-2, 2, (8, OBS_DIM)) * params["obs_std"]
     w0, b0 = params["layers.0.weight"].astype(np.float64), params["layers.0.bias"].astype(np.float64)
     want = ((x - params["obs_mean"]) / params["obs_std"]) @ w0.T + b0
@@ -140,7 +163,7 @@ def test_fold_is_exact_in_float64_and_checks_depth() -> None:
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-4)
     deep = {**params, "layers.3.weight": params["layers.2.weight"], "layers.3.bias": params["layers.2.bias"]}
     with pytest.raises(ValueError, match="4 layers"):
-        fold_normaliser(deep)
+        actor_weights(deep, fold=False)
 
 
 @pytest.mark.slow
@@ -153,6 +176,7 @@ def test_one_ppo_iteration_with_the_shield_and_the_bc_start(ray_cluster: str) ->
     from ray.rllib.core import DEFAULT_MODULE_ID
 
     from service.rllib.callbacks import DexsafeMetrics
+    from service.rllib.connector import with_normaliser
     from service.rllib.env import register
     from service.rllib.module import load_into_algorithm
 
@@ -171,13 +195,17 @@ def test_one_ppo_iteration_with_the_shield_and_the_bc_start(ray_cluster: str) ->
         .callbacks(DexsafeMetrics)
         .debugging(seed=0)
     )
-    algo = config.build_algo()
+    algo = with_normaliser(config, params).build_algo()
     try:
-        load_into_algorithm(algo, params)
-        obs = params["obs_mean"] + np.random.default_rng(0).uniform(-2, 2, (16, OBS_DIM)) * params["obs_std"]
-        remote_mean = algo.env_runner_group.foreach_env_runner(
-            lambda runner: action_mean(runner.module, obs), local_env_runner=False
-        )[0]
+        load_into_algorithm(algo, params, fold=False)
+        obs = params["obs_mean"] + np.random.default_rng(0).uniform(-20, 20, (16, OBS_DIM)) * params["obs_std"]
+
+        def runner_mean(runner):  # type: ignore[no-untyped-def]
+            """The EnvRunner's own connector piece and module (what it samples with)."""
+            (piece,) = [p for p in runner._env_to_module.connectors if type(p).__name__ == "ObsNormaliser"]
+            return action_mean(runner.module, piece.preprocess(obs, None))
+
+        remote_mean = algo.env_runner_group.foreach_env_runner(runner_mean, local_env_runner=False)[0]
         np.testing.assert_allclose(remote_mean, NumpyPolicy(params, dtype=np.float64).mean(obs), atol=2e-5)
         result = algo.train()
         runners = result["env_runners"]
