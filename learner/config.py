@@ -74,6 +74,14 @@ class LearnerConfig(Frozen):
     cost_gradient_min_scale: float = Field(
         0.01, gt=0, le=1, description="lower clip of that shrinkage factor (cost_gradient_folds >= 2)"
     )
+    recovery_kl_delta: float | None = Field(
+        None,
+        gt=0,
+        description=(
+            "cpo: the trust region of an infeasible-recovery step (no policy within kl_delta is predicted safe, so "
+            "the step descends the cost alone); None: kl_delta, as the paper's CPO"
+        ),
+    )
     line_search_max_ratio: float = Field(
         0.0,
         ge=0,

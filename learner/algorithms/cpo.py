@@ -37,19 +37,28 @@ class Cpo:
 
     def direction(self, g: NDArray[np.float64], b: NDArray[np.float64], c: float, fvp: MatVec) -> Direction:
         solution = cpo_step(g, b, c, fvp, self.config.kl_delta, self.config.cg_iters)
-        return Direction(solution.step, solution.case, solution.lam, solution.nu)
+        step = solution.step
+        if solution.case is CpoCase.INFEASIBLE_RECOVERY:
+            # Nothing safe within delta: the pure cost step may be longer (recovery_kl_delta >= delta).
+            step = step * np.sqrt(self._recovery_delta / self.config.kl_delta)
+        return Direction(step, solution.case, solution.lam, solution.nu)
+
+    @property
+    def _recovery_delta(self) -> float:
+        return self.config.recovery_kl_delta or self.config.kl_delta
 
     def accept(self, trial: Trial, c: float, direction: Direction) -> bool:
-        """KL within the trust region; both surrogates within `line_search_max_ratio` of their first-order
+        """KL within the trust region (recovery_kl_delta for an infeasible recovery); both surrogates within `line_search_max_ratio` of their first-order
         changes; the reward surrogate improving whenever the policy is feasible (c <= 0); the cost surrogate
         within the linearised bound."""
-        if not within_trust_region(trial.kl, self.config.kl_delta):
+        recovering = direction.case is CpoCase.INFEASIBLE_RECOVERY
+        if not within_trust_region(trial.kl, self._recovery_delta if recovering else self.config.kl_delta):
             return False
         if not surrogates_plausible(trial, self.config.line_search_max_ratio):
             return False
         if c <= 0 and not trial.improvement > 0:
             return False
-        if direction.case is CpoCase.INFEASIBLE_RECOVERY:
+        if recovering:
             return trial.cost_change < 0  # no safe point in reach: any real decrease of cost is progress
         # Linearised constraint c + change <= 0, i.e. change <= -c; a shortened recovery step may not reach
         # it (then the bound is its own prediction); the tolerance absorbs second-order error.

@@ -56,6 +56,7 @@ ADDED_LATER: tuple[tuple[str, str, Any], ...] = (
     ("learner", "cost_gradient_folds", 0),
     ("learner", "cost_gradient_min_scale", 0.01),
     ("learner", "line_search_max_ratio", 0.0),
+    ("learner", "recovery_kl_delta", None),
     ("learner", "lambda_init", 0.0),
     ("learner", "lagrangian_lr", 10.0),
     ("learner", "pid_kp", 10.0),
