@@ -48,9 +48,9 @@ class Cpo:
         return self.config.recovery_kl_delta or self.config.kl_delta
 
     def accept(self, trial: Trial, c: float, direction: Direction) -> bool:
-        """KL within the trust region (recovery_kl_delta for an infeasible recovery); both surrogates within `line_search_max_ratio` of their first-order
-        changes; the reward surrogate improving whenever the policy is feasible (c <= 0); the cost surrogate
-        within the linearised bound."""
+        """KL within the trust region (recovery_kl_delta for an infeasible recovery); both surrogates within
+        `line_search_max_ratio` of their first-order changes; the reward surrogate improving whenever the policy
+        is feasible (c <= 0); the cost surrogate within the linearised bound."""
         recovering = direction.case is CpoCase.INFEASIBLE_RECOVERY
         if not within_trust_region(trial.kl, self._recovery_delta if recovering else self.config.kl_delta):
             return False
