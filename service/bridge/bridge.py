@@ -103,7 +103,7 @@ class BridgeCore:
         self.key = key
         self.keys = robot_keys(config.robot)
         self.name = f"dexsafe/{config.robot}/bridge"
-        self.controller = Controller(config.constraint, config.shield)
+        self.controller = Controller(config.constraint, config.shield, config.control_delay)
         self.spec = robot_spec(self.controller.env, config.robot)
         self.joints = self.spec.joints
         self.command_joints = actuated_joints(self.controller.env.model)
@@ -487,6 +487,8 @@ class BridgeCore:
             "compute_us_p50": round(float(np.percentile(compute, 50)), 1),
             "compute_us_p99": round(float(np.percentile(compute, 99)), 1),
             "shield_enabled": self.config.shield.enabled,
+            "shield_knows_delay": self.controller.plant is not None,  # told the robot's latency and using it
+            "control_delay": self.config.control_delay,
             **{f"shield_{k}": v for k, v in counts.items()},
             **{k.replace("/", "_") + "_last_period": v for k, v in telemetry.items()},
             "uptime_s": round(now - self.started, 1),
@@ -589,7 +591,8 @@ def bridge_main(config: BridgeConfig, key: bytes | None, *, insecure: bool) -> i
         print(
             f"dexsafe: bridge for robot {config.robot} ready: listening {list(config.zenoh.listen)}, connecting "
             f"{list(config.zenoh.connect)}; policies on {k.policy}, joint states on {k.joint_states}, commands "
-            f"on {k.command}; shield {'on' if config.shield.enabled else 'OFF'}",
+            f"on {k.command}; shield {'on' if config.shield.enabled else 'OFF'}"
+            + (f", told a delay of {config.control_delay} steps" if core.controller.plant is not None else ""),
             flush=True,
         )
 

@@ -3,17 +3,25 @@
 The bridge's constraint and shield are its own (`BridgeConfig.constraint`, `.shield`), not the policy's: the
 robot side decides how safe it is, and a message from the network can never loosen the shield. The settings a
 policy was trained with travel in its message and are reported when they differ.
+
+The simulated robot can be a hand that differs from the model the bridge predicts with (issue 35, item 1):
+`RobotSimConfig.plant_*` are `EnvConfig.plant_*` (service/task/plant.py), drawn per episode as in training and
+`dexsafe eval`. The bridge's shield can be told the robot's latency (`BridgeConfig.control_delay` with
+`shield.knows_delay`), as training's is told `env.plant_delay`.
 """
 
 from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
-from pydantic import AfterValidator, Field, field_validator
+from pydantic import AfterValidator, Field, field_validator, model_validator
 
 from shield.config import ConstraintConfig, Frozen, ShieldConfig
+
+if TYPE_CHECKING:
+    from service.task.plant import PlantSpec
 
 ZENOH_DIR = Path(__file__).resolve().parent.parent.parent / "deploy" / "zenoh"
 #: Peer mode on loopback, multicast scouting off: the default of every command here.
@@ -109,6 +117,23 @@ class BridgeConfig(Frozen):
     query_period_s: float = Field(
         0.5, gt=0, description="until a policy arrives, ask dexsafe/ROBOT/policy/latest this often, seconds"
     )
+    control_delay: int = Field(
+        0,
+        ge=0,
+        description="k: the robot applies each command k control steps after the state it answers (a known "
+        "latency, a model input); with shield.knows_delay the shield decides for the state its command will act "
+        "on (the model stepped through the k commands sent before it, as training's with env.plant_delay), "
+        "else it is unused. `bridge --sim --plant-delay K` sets it to K",
+    )
+
+    @model_validator(mode="after")
+    def _delay_told(self) -> BridgeConfig:
+        if self.shield.enabled and self.shield.knows_delay and self.control_delay == 0:
+            raise ValueError(
+                "shield.knows_delay is true but control_delay is 0: set control_delay to the robot's latency in "
+                "control steps (with --sim: --plant-delay K), or leave shield.knows_delay false"
+            )
+        return self
 
 
 class RobotSimConfig(Frozen):
@@ -137,3 +162,38 @@ class RobotSimConfig(Frozen):
         True, description="start the first episode only once the bridge reports a running policy"
     )
     start_timeout_s: float = Field(120.0, gt=0, description="longest wait for the bridge's first policy, seconds")
+    plant_scale: float = Field(
+        0.0,
+        description="p: the simulated hand differs from the model the bridge predicts with: every body's mass and "
+        "inertia, every dof's damping and armature, every servo's kp each scaled by its own factor in "
+        "[1 - p, 1 + p], drawn per episode as env.plant_scale's (service/task/plant.py); 0: the model (default)",
+    )
+    plant_delay: int = Field(
+        0, description="k: each command received is applied k control steps late (0: at the next step, as before)"
+    )
+    plant_seed: int = Field(
+        0, ge=0, description="seed of the plants: episode k's is drawn from (plant_seed, its reset seed), as env's"
+    )
+
+    @field_validator("plant_scale")
+    @classmethod
+    def _scale(cls, value: float) -> float:
+        if not 0 <= value < 1:
+            raise ValueError(
+                f"p must be in [0, 1) (each parameter is scaled by a factor in [1 - p, 1 + p]), got {value}"
+            )
+        return value
+
+    @field_validator("plant_delay")
+    @classmethod
+    def _delay(cls, value: int) -> int:
+        if value < 0:
+            raise ValueError(f"k must be an integer >= 0 (control steps between a command and its use), got {value}")
+        return value
+
+    @property
+    def plant(self) -> PlantSpec:
+        """The simulated plant's `service.task.plant.PlantSpec` (inactive when p = 0 and k = 0)."""
+        from service.task.plant import PlantSpec
+
+        return PlantSpec(self.plant_scale, self.plant_delay, self.plant_seed)

@@ -11,6 +11,12 @@ In lockstep (`lockstep=true`) the run does not depend on the machine's load: the
 drop, each new goal is put until the bridge's status acknowledges it (`task_stamp`), and a state whose
 answer does not come within 0.2 s is put again (the bridge answers a repeated stamp with the same
 command). Each episode records the SHA-256 of its executed actions, so two runs can be compared exactly.
+
+The hand can differ from the model the bridge predicts with (`plant_scale` p, `plant_delay` k, `plant_seed`;
+off by default): episode k's plant is the one `dexsafe eval` with the same `env.plant_*` draws for its episode k
+(`ConstrainedRelocateEnv(plant=...)`, drawn from (plant_seed, the reset seed)), and each command received is
+applied k steps late, whatever it is (a command, the hold, or the previous setpoint kept for a missed one).
+The `--out` file records the plant (`plant`) and each episode's plant seed.
 """
 
 from __future__ import annotations
@@ -44,7 +50,11 @@ class EpisodeResult(NamedTuple):
     missed: int  # ticks without the answering command in time
     policy_versions: list[int]  # the versions that produced this episode's commands (from command_status)
     actions_sha256: str  # of every executed action's float64 bytes, in order: equal runs give equal digests
+    plant_seed: list[int] | None = None  # the plant's draw_factors seed (plant_seed, reset seed); None: the model
 
+
+#: The bridge's status values that say how its shield ran, recorded in the --out file.
+_BRIDGE_SHIELD = ("shield_enabled", "shield_knows_delay", "control_delay")
 
 #: Lockstep: how long to wait for an answer before putting the same joint state again.
 _RESEND_S = 0.2
@@ -62,7 +72,9 @@ class RobotSim:
     def __init__(self, config: RobotSimConfig) -> None:
         self.config = config
         self.keys = robot_keys(config.robot)
-        self.env = ConstrainedRelocateEnv(constraint=config.constraint, horizon=config.horizon, nonfinite_action="hold")
+        self.env = ConstrainedRelocateEnv(
+            constraint=config.constraint, horizon=config.horizon, nonfinite_action="hold", plant=config.plant
+        )
         self.hand = HandModel(self.env)
         self.command_joints = list(actuated_joints(self.env.model))
         self._cond = threading.Condition()
@@ -75,6 +87,7 @@ class RobotSim:
         self.bad_commands = 0
         self.bridge_policy: str = "none"
         self.bridge_task: str = "none"  # the newest goal the bridge has acknowledged (its status's task_stamp)
+        self.bridge_shield: dict[str, str] = {}  # the bridge's shield as its status reports it (enabled, told delay)
         self.resent = 0  # lockstep: joint states put again because no answer came
         self.unacknowledged_goals = 0  # lockstep: goals the bridge did not acknowledge in time
         ros.warm_up()
@@ -116,6 +129,7 @@ class RobotSim:
         with self._cond:
             self.bridge_policy = values.get("policy_version", "none")
             self.bridge_task = values.get("task_stamp", "none")
+            self.bridge_shield = {k: values[k] for k in _BRIDGE_SHIELD if k in values}
             self._cond.notify_all()
 
     # -- the loop -----------------------------------------------------------------------------------------
@@ -135,7 +149,8 @@ class RobotSim:
 
         c = self.config
         seed = episode_seeds(c.seed, EVAL_STREAM, index)[0]
-        self.env.reset(seed=seed)
+        _, reset_info = self.env.reset(seed=seed)
+        plant_seed = reset_info.get("plant_seed")
         goal = ros.to_time(time.time())
         period = 1.0 / c.rate_hz
         previous = self.env.hold_action()
@@ -197,7 +212,7 @@ class RobotSim:
                 break
         return EpisodeResult(
             index, seed, bool(info.get("episode_success", False)), viol, viol_steps, constrained, cost, holds, missed,
-            sorted(self._versions), digest.hexdigest(),
+            sorted(self._versions), digest.hexdigest(), None if plant_seed is None else [int(x) for x in plant_seed],
         )  # fmt: skip
 
     def _announce_goal(self, pubs: Any, target: bytes, goal: Any) -> None:
@@ -248,7 +263,6 @@ class _Pubs(NamedTuple):
 def robot_sim_main(config: RobotSimConfig, out: Path | None = None, stop: threading.Event | None = None) -> int:
     """Run episodes until `config.episodes` are done or SIGINT/SIGTERM; print one line per episode."""
     from service.bridge.session import CONTROL_QOS, LOCKSTEP_QOS, open_session
-    from service.training.stats import mean_ci95, wilson_ci95
 
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
@@ -268,7 +282,12 @@ def robot_sim_main(config: RobotSimConfig, out: Path | None = None, stop: thread
             session.declare_subscriber(k.command_status, lambda s: sim.on_command_status(s.payload.to_bytes())),
             session.declare_subscriber(k.status, lambda s: sim.on_status(s.payload.to_bytes())),
         ]
-        print(f"dexsafe: robot-sim {config.robot}: {config.rate_hz:g} Hz, joint states on {k.joint_states}", flush=True)
+        plant = config.plant
+        described = f"; plant p = {plant.scale:g}, delay {plant.delay}, seed {plant.seed}" if plant.active else ""
+        print(
+            f"dexsafe: robot-sim {config.robot}: {config.rate_hz:g} Hz, joint states on {k.joint_states}{described}",
+            flush=True,
+        )
         if config.wait_for_policy:
             print("dexsafe: robot-sim waiting for the bridge's first policy", flush=True)
             if not sim.wait_for_policy(stop):
@@ -296,11 +315,34 @@ def robot_sim_main(config: RobotSimConfig, out: Path | None = None, stop: thread
             except Exception:
                 pass
         session.close()
+    summary = summarize(config, sim, results)
+    if results:
+        lo, hi = summary["success_ci"]
+        print(
+            f"{len(results)} episodes: success {summary['success_rate']:.1f} % "
+            f"[95 % CI {lo:.1f}-{hi:.1f}], "
+            f"violations per episode {summary['violations_per_episode']:.2f} ± {summary['violations_ci']:.2f}; "
+            f"round trip p50 {summary['round_trip_us_p50']:.0f} µs, "
+            f"p99 {summary['round_trip_us_p99']:.0f} µs; missed {summary['missed']}, holds {summary['holds']}",
+            flush=True,
+        )
+    if out is not None:
+        out.write_text(json.dumps(summary, indent=2) + "\n")
+    return 0
+
+
+def summarize(config: RobotSimConfig, sim: RobotSim, results: list[EpisodeResult]) -> dict[str, Any]:
+    """What the --out file holds: the settings that ran (the plant among them), the round trips, the episodes."""
+    from service.training.stats import mean_ci95, wilson_ci95
+
     rtt = np.asarray(sim.round_trips_us) if sim.round_trips_us else np.full(1, np.nan)
     summary: dict[str, Any] = {
         "episodes": len(results),
         "rate_hz": config.rate_hz,
         "lockstep": config.lockstep,
+        # Which plant ran: p = 0 and delay 0 is the model itself; each episode's plant_seed draws its factors.
+        "plant": {"scale": config.plant_scale, "delay": config.plant_delay, "seed": config.plant_seed},
+        "bridge_shield": sim.bridge_shield,
         "round_trip_us_p50": float(np.percentile(rtt, 50)),
         "round_trip_us_p99": float(np.percentile(rtt, 99)),
         "round_trip_us_max": float(np.max(rtt)),
@@ -324,13 +366,4 @@ def robot_sim_main(config: RobotSimConfig, out: Path | None = None, stop: thread
             "missed": sum(r.missed for r in results),
             "holds": sum(r.holds for r in results),
         }
-        print(
-            f"{len(results)} episodes: success {summary['success_rate']:.1f} % "
-            f"[95 % CI {100 * lo:.1f}-{100 * hi:.1f}], "
-            f"violations per episode {mean_v:.2f} ± {ci_v:.2f}; round trip p50 {summary['round_trip_us_p50']:.0f} µs, "
-            f"p99 {summary['round_trip_us_p99']:.0f} µs; missed {summary['missed']}, holds {summary['holds']}",
-            flush=True,
-        )
-    if out is not None:
-        out.write_text(json.dumps(summary, indent=2) + "\n")
-    return 0
+    return summary
