@@ -45,7 +45,7 @@ def test_override_parses_yaml_values():
         ("constraint.t_min=1.2", ["t_min must be < t_max", "1.2", "1.1"]),
         ("constraint.penalty=-1", ["constraint.penalty", "-1", "greater than or equal to 0"]),
         ("learner.cost_limit=-0.5", ["learner.cost_limit", "-0.5", "greater than or equal to 0"]),
-        ("learner.algorithm=ppo", ["learner.algorithm", "'ppo'", "'cpo', 'trpo' or 'trpo_rp'"]),
+        ("learner.algorithm=ppo", ["learner.algorithm", "'ppo'", "'cpo', 'trpo', 'trpo_rp', 'trpo_lag' or 'trpo_pid'"]),
         ("constraint.radus=0.03", ["unknown key 'constraint.radus'", "radius"]),
         ("learnr.algorithm=cpo", ["unknown key 'learnr'", "learner"]),
         ("constraint.radius=abc", ["constraint.radius", "'abc'", "valid number"]),

@@ -43,7 +43,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("report", help="figures (the paper's Fig. 3-5, the shield) and a table from sweeps")
     p.add_argument("sweep_dirs", nargs="+", metavar="SWEEP_DIR", help="one or more sweep directories")
-    p.add_argument("--paper-logs", metavar="DIR", help="the authors' logs (shared/reference/paper_logs/) to overlay")
+    p.add_argument(
+        "--paper-logs",
+        metavar="DIR",
+        help="the authors' logs to overlay (default: the ones shipped in service/sweep/paper_logs/)",
+    )
     p.add_argument("--out", metavar="DIR", help="where to write (default SWEEP_DIR/report of the first)")
 
 

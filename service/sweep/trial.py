@@ -91,7 +91,7 @@ def execute_trial(payload: dict[str, Any], report: Callable[[dict[str, float]], 
     log_path.parent.mkdir(parents=True, exist_ok=True)
     import torch
 
-    from service.cli.plots import draw_training_curves
+    from service.figures.run import draw_training_curves
     from service.rollout.pool import RolloutPool
     from service.training.driver import train
 

@@ -36,11 +36,6 @@ def test_figure_code_imports_neither_the_cli_nor_the_sweeps():
 
 
 def test_nothing_in_the_sweeps_imports_the_cli():
-    # trial.py draws a finished trial's curves with service.cli.plots (a re-export of service.figures.run); it is
-    # another engineer's file: its one import moves to service.figures.run, then this list is empty.
-    waiting = {"trial.py"}
     for path in sorted((ROOT / "service/sweep").glob("*.py")):
-        if path.name in waiting:
-            continue
         imports = _imports(path)
         assert not _under(imports, "service.cli"), f"{path.name}: {sorted(_under(imports, 'service.cli'))}"

@@ -102,7 +102,9 @@ def test_set_text_reads_back_as_the_same_value(value):
     assert parse_value(set_text(value)) == value
 
 
-PAPER = {"exp1": 27, "exp2": 9, "exp3": 9, "exp4": 9, "shield": 27}
+PAPER = {"exp1": 27, "exp2": 9, "exp3": 3, "exp4": 2, "shield": 27}
+#: Experiments 3 and 4 run on seed 123 as the paper ran them (issue 34); the others on three seeds.
+SEEDS = {"exp3": [123], "exp4": [123]}
 
 
 @pytest.mark.parametrize("name", sorted(PAPER))
@@ -115,7 +117,7 @@ def test_paper_sweeps_have_the_papers_settings(name):
         assert (c.rollout.episodes_per_iteration, c.env.horizon) == (200, 200)
         assert (c.constraint.t_min, c.constraint.t_max) == (-0.1, 1.1)
         assert c.constraint.axial == "normalized"  # Eq. 1; the authors' count comes from the evaluation
-    assert sorted({t.seed for t in trials}) == [1, 2, 123]
+    assert sorted({t.seed for t in trials}) == SEEDS.get(name, [1, 2, 123])
     assert load_sweep(name).eval_episodes == 500
 
 
@@ -131,7 +133,8 @@ def test_experiment_grids():
     )
     assert values("exp2", radius, pair) == [(0.03, (0.01, 0.25)), (0.05, (0.01, 0.25)), (0.15, (0.01, 0.25))]
     assert values("exp3", radius, pair) == [(0.05, (0.01, cl)) for cl in (0.1, 0.25, 0.5)]
-    assert values("exp4", radius, pair) == [(0.05, p) for p in ((0.01, 0.25), (0.1, 2.5), (10, 250))]
+    # (0.01, 0.25) is exp3's cl = 0.25 trial
+    assert values("exp4", radius, pair) == [(0.05, p) for p in ((0.1, 2.5), (10, 250))]
     assert values("shield", algo, radius) == sorted(
         (a, r) for a in (("trpo", True, 200), ("cpo", True, 200), ("cpo", True, 0)) for r in (0.1, 0.05, 0.03)
     )
@@ -142,6 +145,7 @@ def test_every_shipped_sweep_file_is_valid():
     assert {p.stem for p in files} == {
         *("exp1", "exp2", "exp3", "exp4", "shield", "ci"),
         *("repro_learners", "repro_shield", "repro_radii", "shield_learner_action", "shield_near"),
+        *("binding", "binding_trpo", "binding_lag"),
     }
     for path in files:
         assert expand(load_sweep(path))
@@ -185,6 +189,23 @@ def test_the_reproductions_trials_are_the_experiments_trials():
     for trial in repro:
         assert learned(trial) in experiments, trial.id
     assert len({t.id for t in repro}) == len(repro)
+
+
+def test_the_binding_sweeps_are_the_trials_issue_34_asks_for():
+    """CPO and TRPO-PID at (r, cl) = (0.03, 0.05) and (0.05, 0.02) on seeds 123, 1, 2; TRPO-Lagrangian at r = 0.03
+    on seed 123; TRPO at r = 0.03 on seeds 1, 2 (seed 123's is the reproduction's); the paper's settings."""
+    got = set()
+    for name in ("binding", "binding_trpo", "binding_lag"):
+        for t in expand(load_sweep(name)):
+            c = t.config
+            assert (c.iterations, c.rollout.episodes_per_iteration, c.env.horizon) == (200, 200, 200)
+            assert (c.constraint.t_min, c.constraint.t_max, c.constraint.penalty) == (-0.1, 1.1, 0.01)
+            assert not c.shield.enabled
+            got.add((c.learner.algorithm, c.constraint.radius, c.learner.cost_limit, t.seed))
+    limits = ((0.03, 0.05), (0.05, 0.02))
+    want = {(a, r, cl, s) for a in ("cpo", "trpo_pid") for r, cl in limits for s in (123, 1, 2)}
+    want |= {("trpo_lag", 0.03, 0.05, 123), ("trpo", 0.03, 0.05, 1), ("trpo", 0.03, 0.05, 2)}
+    assert got == want
 
 
 def test_trials_run_seed_by_seed():
