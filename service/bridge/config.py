@@ -16,7 +16,7 @@ import re
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
-from pydantic import AfterValidator, Field, field_validator, model_validator
+from pydantic import AfterValidator, Field, field_validator
 
 from shield.config import ConstraintConfig, Frozen, ShieldConfig
 
@@ -123,17 +123,8 @@ class BridgeConfig(Frozen):
         description="k: the robot applies each command k control steps after the state it answers (a known "
         "latency, a model input); with shield.knows_delay the shield decides for the state its command will act "
         "on (the model stepped through the k commands sent before it, as training's with env.plant_delay), "
-        "else it is unused. `bridge --sim --plant-delay K` sets it to K",
+        "else (and at 0) the shield is today's. `bridge --sim --plant-delay K` sets it to K",
     )
-
-    @model_validator(mode="after")
-    def _delay_told(self) -> BridgeConfig:
-        if self.shield.enabled and self.shield.knows_delay and self.control_delay == 0:
-            raise ValueError(
-                "shield.knows_delay is true but control_delay is 0: set control_delay to the robot's latency in "
-                "control steps (with --sim: --plant-delay K), or leave shield.knows_delay false"
-            )
-        return self
 
 
 class RobotSimConfig(Frozen):

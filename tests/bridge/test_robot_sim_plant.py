@@ -160,30 +160,35 @@ def test_each_command_lands_k_steps_late_through_robot_sim(delay):
         assert not np.allclose(ctrl[2], ctrl_of(x[2]))  # the test can tell a late command from a prompt one
 
 
-def _told_loop(k: int, told_bridge: bool, steps: int = 15) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def _told_loop(k: int, told_bridge: bool, steps: int = 25) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Training's shield told a delay of k (ShieldedEnv on a plant with delay k) stepped by a policy that drives
-    the arm out; beside it, the bridge's controller fed each measured state. Returns both executed actions.
+    the arm out; beside it, the bridge's controller fed each measured state. Returns both executed actions of
+    the steps before the hand hits the ball, at least 5.
 
-    15 steps: from step 16 of this episode the hand hits the ball, and the bridge, which measures no ball
-    velocity (a pose has none), steps its model through the queued commands with the ball at rest (given the
-    ball's velocity, the two agree to 7e-7-5e-6 on all 25 steps)."""
+    The bridge measures no ball velocity (a pose has none) and steps its model through the queued commands with
+    the ball at rest; once the hand hits the ball the two differ (by up to 0.1 action units from step 16 with the
+    shield of 2026-12-23; given the ball's velocity they agreed to 7e-7-5e-6 on all 25 steps). So a decision is
+    compared only if the ball was still at rest k + 1 steps after it (the end of the view's prediction)."""
     config = ShieldConfig(enabled=True, knows_delay=True)
     reference = ShieldedEnv(ConstrainedRelocateEnv(plant=PlantSpec(0.0, k, 0)), config)
-    bridge_shield = config if told_bridge else ShieldConfig(enabled=True)
+    bridge_shield = config if told_bridge else config.model_copy(update={"knows_delay": False})
     controller = Controller(ConstraintConfig(), bridge_shield, control_delay=k)
     policy = NumpyPolicy(make_policy(seed=2, shift=0.3)[0])
     hand = HandModel(reference.base)
     obs, _ = reference.reset(seed=6)
     controller.start_task(hand.measure())
-    ours, theirs = [], []
+    ours, theirs, ball_speed = [], [], []
     for _ in range(steps):
         decision = controller.step(policy, hand.measure())
         assert decision is not None
         obs, *_, info = reference.step(policy.mean(obs))
         ours.append(decision.action)
         theirs.append(info["executed_action"])
-        assert np.abs(reference.base.data.qvel[30:]).max() < 0.1  # the ball has not been hit (it settles at 0.01)
-    return ours, theirs
+        ball_speed.append(float(np.abs(reference.base.data.qvel[30:]).max()))  # it settles at 0.01 m/s
+    at_rest = next((i for i, v in enumerate(np.maximum.accumulate(ball_speed)) if v > 0.1), steps)
+    compared = max(at_rest - k, 0)
+    assert compared >= 5, ball_speed
+    return ours[:compared], theirs[:compared]
 
 
 @pytest.mark.parametrize("k", [1, 2])
@@ -208,11 +213,12 @@ def test_settings_are_validated():
         RobotSimConfig(robot="r", plant_seed=-1)
     assert not RobotSimConfig(robot="r").plant.active
     assert RobotSimConfig(robot="r", plant_scale=0.3, plant_delay=2, plant_seed=4).plant == PlantSpec(0.3, 2, 4)
-    with pytest.raises(ValueError, match="control_delay is 0"):
-        BridgeConfig(robot="r", shield=ShieldConfig(enabled=True, knows_delay=True))
+    with pytest.raises(ValueError, match="control_delay"):
+        BridgeConfig(robot="r", control_delay=-1)
+    assert Controller(ConstraintConfig(), ShieldConfig(enabled=True, knows_delay=True), 0).plant is None  # no delay
     told = BridgeConfig(robot="r", shield=ShieldConfig(enabled=True, knows_delay=True), control_delay=1)
     assert Controller(told.constraint, told.shield, told.control_delay).plant is not None
-    assert Controller(told.constraint, ShieldConfig(enabled=True), 1).plant is None  # not told: today's bridge
+    assert Controller(told.constraint, ShieldConfig(enabled=True, knows_delay=False), 1).plant is None  # not told
 
 
 @pytest.mark.parametrize(
@@ -221,7 +227,6 @@ def test_settings_are_validated():
         (["robot-sim", "--robot", "r1", "--plant-scale", "1"], "p must be in [0, 1)"),
         (["robot-sim", "--robot", "r1", "--plant-delay", "-1"], "k must be an integer >= 0"),
         (["bridge", "--robot", "r1", "--insecure", "--plant-delay", "1"], "go with --sim"),
-        (["bridge", "--robot", "r1", "--insecure", "--shield-knows-delay"], "control_delay is 0"),
         (["bridge", "--robot", "r1", "--insecure", "--sim", "--plant-scale", "2"], "p must be in [0, 1)"),
     ],
 )
