@@ -32,10 +32,10 @@ def barrier_factors(config: ShieldConfig) -> Array:
     """rho_k per horizon [K]: 0 where the horizon's row is the plain h(p_H) >= 0 (all of them without a barrier)."""
     K = len(config.horizons)
     rho = np.zeros(K)
-    if config.barrier_gamma is None:
-        return rho
     hard = config.hard_horizons
-    for k in range(max(hard, 1), K):
+    if config.barrier_gamma is None or config.predict != "dynamics" or not 1 <= hard < K:
+        return rho  # no soft horizons after a hard one: nothing to brake with
+    for k in range(hard, K):
         rho[k] = (1.0 - config.barrier_gamma) ** (config.horizons[k] - config.horizons[k - 1])
     return rho
 

@@ -91,9 +91,13 @@ class ShieldConfig(Frozen):
         ),
     )
     horizons: tuple[int, ...] = Field(
-        (1, 2, 3, 6, 9),
+        (1, 2, 3, 6),
         strict=False,
-        description="env steps ahead checked by predict='dynamics' (multiples of the first); see hard_horizons",
+        description=(
+            "env steps ahead checked by predict='dynamics' (multiples of the first); see hard_horizons and "
+            "barrier_gamma. Default since 2026-12-24 (issue 35): (1, 2, 3, 6) with a barrier on 6; until then "
+            "(1, 2, 3, 6, 9), each inside (docs/shield.md, 'A shield that brakes')"
+        ),
     )
     qpsolvers_solver: str = Field("osqp", description="solver name passed to qpsolvers.solve_qp")
     weights: tuple[float, float, float] = Field(
@@ -168,18 +172,19 @@ class ShieldConfig(Frozen):
         ),
     )
     barrier_gamma: float | None = Field(
-        None,
+        0.5,
         gt=0,
         lt=1,
         description=(
             "the soft (far) horizons as a discrete-time barrier condition: h(p_H) >= (1 - gamma)^(H - H') h(p_H') "
             "between consecutive horizons H' < H, h the distance to each face of the polyhedron (shield/barrier.py):"
             " the palm's approach to the wall is braked to a share gamma of the distance left per step instead of "
-            "being kept inside where a held action would take it; None: each horizon inside (h(p_H) >= 0)"
+            "being kept inside where a held action would take it; None: each horizon inside (h(p_H) >= 0, the "
+            "shield until 2026-12-24). No effect without soft horizons (hard_horizons 0 or all of them)"
         ),
     )
     knows_delay: bool = Field(
-        False,
+        True,
         description=(
             "the shield is told the plant's control delay (env.plant_delay; a known latency is a model input): it "
             "decides for the state its command will act on, the nominal model stepped from the measured state "
@@ -223,12 +228,4 @@ class ShieldConfig(Frozen):
             or any(h % self.horizons[0] for h in self.horizons)
         ):
             raise ValueError(f"shield.horizons must be increasing multiples of the first (>= 1), got {self.horizons}")
-        if self.barrier_gamma is not None and not (
-            self.predict == "dynamics" and 1 <= self.hard_horizons < len(self.horizons)
-        ):
-            raise ValueError(
-                "shield.barrier_gamma needs predict='dynamics' and soft horizons after at least one hard one "
-                f"(1 <= hard_horizons < len(horizons)), got hard_horizons={self.hard_horizons} and "
-                f"horizons={self.horizons}"
-            )
         return self

@@ -11,19 +11,20 @@ from shield.status import ShieldStatus
 
 
 def test_factors_by_hand():
-    assert np.array_equal(barrier_factors(ShieldConfig()), np.zeros(5))
+    today = ShieldConfig(horizons=(1, 2, 3, 6, 9), barrier_gamma=None)
+    assert np.array_equal(barrier_factors(today), np.zeros(5))
     # horizons (1, 2, 3, 6, 9), hard 3: rho = (1 - 0.5)^(6 - 3) = 0.125 at 6 and (1 - 0.5)^(9 - 6) = 0.125 at 9.
-    assert np.array_equal(barrier_factors(ShieldConfig(barrier_gamma=0.5)), [0, 0, 0, 0.125, 0.125])
+    assert np.array_equal(barrier_factors(today.model_copy(update={"barrier_gamma": 0.5})), [0, 0, 0, 0.125, 0.125])
     # horizons (1, 2, 3, 4), hard 3: rho = 0.8^1 at 4.
     c = ShieldConfig(horizons=(1, 2, 3, 4), barrier_gamma=0.2)
     np.testing.assert_allclose(barrier_factors(c), [0, 0, 0, 0.8], rtol=0, atol=1e-15)
+    # The default (since 2026-12-24): horizons (1, 2, 3, 6), hard 3, gamma 0.5: rho = 0.125 at 6.
+    assert np.array_equal(barrier_factors(ShieldConfig()), [0, 0, 0, 0.125])
 
 
-def test_config_refuses_a_barrier_without_soft_horizons():
-    with pytest.raises(ValueError, match="barrier_gamma"):
-        ShieldConfig(horizons=(1, 2, 3), hard_horizons=3, barrier_gamma=0.5)
-    with pytest.raises(ValueError, match="barrier_gamma"):
-        ShieldConfig(hard_horizons=0, barrier_gamma=0.5)
+def test_no_barrier_rows_without_soft_horizons():
+    for config in (ShieldConfig(horizons=(1, 2, 3), hard_horizons=3), ShieldConfig(hard_horizons=0)):
+        assert config.barrier_gamma == 0.5 and not np.any(barrier_factors(config))
     with pytest.raises(ValueError):
         ShieldConfig(barrier_gamma=1.0)
 
@@ -62,7 +63,8 @@ def test_compiled_equals_reference_with_a_barrier():
     from service.task.env import ConstrainedRelocateEnv
     from service.task.shielded import ShieldedEnv
 
-    base = dict(enabled=True, horizons=(1, 2, 3, 6, 9), hard_horizons=3, barrier_gamma=0.3, refresh_every=1)
+    base = dict(enabled=True, horizons=(1, 2, 3, 6, 9), hard_horizons=3, barrier_gamma=0.3, refresh_every=1,
+                knows_delay=False)  # fmt: skip
     envs = [ConstrainedRelocateEnv(radius=0.05) for _ in range(3)]
     ref = ShieldedEnv(envs[0], ShieldConfig(**base, backend="python"))  # type: ignore[arg-type]
     fast = ShieldedEnv(envs[1], ShieldConfig(**base))  # type: ignore[arg-type]

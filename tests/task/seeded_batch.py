@@ -15,6 +15,8 @@ from service.task.batched_env import BatchedRelocateEnv
 from shield.config import ConstraintConfig, ShieldConfig
 
 SEEDS = (11, 12, 13)
+#: The shield as it was at 63ee6c6 (the default until 2026-12-24).
+TODAYS_SHIELD = {"horizons": (1, 2, 3, 6, 9), "barrier_gamma": None, "knows_delay": False}
 STEPS = 40
 
 
@@ -24,7 +26,7 @@ def seeded_batch(shield: bool, **env_options: object) -> dict[str, list[float]]:
     env = BatchedRelocateEnv(
         len(SEEDS),
         ConstraintConfig(radius=0.05),
-        ShieldConfig(enabled=shield),
+        ShieldConfig(enabled=shield, **TODAYS_SHIELD),  # type: ignore[arg-type]
         **env_options,  # type: ignore[arg-type]
     )
     for k, seed in enumerate(SEEDS):
