@@ -90,3 +90,20 @@ def test_compiled_equals_reference_with_a_barrier():
         if not ref._active:
             break
     assert ShieldStatus.PROJECTED in statuses and differs > 0
+
+
+def test_the_brake_sweep_runs_the_default_shield_and_differs_from_the_learner_action_sweep_in_it_alone():
+    from service.sweep.spec import expand, load_sweep
+
+    brake = expand(load_sweep("shield_brake"))
+    today = {t.id: t.config for t in expand(load_sweep("shield_learner_action"))}
+    assert len(brake) == len(today) == 6
+    for t in brake:
+        assert t.config.shield == ShieldConfig(enabled=True, learner_action="proposed")
+        twin = today[t.id]
+        assert (twin.shield.horizons, twin.shield.barrier_gamma, twin.shield.knows_delay) == (
+            (1, 2, 3, 6, 9),
+            None,
+            False,
+        )
+        assert t.config == twin.model_copy(update={"shield": t.config.shield})
