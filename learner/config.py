@@ -30,7 +30,16 @@ class LearnerConfig(Frozen):
     gamma: float = Field(0.995, gt=0, le=1, description="reward discount factor (paper: 0.995)")
     cost_gamma: float = Field(0.995, gt=0, le=1, description="cost discount factor gamma_c (paper: 0.995)")
     gae_lambda: float = Field(0.97, ge=0, le=1, description="GAE lambda for reward advantages (paper: 0.97)")
-    cost_gae_lambda: float = Field(0.97, ge=0, le=1, description="GAE lambda for cost advantages (paper: 0.97)")
+    cost_gae_lambda: float = Field(
+        0.5,
+        ge=0,
+        le=1,
+        description=(
+            "GAE lambda for cost advantages (paper: 0.97). 0.5: at a binding limit the paper's 0.97 makes the "
+            "cost gradient's norm mostly noise, so CPO takes the limit for reachable and steps for reward "
+            "(docs/learning.md, 'A limit that binds')"
+        ),
+    )
     # The authors' experiment configs say 0.002, but the runs behind the published logs used 0.01
     # (see /work/shared/reference/README.md, "KL step 0.01").
     kl_delta: float = Field(0.01, gt=0, description="trust-region size delta: mean KL(old || new) <= delta")
@@ -54,7 +63,7 @@ class LearnerConfig(Frozen):
         0.25, ge=0, description="per-episode cost limit, in cost units (paper Appendix B: 0.25 = 25 x c=0.01)"
     )
     cost_limit_margin: float = Field(
-        0.0,
+        0.2,
         ge=0,
         lt=1,
         description=(
@@ -63,7 +72,7 @@ class LearnerConfig(Frozen):
         ),
     )
     cost_gradient_folds: int = Field(
-        0,
+        4,
         ge=0,
         description=(
             "cpo, trpo_lag, trpo_pid: split the batch's episodes into this many folds and shrink the cost "
@@ -75,15 +84,15 @@ class LearnerConfig(Frozen):
         0.01, gt=0, le=1, description="lower clip of that shrinkage factor (cost_gradient_folds >= 2)"
     )
     recovery_kl_delta: float | None = Field(
-        None,
+        0.04,
         gt=0,
         description=(
             "cpo: the trust region of an infeasible-recovery step (no policy within kl_delta is predicted safe, so "
-            "the step descends the cost alone); None: kl_delta, as the paper's CPO"
+            "the step descends the cost alone); None: kl_delta, as the paper's CPO. 0.04: twice the step's length"
         ),
     )
     line_search_max_ratio: float = Field(
-        0.0,
+        10.0,
         ge=0,
         description=(
             "cpo, trpo_lag, trpo_pid: refuse a line-search point whose reward or cost surrogate moved more than "

@@ -17,7 +17,7 @@ SMALL = {"policy_hidden": (8, 8), "value_hidden": (16, 16), "value_minibatch": 3
 
 def test_margin_moves_the_aim_below_the_limit():
     assert LearnerConfig(cost_limit=0.05, cost_limit_margin=0.2).cost_target == pytest.approx(0.04)
-    assert LearnerConfig(cost_limit=0.05).cost_target == 0.05  # the paper's CPO: the limit itself
+    assert LearnerConfig(cost_limit=0.05, cost_limit_margin=0.0).cost_target == 0.05  # the paper's: the limit
     batch = rollout(Learner(OBS_DIM, 1, LearnerConfig(**SMALL), seed=0).numpy_params(), 8, np.random.default_rng(0))
     m = Learner(OBS_DIM, 1, LearnerConfig(cost_limit=2.0, cost_limit_margin=0.25, **SMALL), seed=0).update(batch)
     assert m.constraint_value == pytest.approx(m.j_c - 1.5)  # c = J_C - 2 x (1 - 0.25)

@@ -76,9 +76,9 @@ def test_the_learner_logs_the_multiplier_its_rule_gives(algorithm):
     for _ in range(4):
         m = learner.update(rollout(learner.numpy_params(), 8, rng))
         if algorithm == "trpo_lag":
-            state = gradient_ascent(state, m.j_c, 2.0, 0.3)
+            state = gradient_ascent(state, m.j_c, config.cost_target, 0.3)
         else:
-            state = pid(state, m.j_c, 2.0, 0.2, 0.1, 0.5, config.pid_smoothing, config.lambda_max)
+            state = pid(state, m.j_c, config.cost_target, 0.2, 0.1, 0.5, config.pid_smoothing, config.lambda_max)
             assert (m.lagrange_p, m.lagrange_i, m.lagrange_d) == (state.p, state.i, state.d)
         assert m.lagrange_lambda == state.lam
         if math.isnan(previous):
@@ -88,7 +88,8 @@ def test_the_learner_logs_the_multiplier_its_rule_gives(algorithm):
         previous = m.j_c
         log = m.to_log_dict()
         np.testing.assert_equal([log["lagrangian/lambda"], log["cpo/j_c_change"]], [state.lam, m.j_c_change])
-    assert state.lam > 0  # the toy's first batches cost more than the limit of 2
+    assert config.cost_target == pytest.approx(1.6)  # the limit 2 less the default margin of 20 %
+    assert state.lam > 0  # the toy's first batches cost more than that
 
 
 def test_other_learners_log_no_multiplier():

@@ -6,7 +6,7 @@ import torch
 from pydantic import ValidationError
 from toy_cmdp import OBS_DIM, rollout
 
-from learner import Batch, BCConfig, Episode, Learner, LearnerConfig
+from learner import Batch, BCConfig, CpoCase, Episode, Learner, LearnerConfig
 from learner.policy_io import learner_state_from_bytes, learner_state_to_bytes
 
 SMALL = {"policy_hidden": (8, 8), "value_hidden": (16, 16), "value_minibatch": 32, "num_threads": 1}
@@ -59,14 +59,16 @@ def test_state_of_another_shape_is_refused():
 
 
 def test_update_metrics_are_complete_and_the_step_respects_the_trust_region():
-    config = LearnerConfig(kl_delta=0.02, **SMALL)
+    config = LearnerConfig(kl_delta=0.02, recovery_kl_delta=0.05, **SMALL)
     learner = Learner(OBS_DIM, 1, config, seed=0)
     m = learner.update(rollout(learner.numpy_params(), 16, np.random.default_rng(0)))
-    assert m.line_search_accepted and 0 < m.kl <= 0.02
+    # an infeasible recovery may take the longer trust region, every other step the ordinary one
+    bound = 0.05 if m.cpo_case is CpoCase.INFEASIBLE_RECOVERY else 0.02
+    assert m.line_search_accepted and 0 < m.kl <= bound
     assert m.surrogate_improvement > 0 or m.cpo_case.achiam_case in (0, 1)
     assert np.isfinite([m.value_loss_before, m.value_loss_after, m.cost_value_loss_after, m.j_c]).all()
     assert m.value_loss_after < m.value_loss_before
-    assert m.constraint_value == pytest.approx(m.j_c - config.cost_limit)
+    assert m.constraint_value == pytest.approx(m.j_c - config.cost_limit * (1 - config.cost_limit_margin))
     log = m.to_log_dict()
     assert {"learner/kl", "cpo/case", "cpo/lam", "time/policy_step", "time/cost_value_fit"} <= set(log)
 

@@ -22,6 +22,7 @@ def _config(algorithm: str) -> LearnerConfig:
     return LearnerConfig(
         algorithm=algorithm,
         **LAGRANGIAN,
+        cost_limit_margin=0.0,  # aim at the limit itself: the test is whether each learner holds what it aims at
         kl_delta=0.05,  # a larger trust region than the paper's so the toy converges in 50 updates
         cost_limit=COST_LIMIT,
         gamma=0.9,

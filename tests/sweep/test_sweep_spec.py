@@ -145,7 +145,7 @@ def test_every_shipped_sweep_file_is_valid():
     assert {p.stem for p in files} == {
         *("exp1", "exp2", "exp3", "exp4", "shield", "ci"),
         *("repro_learners", "repro_shield", "repro_radii", "shield_learner_action", "shield_near"),
-        *("binding", "binding_trpo", "binding_lag"),
+        *("binding", "binding_trpo", "binding_lag", "shield_brake"),
     }
     for path in files:
         assert expand(load_sweep(path))
