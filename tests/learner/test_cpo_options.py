@@ -31,9 +31,7 @@ def test_an_infeasible_recovery_step_takes_the_longer_trust_region():
     assert paper.case is CpoCase.INFEASIBLE_RECOVERY
     # by hand: s = b^T H^-1 b = 1, x = -sqrt(0.02) b
     np.testing.assert_allclose(paper.step, [0.0, -math.sqrt(0.02)])
-    longer = make_algorithm(LearnerConfig(kl_delta=0.01, recovery_kl_delta=0.04)).direction(
-        g, b, c, lambda v: h @ v
-    )
+    longer = make_algorithm(LearnerConfig(kl_delta=0.01, recovery_kl_delta=0.04)).direction(g, b, c, lambda v: h @ v)
     np.testing.assert_allclose(longer.step, 2 * paper.step, rtol=1e-9)
     assert 0.5 * longer.step @ h @ longer.step == pytest.approx(0.04)
     # a feasible problem is untouched
