@@ -47,7 +47,6 @@ def test_env_config_default_is_off():
 def test_factors_in_range_and_seeded():
     model = ConstrainedRelocateEnv().model
     a = draw_factors(model, 0.2, (0, 5))
-    assert a == a  # NamedTuple of arrays: compared below field by field
     for name, f in a._asdict().items():
         assert f.min() >= 0.8 and f.max() <= 1.2, name
         assert np.unique(f[1:] if name.startswith("body") else f).size == f.size - name.startswith("body"), name
@@ -94,7 +93,7 @@ def test_p0_is_the_nominal_model_bit_for_bit():
     plain, env = ConstrainedRelocateEnv(), ConstrainedRelocateEnv(plant=PlantSpec(0.0, 1, 2))
     plain.reset(seed=3)
     env.reset(seed=3)
-    assert env.plant.factors == env.plant.factors and all(np.all(f == 1.0) for f in env.plant.factors)
+    assert all(np.all(f == 1.0) for f in env.plant.factors)
     for field in ("body_mass", "body_inertia", "dof_damping", "dof_armature", "actuator_gainprm",
                   "actuator_biasprm", "body_subtreemass", "dof_invweight0", "body_invweight0"):  # fmt: skip
         assert np.array_equal(getattr(env.model, field), getattr(plain.model, field)), field
