@@ -84,11 +84,13 @@ class LearnerConfig(Frozen):
         0.01, gt=0, le=1, description="lower clip of that shrinkage factor (cost_gradient_folds >= 2)"
     )
     recovery_kl_delta: float | None = Field(
-        0.04,
+        None,
         gt=0,
         description=(
             "cpo: the trust region of an infeasible-recovery step (no policy within kl_delta is predicted safe, so "
-            "the step descends the cost alone); None: kl_delta, as the paper's CPO. 0.04: twice the step's length"
+            "the step descends the cost alone); None: kl_delta, as the paper's CPO (0.04, twice the step, cut "
+            "violations by about 12 % over iterations 8-15 at r = 0.03 and made the predicted change of J_C worse: "
+            "docs/learning.md)"
         ),
     )
     line_search_max_ratio: float = Field(
