@@ -27,11 +27,6 @@ def lagrangian_advantages(
     return (reward_adv - lam * whitened) / (1.0 + lam)
 
 
-def accept_lagrangian(trpo: Trpo, trial: Trial, c: float, direction: Direction) -> bool:
-    """TRPO's test, and both surrogates plausible (`surrogates_plausible`)."""
-    return Trpo.accept(trpo, trial, c, direction) and surrogates_plausible(trial, trpo.config.line_search_max_ratio)
-
-
 class TrpoLag(Trpo):
     """TRPO-Lagrangian: lam <- max(0, lam + lr (J_C - cl)) once per batch, capped at lambda_max."""
 
@@ -48,23 +43,15 @@ class TrpoLag(Trpo):
         return lagrangian_advantages(reward_adv, cost_adv, state.lam)
 
     def accept(self, trial: Trial, c: float, direction: Direction) -> bool:
-        return accept_lagrangian(self, trial, c, direction)
+        """TRPO's test, and both surrogates plausible (`surrogates_plausible`)."""
+        return super().accept(trial, c, direction) and surrogates_plausible(trial, self.config.line_search_max_ratio)
 
 
-class TrpoPid(Trpo):
-    """TRPO with the PID Lagrangian (Stooke, Achiam and Abbeel 2020)."""
+class TrpoPid(TrpoLag):
+    """TRPO with the PID Lagrangian (Stooke, Achiam and Abbeel 2020): TRPO-Lagrangian with another multiplier rule."""
 
     name = "trpo_pid"
-    uses_cost = True
 
     def observe(self, state: MultiplierState, j_c: float) -> MultiplierState:
         cfg = self.config
         return pid(state, j_c, cfg.cost_target, cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, cfg.pid_smoothing, cfg.lambda_max)
-
-    def advantages(
-        self, reward_adv: NDArray[np.float64], cost_adv: NDArray[np.float64], state: MultiplierState
-    ) -> NDArray[np.float64]:
-        return lagrangian_advantages(reward_adv, cost_adv, state.lam)
-
-    def accept(self, trial: Trial, c: float, direction: Direction) -> bool:
-        return accept_lagrangian(self, trial, c, direction)
