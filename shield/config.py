@@ -172,7 +172,7 @@ class ShieldConfig(Frozen):
         ),
     )
     barrier_gamma: float | None = Field(
-        0.5,
+        0.4,
         gt=0,
         lt=1,
         description=(

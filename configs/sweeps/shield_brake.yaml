@@ -1,5 +1,5 @@
 # Issue 35, item 4: TRPO and CPO with the braking shield (the default since 2026-12-24: horizons 1, 2, 3 hard and
-# 6 soft as a discrete-time barrier, h(p_6) >= (1 - 0.5)^3 h(p_3); docs/shield.md, "A shield that brakes"),
+# 6 soft as a discrete-time barrier, h(p_6) >= (1 - 0.4)^3 h(p_3); docs/shield.md, "A shield that brakes"),
 # r = 0.05, the paper's settings, three seeds, the learner trained on the proposed action. Compare trial for
 # trial with shield_learner_action (today's shield, horizons 1, 2, 3, 6, 9) and with repro_learners' unshielded
 # learners on the same evaluation resets. The shield presets pin today's shield, so the braking one is set here.
@@ -25,7 +25,7 @@ set:
   - shield.learner_action=proposed
   - shield.horizons=[1,2,3,6]
   - shield.hard_horizons=3
-  - shield.barrier_gamma=0.5
+  - shield.barrier_gamma=0.4
   - shield.knows_delay=true
 grid:
   - preset: [trpo_shield, cpo_shield]

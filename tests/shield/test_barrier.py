@@ -18,13 +18,13 @@ def test_factors_by_hand():
     # horizons (1, 2, 3, 4), hard 3: rho = 0.8^1 at 4.
     c = ShieldConfig(horizons=(1, 2, 3, 4), barrier_gamma=0.2)
     np.testing.assert_allclose(barrier_factors(c), [0, 0, 0, 0.8], rtol=0, atol=1e-15)
-    # The default (since 2026-12-24): horizons (1, 2, 3, 6), hard 3, gamma 0.5: rho = 0.125 at 6.
-    assert np.array_equal(barrier_factors(ShieldConfig()), [0, 0, 0, 0.125])
+    # The default (since 2026-12-24): horizons (1, 2, 3, 6), hard 3, gamma 0.4: rho = 0.6^3 = 0.216 at 6.
+    np.testing.assert_allclose(barrier_factors(ShieldConfig()), [0, 0, 0, 0.216], rtol=0, atol=1e-15)
 
 
 def test_no_barrier_rows_without_soft_horizons():
     for config in (ShieldConfig(horizons=(1, 2, 3), hard_horizons=3), ShieldConfig(hard_horizons=0)):
-        assert config.barrier_gamma == 0.5 and not np.any(barrier_factors(config))
+        assert config.barrier_gamma == 0.4 and not np.any(barrier_factors(config))
     with pytest.raises(ValueError):
         ShieldConfig(barrier_gamma=1.0)
 
