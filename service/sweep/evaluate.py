@@ -61,8 +61,8 @@ class CountingRunner(RolloutRunner):
         env = self.env
         reset, step = env.reset, env.step
 
-        def reset_and_start(k: int, seed: int) -> NDArray[np.float64]:
-            obs = reset(k, seed)
+        def reset_and_start(k: int, seed: int, plant_seed: int | None = None) -> NDArray[np.float64]:
+            obs = reset(k, seed, plant_seed)
             if self._counting:  # episodes start in task order: the j-th reset of a task is its j-th episode
                 self._slot_pos[k], self._next_pos = self._next_pos, self._next_pos + 1
                 x_h, x_b = env.task.x_h[k].copy(), env.task.x_b[k].copy()
