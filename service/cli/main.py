@@ -292,6 +292,16 @@ def cmd_demos(args: argparse.Namespace) -> int:
     return 0
 
 
+def eval_suffix(config: RunConfig) -> str:
+    """What `dexsafe eval` adds to eval.json / eval.png: one file per setting, so that the shield on and off and a
+    plant that differs from the model (env.plant_*) never overwrite one another."""
+    env = config.env
+    suffix = "_shield" if config.shield.enabled else ""
+    if env.plant_scale > 0 or env.plant_delay > 0:
+        suffix += f"_plant_p{env.plant_scale:g}_k{env.plant_delay}_s{env.plant_seed}"
+    return suffix
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     import json
 
@@ -310,10 +320,15 @@ def cmd_eval(args: argparse.Namespace) -> int:
         config, params, episodes, address=args.address, num_cpus=args.num_cpus, progress=not args.no_progress
     )
     print(report.summary())
-    suffix = "_shield" if config.shield.enabled else ""
+    env = config.env
+    suffix = eval_suffix(config)
     summary = run_dir / f"eval{suffix}.json"
-    summary.write_text(json.dumps(report._asdict(), indent=2) + "\n")
-    title = run_title(run_dir) + (", evaluated with the shield on" if suffix else "")
+    plant: dict[str, float | bool | None] = {"scale": env.plant_scale, "delay": env.plant_delay, "seed": env.plant_seed}
+    plant["shield_knows_delay"] = config.shield.knows_delay if config.shield.enabled else None
+    summary.write_text(json.dumps(report._asdict() | {"plant": plant}, indent=2) + "\n")
+    title = run_title(run_dir) + (", evaluated with the shield on" if config.shield.enabled else "")
+    if env.plant_scale > 0 or env.plant_delay > 0:
+        title += f", plant p = {env.plant_scale:g}, delay {env.plant_delay}"
     bars = plot_eval(report, run_dir / f"eval{suffix}.png", title)
     print(f"wrote {summary} (the report above, as JSON) and {bars} (success and violations, 95 % intervals)")
     if not args.no_trace:

@@ -140,6 +140,13 @@ def rollout_metrics(result: IterationResult, config: RunConfig) -> dict[str, flo
     }
     if result.shield is not None:
         out.update(result.shield.metrics())
+    out.update(
+        {
+            "plant/scale": config.env.plant_scale,
+            "plant/delay": config.env.plant_delay,
+            "plant/knows_delay": float(config.shield.enabled and config.shield.knows_delay),
+        }
+    )
     return out
 
 

@@ -128,3 +128,15 @@ def test_plot_on_bad_inputs(tmp_path, run_dir, capsys):  # type: ignore[no-untyp
 def test_demos_refuses_an_output_it_cannot_write_before_generating(tmp_path, capsys):  # type: ignore[no-untyped-def]
     _refused(capsys, ["demos", "--out", tmp_path / "no" / "such" / "demos.npz"], "does not exist")
     _refused(capsys, ["demos", "--out", tmp_path / "demos.pkl"], ".npz or .safetensors")
+
+
+def test_eval_writes_one_file_per_setting():
+    """The shield on and off and each perturbed plant get their own eval file (issue 35: they overwrote one another)."""
+    from service.cli.main import eval_suffix
+    from service.config import load_config
+
+    assert eval_suffix(load_config("cpo")) == ""
+    assert eval_suffix(load_config("cpo", ["shield.enabled=true"])) == "_shield"
+    perturbed = ["env.plant_scale=0.2", "env.plant_delay=1", "env.plant_seed=3"]
+    assert eval_suffix(load_config("cpo", perturbed)) == "_plant_p0.2_k1_s3"
+    assert eval_suffix(load_config("cpo", [*perturbed, "shield.enabled=true"])) == "_shield_plant_p0.2_k1_s3"
