@@ -104,8 +104,26 @@ def _flat(tree: Any, prefix: str = "") -> dict[str, Any]:
 
 def _acting(config: Any) -> dict[str, Any]:
     """The config's settings, flat, without those that do not act in it: an unshielded trial is the same
-    configuration whatever its `shield.learner_action` says (the default changed while the reproduction ran)."""
-    return _flat(runs.without_inert(config.model_dump(mode="json")))
+    configuration whatever its shield settings say (`shield.learner_action`'s default changed while the
+    reproduction ran, the shield's horizons and barrier with issue 35), and a learner that uses no cost is the
+    same whatever its cost step's settings say (CPO's changed with issue 34)."""
+    flat = _flat(runs.without_inert(config.model_dump(mode="json")))
+    if not config.shield.enabled:
+        flat = {k: v for k, v in flat.items() if not k.startswith("shield.") or k == "shield.enabled"}
+    if config.learner.algorithm in ("trpo", "trpo_rp"):
+        flat = {k: v for k, v in flat.items() if k not in _COST_STEP}
+    return flat
+
+
+#: Learner settings that act only in the learners that use the cost (cpo, trpo_lag, trpo_pid).
+_COST_STEP = {
+    f"learner.{k}"
+    for k in (
+        "cost_gae_lambda", "cost_limit_margin", "cost_gradient_folds", "cost_gradient_min_scale",
+        "line_search_max_ratio", "recovery_kl_delta", "line_search_cost_tol", "cost_adv_whiten",
+        "lambda_init", "lagrangian_lr", "pid_kp", "pid_ki", "pid_kd", "pid_smoothing", "lambda_max",
+    )
+}  # fmt: skip
 
 
 def algorithm_label(config: Any) -> str:

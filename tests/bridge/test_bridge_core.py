@@ -221,16 +221,17 @@ def _malformed(core, robot, **change):
         ({"pose_dt": -0.5}, "stale_pose"),
     ],
 )
-def test_malformed_joint_states_get_hold_and_an_error(core_off, change, reason):
+def test_malformed_joint_states_get_hold_and_an_error(change, reason):
+    # A bridge of its own: a ball pose another case sent a few ms earlier would be the nearest one within the
+    # skew, and rightly paired, on a fast machine.
+    core = BridgeCore(BridgeConfig(robot="t", shield=ShieldConfig(enabled=False), max_state_age_s=1.0), KEY)
     robot = ConstrainedRelocateEnv()
     robot.reset(seed=0)
-    if core_off.running is None:
-        core_off.offer_policy(_message(core_off, 1, seed=5), "put")
-    before = core_off.errors[reason]
-    cmd, status = _malformed(core_off, robot, **change)
+    core.offer_policy(_message(core, 1, seed=5), "put")
+    cmd, status = _malformed(core, robot, **change)
     assert cmd.targets is None  # the hold command: a trajectory without points
     assert status.level == ros.ERROR and status.message == f"hold: {reason}"
-    assert core_off.errors[reason] == before + 1
+    assert core.errors[reason] == 1
 
 
 def test_watchdog_trips_once_per_silence():
