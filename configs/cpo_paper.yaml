@@ -1,6 +1,7 @@
-# CPO as the paper (and Achiam et al. 2017) define it, without dexsafe's changes to its cost step: cost advantages
-# with GAE lambda 0.97, the batch's cost gradient taken as it is, no margin below the limit, no guard on the line
-# search, the recovery step within the same trust region (docs/learning.md, "A limit that binds").
+# CPO as the paper and Achiam's 2017 paper define it, spelled out: cost advantages with GAE lambda 0.97, the
+# batch's cost gradient taken as it is, no margin below the limit, no guard on the line search, the recovery step
+# within the same trust region. The learner's defaults are these (since the honest cost step, cpo_honest, collapsed
+# over 200 iterations; docs/learning.md, "A limit that binds"); this preset pins them.
 extends: cpo
 name: cpo_paper_r005
 learner:

@@ -18,7 +18,7 @@ set -euo pipefail
 # Two queues: the reproduction's (issue 19, done: docs/results/repro) and the binding limits' with the paper's
 # Experiments 3 and 4 and the shielded trials (issues 34 and 35), the default. DEXSAFE_QUEUE=repro picks the first.
 REPRO=(repro_learners shield_learner_action repro_radii repro_shield shield_near)
-BINDING=(binding binding_paper binding_trpo binding_lag exp3 exp4 shield_brake)
+BINDING=(binding binding_trpo binding_lag exp3 exp4 shield_brake)
 case "${DEXSAFE_QUEUE:-binding}" in
   repro) SWEEPS=("${REPRO[@]}") ;;
   binding) SWEEPS=("${BINDING[@]}") ;;

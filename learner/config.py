@@ -30,16 +30,7 @@ class LearnerConfig(Frozen):
     gamma: float = Field(0.995, gt=0, le=1, description="reward discount factor (paper: 0.995)")
     cost_gamma: float = Field(0.995, gt=0, le=1, description="cost discount factor gamma_c (paper: 0.995)")
     gae_lambda: float = Field(0.97, ge=0, le=1, description="GAE lambda for reward advantages (paper: 0.97)")
-    cost_gae_lambda: float = Field(
-        0.5,
-        ge=0,
-        le=1,
-        description=(
-            "GAE lambda for cost advantages (paper: 0.97). 0.5: at a binding limit the paper's 0.97 makes the "
-            "cost gradient's norm mostly noise, so CPO takes the limit for reachable and steps for reward "
-            "(docs/learning.md, 'A limit that binds')"
-        ),
-    )
+    cost_gae_lambda: float = Field(0.97, ge=0, le=1, description="GAE lambda for cost advantages (paper: 0.97)")
     # The authors' experiment configs say 0.002, but the runs behind the published logs used 0.01
     # (see /work/shared/reference/README.md, "KL step 0.01").
     kl_delta: float = Field(0.01, gt=0, description="trust-region size delta: mean KL(old || new) <= delta")
@@ -63,7 +54,7 @@ class LearnerConfig(Frozen):
         0.25, ge=0, description="per-episode cost limit, in cost units (paper Appendix B: 0.25 = 25 x c=0.01)"
     )
     cost_limit_margin: float = Field(
-        0.2,
+        0.0,
         ge=0,
         lt=1,
         description=(
@@ -72,7 +63,7 @@ class LearnerConfig(Frozen):
         ),
     )
     cost_gradient_folds: int = Field(
-        4,
+        0,
         ge=0,
         description=(
             "cpo, trpo_lag, trpo_pid: split the batch's episodes into this many folds and shrink the cost "
@@ -94,7 +85,7 @@ class LearnerConfig(Frozen):
         ),
     )
     line_search_max_ratio: float = Field(
-        10.0,
+        0.0,
         ge=0,
         description=(
             "cpo, trpo_lag, trpo_pid: refuse a line-search point whose reward or cost surrogate moved more than "

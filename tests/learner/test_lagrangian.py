@@ -88,7 +88,7 @@ def test_the_learner_logs_the_multiplier_its_rule_gives(algorithm):
         previous = m.j_c
         log = m.to_log_dict()
         np.testing.assert_equal([log["lagrangian/lambda"], log["cpo/j_c_change"]], [state.lam, m.j_c_change])
-    assert config.cost_target == pytest.approx(1.6)  # the limit 2 less the default margin of 20 %
+    assert config.cost_target == 2.0  # no margin by default
     assert state.lam > 0  # the toy's first batches cost more than that
 
 

@@ -145,7 +145,7 @@ def test_every_shipped_sweep_file_is_valid():
     assert {p.stem for p in files} == {
         *("exp1", "exp2", "exp3", "exp4", "shield", "ci"),
         *("repro_learners", "repro_shield", "repro_radii", "shield_learner_action", "shield_near"),
-        *("binding", "binding_paper", "binding_trpo", "binding_lag", "shield_brake"),
+        *("binding", "binding_trpo", "binding_lag", "shield_brake"),
     }
     for path in files:
         assert expand(load_sweep(path))
@@ -195,18 +195,20 @@ def test_the_binding_sweeps_are_the_trials_issue_34_asks_for():
     """CPO and TRPO-PID at (r, cl) = (0.03, 0.05) and (0.05, 0.02) on seeds 123, 1, 2; TRPO-Lagrangian at r = 0.03
     on seed 123; TRPO at r = 0.03 on seeds 1, 2 (seed 123's is the reproduction's); the paper's settings."""
     got = set()
-    for name in ("binding", "binding_trpo", "binding_lag", "binding_paper"):
+    for name in ("binding", "binding_trpo", "binding_lag"):
         for t in expand(load_sweep(name)):
             c = t.config
             assert (c.iterations, c.rollout.episodes_per_iteration, c.env.horizon) == (200, 200, 200)
             assert (c.constraint.t_min, c.constraint.t_max, c.constraint.penalty) == (-0.1, 1.1, 0.01)
             assert not c.shield.enabled
-            paper = c.learner.cost_gradient_folds == 0 and c.learner.cost_gae_lambda == 0.97
-            got.add((c.learner.algorithm + ("_paper" if paper else ""), c.constraint.radius, c.learner.cost_limit, t.seed))
+            got.add((c.learner.algorithm, c.constraint.radius, c.learner.cost_limit, t.seed))
+            if c.learner.algorithm == "cpo":  # the paper's CPO (cpo_honest, dexsafe's cost step, collapsed)
+                assert (c.learner.cost_gae_lambda, c.learner.cost_gradient_folds) == (0.97, 0)
+            elif c.learner.algorithm in ("trpo_pid", "trpo_lag"):  # as probed
+                assert (c.learner.cost_gae_lambda, c.learner.cost_limit_margin) == (0.5, 0.2)
     limits = ((0.03, 0.05), (0.05, 0.02))
     want = {(a, r, cl, s) for a in ("cpo", "trpo_pid") for r, cl in limits for s in (123, 1, 2)}
     want |= {("trpo_lag", 0.03, 0.05, 123), ("trpo", 0.03, 0.05, 1), ("trpo", 0.03, 0.05, 2)}
-    want |= {("cpo_paper", r, cl, 123) for r, cl in limits}  # the paper's CPO beside dexsafe's
     assert got == want
 
 
