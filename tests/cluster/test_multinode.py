@@ -78,6 +78,22 @@ def _same(a, b):
     assert a.steps == b.steps
 
 
+def _kill_and_wait(pid: int) -> None:
+    """SIGKILL `pid` if it runs, and wait (bounded) until it is gone or a zombie."""
+    with contextlib.suppress(ProcessLookupError):
+        os.kill(pid, signal.SIGKILL)
+    deadline = time.monotonic() + LIMIT_S
+    while True:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (FileNotFoundError, ProcessLookupError):
+            return
+        if state in ("Z", "X"):
+            return
+        assert time.monotonic() < deadline, f"process {pid} still {state} after SIGKILL"
+        time.sleep(0.01)
+
+
 def _name(node) -> str:
     """How the pool names a node in its counts and logs."""
     return f"{node.node_ip_address}/{node.node_id[:8]}"
@@ -116,11 +132,18 @@ def test_a_node_lost_mid_iteration_then_a_node_joining(caplog):
         try:
             assert sorted(pool.nodes) == sorted([c.head_node.node_id, second.node_id])  # spread: one each
             clean = pool.run_iteration(params, iteration=5, num_episodes=24)
+            (on_second,) = [w for w, node in enumerate(pool.nodes) if node == second.node_id]
+            pid = ray.get(pool.workers[on_second].__ray_call__.remote(lambda _: os.getpid()), timeout=LIMIT_S)
             killed = []
 
             def kill_second(done):
-                if not killed and done < 24:  # a task is done, others are in flight on both workers
+                # A task is done and more are queued. The node dies with its processes at once, as a machine would:
+                # its raylet is killed, and its worker too, whose episodes (20 steps) could otherwise finish in the
+                # moment before it sees its raylet gone (CI saw the whole iteration end before the loss, counted
+                # then in the next one).
+                if not killed and done < 24:
                     c.remove_node(second, allow_graceful=False)
+                    _kill_and_wait(pid)
                     killed.append(done)
 
             hit = pool.run_iteration(params, iteration=5, num_episodes=24, on_progress=kill_second)
