@@ -62,6 +62,17 @@ class ShieldConfig(Frozen):
             "setting existed trained on 'executed'"
         ),
     )
+    learner_cost: Literal["violation", "intervention"] = Field(
+        "violation",
+        description=(
+            "the per-step cost the learner trains on (its J_C, cost advantages and cost limit): 'violation' "
+            "(default), Eq. 1's cost of the executed step, which the shield keeps near 0 so a cost limit does not "
+            "bind; 'intervention', c (constraint.penalty) at each step whose action the shield changed (its status "
+            "not 'inactive', the steps shield/intervention_rate counts), else 0: CPO then learns to need the "
+            "shield less. The violations the metrics report stay Eq. 1's either way (docs/shield.md, 'The "
+            "learner's cost as the shield's intervention')"
+        ),
+    )
     sides: int = Field(16, ge=3, description="N of the regular N-gon prism inscribed in the cylinder")
     margin: float = Field(0.005, ge=0, description="metres by which the polyhedron is shrunk inside the cylinder")
     solver: Literal["closed_form", "osqp", "qpsolvers", "enumerate"] = Field(

@@ -24,6 +24,7 @@ from service.config import RunConfig
 from service.rollout import buffers
 from service.task.batched_env import BatchedRelocateEnv
 from service.task.env import ACT_DIM, OBS_DIM, ConstrainedRelocateEnv
+from shield.status import ShieldStatus
 from shield.telemetry import ShieldTelemetry
 
 #: The "iteration" index of evaluation episodes: a seed stream no training iteration uses.
@@ -39,8 +40,10 @@ def episode_seeds(run_seed: int, iteration: int, index: int) -> tuple[int, int]:
 class EpisodeRecord(NamedTuple):
     """One finished episode: the learner's `Episode` plus what the logs report about it.
 
-    violations: sum over steps of the number of violated constraints (cost / c: the paper's unit);
-    violating_steps: steps with cost > 0; constrained_steps: steps at which the constraint was checked.
+    cost: Eq. 1's cost summed over the episode (with shield.learner_cost='intervention' the learner's
+    `episode.costs` are the shield's intervention cost instead); violations: sum over steps of the number of
+    violated constraints (cost / c: the paper's unit); violating_steps: steps with cost > 0; constrained_steps:
+    steps at which the constraint was checked.
     """
 
     index: int  # type: ignore[assignment]  # shadows tuple.index, unused on these records
@@ -179,6 +182,13 @@ class RolloutRunner:
         queue = iter(range(n))
         # What the learner is given: the shield's output, or the policy's own sample (the shield as environment).
         learn_executed = env.shield_config is not None and env.shield_config.learner_action == "executed"
+        # The learner's cost: Eq. 1's (the task's), or c at each step whose action the shield changed (status not
+        # INACTIVE: the steps shield/intervention_rate counts); the records keep Eq. 1's cost either way.
+        cost_intervention = env.shield_config is not None and env.shield_config.learner_cost == "intervention"
+        if cost_intervention:
+            penalty = self.config.constraint.penalty
+            learned_cost = np.zeros(K)
+            eq1_buf = np.zeros((n, horizon))
 
         def begin(k: int) -> None:
             pos = next(queue, None)
@@ -206,8 +216,13 @@ class RolloutRunner:
             buffers.act(a, noise, policy.std, rows, where, not deterministic, actions)
             env.step(actions)
             learned = env.executed if learn_executed else a
+            step_cost = task.cost
+            if cost_intervention:
+                np.multiply(env.shield_codes != ShieldStatus.INACTIVE, penalty, out=learned_cost)
+                step_cost = learned_cost
+                eq1_buf[where[:live, 0], where[:live, 1]] = task.cost[rows]
             n_ended = buffers.record(
-                rows, where, learned, learn_executed, task.reward, task.cost, task.truncated, act_buf, rew_buf,
+                rows, where, learned, learn_executed, task.reward, step_cost, task.truncated, act_buf, rew_buf,
                 cost_buf, ended,
             )  # fmt: skip
             total_steps += live
@@ -244,7 +259,7 @@ class RolloutRunner:
                     index=k,
                     episode=episode_data,
                     ret=float(rew_buf[pos, :length].sum()),
-                    cost=float(cost_buf[pos, :length].sum()),
+                    cost=float((eq1_buf if cost_intervention else cost_buf)[pos, :length].sum()),
                     violations=violations,
                     violating_steps=violating,
                     constrained_steps=constrained,

@@ -69,11 +69,12 @@ ADDED_LATER: tuple[tuple[str, str, Any], ...] = (
     ("env", "plant_seed", 0),
     ("shield", "barrier_gamma", None),
     ("shield", "knows_delay", False),
+    ("shield", "learner_cost", "violation"),
 )
 
 #: Settings that act only while another is on (section, key, switch): a run with the switch off is the same run
 #: whatever they say, so its checkpoints' digest leaves them out, and it resumes under a default changed since.
-ACTS_ONLY_WITH = (("shield", "learner_action", "enabled"),)
+ACTS_ONLY_WITH = (("shield", "learner_action", "enabled"), ("shield", "learner_cost", "enabled"))
 
 
 def without_inert(dumped: dict[str, Any]) -> dict[str, Any]:
