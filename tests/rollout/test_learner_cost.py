@@ -178,3 +178,35 @@ def test_resume_keeps_the_learner_cost(tmp_path):
         Path(__file__).parents[1] / "training" / "data" / "trpo_shield_seed123_config.yaml", old / runs.CONFIG_FILE
     )
     assert runs.read_config(old).shield.learner_cost == "violation"
+
+
+@pytest.mark.ray
+@pytest.mark.mujoco
+def test_training_on_the_intervention_cost_resumes_with_it(ray_cluster, tmp_path, capsys):
+    """A shielded CPO run on the intervention cost: the learner's J_C is c x the shield's interventions per episode
+    (its telemetry), the rollout's cost stays Eq. 1's (c x violations); resumed, it keeps the setting, and a
+    --set that would change it on resume is refused."""
+    from service.cli.main import main
+    from service.training.driver import train
+    from service.training.metrics import read_metrics
+
+    overrides = [
+        "iterations=1", "env.horizon=10", "rollout.episodes_per_iteration=4", "rollout.envs_per_worker=2",
+        "demos.episodes=2", "constraint.radius=0.03", "shield.enabled=true", "shield.learner_cost=intervention",
+    ]  # fmt: skip
+    run = tmp_path / "run"
+    train(load_config("cpo", overrides), run, progress=False)
+    assert main(["train", "--resume", str(run), "--set", "iterations=2", "--no-progress"]) == 0
+    assert runs.read_config(run).shield.learner_cost == "intervention"
+    rows = read_metrics(run)
+    assert [r["iteration"] for r in rows] == ["0", "1"]
+    for row in rows:
+        c, n = 0.01, float(row["rollout/episodes"])
+        changed = sum(float(row[f"shield/status_{s}"]) for s in ("projected", "recovering", "fallback"))
+        assert changed > 0
+        assert float(row["cpo/j_c"]) == pytest.approx(c * changed / n, rel=1e-9)
+        assert float(row["learner/mean_episode_cost"]) == pytest.approx(c * changed / n, rel=1e-9)
+        assert float(row["rollout/cost_per_episode"]) == pytest.approx(c * float(row["rollout/violations_per_episode"]))
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run), "--set", "shield.learner_cost=violation"]) == 2
+    assert "shield.learner_cost cannot change on resume" in capsys.readouterr().err
