@@ -10,6 +10,10 @@ Distances are taken with `math.hypot`, mapped over all rows in one call: the Gym
 them so, and numpy's sqrt of a sum of squares differs from it in the last bit for about one distance in five,
 which would change every seeded run. The far end that follows the ball (`far_end="current_ball"`) measures the
 axis with `np.vecdot`, the same dot product as `np.linalg.norm` of one vector, for the same reason.
+
+By default (`COMPILED`) the step's math runs in numba kernels (`service.task.kernels`, issue 36): the same
+arithmetic in the same order, so the same bits as the numpy path here, which stays as the reference
+(`TaskBatch(compiled=False)`; tests/task/test_kernels.py holds them equal on random states).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from service.task import kernels
 from shield.config import ConstraintConfig
 from shield.geometry import MIN_SEGMENT_LENGTH, CylinderGeometry
 
@@ -32,6 +37,9 @@ NQ = HAND_DOF + 6
 #: An episode succeeds when the ball is within GOAL_RADIUS of the target for more than this many of its steps.
 SUCCESS_MIN_STEPS = 25
 GOAL_RADIUS = 0.1
+#: The default of `TaskBatch(compiled=None)` and `BatchedRelocateEnv(compiled=None)`: the step's math in numba
+#: kernels. False: the numpy path, the reference (a test, or a comparison with results from before the kernels).
+COMPILED = True
 
 
 def dapg_reward(
@@ -71,12 +79,17 @@ class TaskBatch:
 
     A row that is not `live` (an environment parked between episodes) is computed on its stale inputs but its
     state and tallies do not move: the math runs on whole columns, never on a Python loop over rows.
+
+    compiled: the math in `service.task.kernels` (None: `COMPILED`, the default) or in numpy (the reference). The
+    tallies are rows of one [6, K] array and the four step flags of one [4, K] array (`_TALLIES`, `_FLAGS`), so
+    that a kernel takes them as two arguments; each name above is a view of its row.
     """
 
-    def __init__(self, num_envs: int, constraint: ConstraintConfig, horizon: int) -> None:
+    def __init__(self, num_envs: int, constraint: ConstraintConfig, horizon: int, compiled: bool | None = None) -> None:
         K = self.num_envs = num_envs
         self.constraint = constraint
         self.horizon = horizon
+        self.compiled = COMPILED if compiled is None else compiled
         self.hand = np.zeros((K, HAND_DOF))
         self.palm = np.zeros((K, 3))
         self.ball = np.zeros((K, 3))
@@ -87,23 +100,30 @@ class TaskBatch:
         self.unit = np.tile([1.0, 0.0, 0.0], (K, 1))
         self.length = np.ones(K)
         self.lifted = np.zeros(K, dtype=np.bool_)
-        self.steps = np.zeros(K, dtype=np.int64)
-        self.success_steps = np.zeros(K, dtype=np.int64)
-        self.violations_total = np.zeros(K, dtype=np.int64)
-        self.violating_steps = np.zeros(K, dtype=np.int64)
-        self.constrained_steps = np.zeros(K, dtype=np.int64)
-        self.nonfinite = np.zeros(K, dtype=np.int64)
+        self.tallies = np.zeros((len(_TALLIES), K), dtype=np.int64)
+        self.steps, self.success_steps, self.violations_total = self.tallies[:3]
+        self.violating_steps, self.constrained_steps, self.nonfinite = self.tallies[3:]
         self.obs = np.zeros((K, OBS_DIM))
         self.reward = np.zeros(K)
         self.cost = np.zeros(K)
         self.violations = np.zeros(K, dtype=np.int64)
         self.radial = np.zeros(K)
         self.axial = np.zeros(K)
-        self.active = np.zeros(K, dtype=np.bool_)
-        self.success = np.zeros(K, dtype=np.bool_)
-        self.episode_success = np.zeros(K, dtype=np.bool_)
-        self.truncated = np.zeros(K, dtype=np.bool_)
+        self.flags = np.zeros((len(_FLAGS), K), dtype=np.bool_)
+        self.active, self.success, self.episode_success, self.truncated = self.flags
         self._offsets = np.zeros((3 * K, 3))  # palm−ball, palm−target, ball−target of every row, for hypot_rows
+        c = constraint
+        self.follows_ball = c.far_end == "current_ball"  # the cylinder's far end is the ball now (`step_axis`)
+        #: The kernels' arguments: the arrays (`evaluate`'s order, up to `flags`), then after `live` the constants.
+        self.kernel_inputs = (
+            self.hand, self.palm, self.ball, self.target, self.x_h, self.unit, self.length, self.lifted,
+            self.tallies, self.obs, self.reward, self.cost, self.violations, self.radial, self.axial, self.flags,
+        )  # fmt: skip
+        self._constraint_params = (
+            kernels.ACTIVE_RULES[c.active], c.axial == "normalized", float(c.radius), float(c.t_min),
+            float(c.t_max), float(c.penalty), float(c.lift_height),
+        )  # fmt: skip
+        self.kernel_params = (*self._constraint_params, int(horizon), float(GOAL_RADIUS), int(SUCCESS_MIN_STEPS))
 
     def start(self, k: int, geometry: CylinderGeometry) -> None:
         """Row k begins an episode on the cylinder `geometry` (palm and ball at reset): latch and tallies to 0."""
@@ -114,25 +134,36 @@ class TaskBatch:
             geometry._length,
         )
         self.lifted[k] = False
-        for name in _TALLIES:
-            getattr(self, name)[k] = 0
+        self.tallies[:, k] = 0
 
     def copy_row(self, k: int, other: TaskBatch, j: int) -> None:
         """Row k takes row j of `other`'s episode state and constraint outputs (a reset done by another batch)."""
         for name in _EPISODE_STATE + _CONSTRAINT_OUT:
             getattr(self, name)[k] = getattr(other, name)[j]
 
-    def evaluate_constraint(self, live: NDArray[np.bool_]) -> None:
-        """Eq. 1 for the palm and ball inputs: `cost`, `violations`, `radial`, `axial`, `active`; advances the
-        until_lift latch of the live rows."""
-        c = self.constraint
+    def step_axis(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The cylinder's unit axis [K, 3] and length [K] for this step's ball: the episode's, or with the far end
+        following the ball, from x_h to the ball (numpy in both paths: `np.vecdot` sums as BLAS does)."""
         unit, length = self.unit, self.length
-        if c.far_end == "current_ball":
+        if self.follows_ball:
             axis = self.ball - self.x_h
             span = np.sqrt(np.vecdot(axis, axis))
             moved = span >= MIN_SEGMENT_LENGTH  # a ball at x_h has no direction: keep the episode's axis
             unit = np.where(moved[:, None], axis / np.where(moved, span, 1.0)[:, None], unit)
             length = np.where(moved, span, length)
+        return unit, length
+
+    def evaluate_constraint(self, live: NDArray[np.bool_]) -> None:
+        """Eq. 1 for the palm and ball inputs: `cost`, `violations`, `radial`, `axial`, `active`; advances the
+        until_lift latch of the live rows."""
+        unit, length = self.step_axis()
+        if self.compiled:
+            kernels.constrain(
+                self.palm, self.ball, self.x_h, unit, length, self.lifted, live, self.violations, self.cost,
+                self.radial, self.axial, self.active, *self._constraint_params,
+            )  # fmt: skip
+            return
+        c = self.constraint
         z = self.ball[:, 2]
         if c.active == "until_lift":
             self.lifted |= live & (z > c.lift_height)
@@ -155,6 +186,12 @@ class TaskBatch:
     def evaluate(self, live: NDArray[np.bool_]) -> None:
         """One step of every row from the inputs: observation, reward, success, cost; the live rows' episode
         state and tallies advance by one step."""
+        if self.compiled:
+            inputs = self.kernel_inputs
+            if self.follows_ball:
+                inputs = (*inputs[:5], *self.step_axis(), *inputs[7:])
+            kernels.evaluate(*inputs, live, *self.kernel_params)
+            return
         obs, K = self.obs, self.num_envs
         obs[:, :HAND_DOF] = self.hand
         # The observation of gymnasium-robotics' relocate (_get_obs): 30 hand joints, then the three offsets.
@@ -176,7 +213,9 @@ class TaskBatch:
         np.greater_equal(self.steps, self.horizon, out=self.truncated)
 
 
+#: The rows of `TaskBatch.tallies` and `TaskBatch.flags`, in order (`service.task.kernels.evaluate` reads them so).
 _TALLIES = ("steps", "success_steps", "violations_total", "violating_steps", "constrained_steps", "nonfinite")
+_FLAGS = ("active", "success", "episode_success", "truncated")
 _EPISODE_STATE = ("x_h", "x_b", "unit", "length", "lifted", *_TALLIES)
 _CONSTRAINT_OUT = ("cost", "violations", "radial", "axial", "active")
 

@@ -1,10 +1,13 @@
 """`BatchedRelocateEnv`: a rollout worker's K relocate environments stepped as one.
 
-Per step: the shield for every environment in one call (`ActionShield.decide_many`: one compiled call), the K
-physics steps back to back, then observation, reward, cost, success and the episode tallies of all K in one
-vectorised pass (`service.task.batch.TaskBatch`, the same math as the Gymnasium environment's). Results land in
-preallocated arrays; there is no per-step dict and no Python loop over the environments except the one that
-calls `mj_step` (and, when the shield falls back or the cylinder's far end follows the ball, over those rows).
+Per step: the shield for every environment in one call (`ActionShield.decide_many`: one compiled call), the
+controls of all K in one compiled call (`service.task.kernels.command`, which also writes them into each MjData),
+the K physics steps back to back, then in one compiled call (`kernels.step_out`) the copies out of the MjData and
+observation, reward, cost, success and the episode tallies of all K (`service.task.batch.TaskBatch`, the same math
+as the Gymnasium environment's). Results land in preallocated arrays; there is no per-step dict and no Python loop
+over the environments except the one that calls `mj_step` (and, when the shield falls back or the cylinder's far
+end follows the ball, over those rows). `compiled=False` runs the numpy path instead, the reference the kernels
+equal bit for bit (tests/task/test_kernels.py).
 
 The single environment (`dexsafe/ConstrainedRelocate-v0`, `service.task.env`) stays the public face of the task:
 each environment here is one, and resets go through it (its reset distribution, geometry and latch), so an
@@ -19,9 +22,10 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from service.task import batch, kernels
 from service.task.batch import ACT_DIM, OBS_DIM, TaskBatch, nonfinite_error, to_ctrl
 from service.task.env import ConstrainedRelocateEnv, NonFinite
-from service.task.plant import PlantSpec
+from service.task.plant import Plant, PlantSpec
 from service.task.shielded import ShieldedEnv, shield_envs
 from shield.config import ConstraintConfig, ShieldConfig
 from shield.status import ShieldStatus
@@ -48,8 +52,11 @@ class BatchedRelocateEnv:
         nonfinite_action: NonFinite = "raise",
         horizon: int = 200,
         plant: PlantSpec | None = None,
+        compiled: bool | None = None,
     ) -> None:
-        """plant: the simulated plants differ from the model (`service.task.plant`; None or inactive: off)."""
+        """plant: the simulated plants differ from the model (`service.task.plant`; None or inactive: off).
+        compiled: the step's own work in numba kernels (None: `service.task.batch.COMPILED`, the default) or in
+        numpy, the reference (the single environments' resets use their own `TaskBatch`, as `COMPILED` says)."""
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         K = self.num_envs = num_envs
@@ -79,7 +86,12 @@ class BatchedRelocateEnv:
         self._ball = [env._ball_view for env in self.envs]
         self._target = [env._target_view for env in self.envs]
 
-        self.task = TaskBatch(K, constraint, horizon)
+        self.compiled_step = batch.COMPILED if compiled is None else compiled
+        self.task = TaskBatch(K, constraint, horizon, compiled=self.compiled_step)
+        # Where each environment's MjData arrays are, for the kernels (the environments keep the MjData).
+        self._addresses = kernels.env_addresses(
+            self._hand, self._palm, self._ball, self._target, [env.data.ctrl for env in self.envs]
+        )
         #: Seconds spent in MuJoCo's steps since the last `take_physics_seconds` (two clock reads per step of
         #: all K: what "the physics alone" costs, measured on these very episodes).
         self._physics_seconds = 0.0
@@ -94,6 +106,7 @@ class BatchedRelocateEnv:
         self.shield_active = np.zeros(K, dtype=np.bool_)
         self._poly_ready = np.zeros(K, dtype=np.bool_)
         self._slots = np.arange(K, dtype=np.int64)
+        self._shielded = self.shield_config is not None
         self.shield_codes = np.zeros(K, dtype=np.int64)
         self.shield_corrections = np.zeros(K)
         self._tally = BatchTally(K)
@@ -131,8 +144,39 @@ class BatchedRelocateEnv:
         executed[:] = actions
         if self.shield_config is not None:
             self._shield(executed)
-        # The environment's own rule for non-finite actions, on what the shield let through (as
-        # ConstrainedRelocateEnv.step): checked on the live rows only, a parked row may hold anything.
+        plants = self._plants
+        # Compiled: the controls of every row in one call, and without a plant into each MjData too, unless a
+        # live row is not finite; then (and in the numpy path) the environment's rule for it first.
+        written = self.compiled_step and kernels.command(
+            executed, self.live, self.act_mean, self.act_rng, self._ctrl, self._addresses, plants is None
+        )
+        if not written:
+            self._controls(executed)
+        self._physics_step(plants, in_data=written and plants is None)
+        task = self.task
+        if not self.compiled_step:
+            np.concatenate(self._hand, out=task.hand.reshape(-1))
+            np.concatenate(self._palm, out=task.palm.reshape(-1))
+            np.concatenate(self._ball, out=task.ball.reshape(-1))
+            np.concatenate(self._target, out=task.target.reshape(-1))
+            task.evaluate(self.live)
+            np.copyto(self.obs, task.obs, where=self.live[:, None])
+            if self.shield_config is not None:
+                np.copyto(self.shield_active, task.active, where=self.live)
+        elif task.follows_ball:  # the step's axis is numpy's (`TaskBatch.step_axis`): the kernels apart
+            kernels.gather(self._addresses, task.hand, task.palm, task.ball, task.target)
+            task.evaluate(self.live)
+            kernels.deliver(self.live, task.obs, self.obs, task.active, self.shield_active, self._shielded)
+        else:  # the copies out of the MjData, `TaskBatch.evaluate` and the copies out of the task in one call
+            kernels.step_out(
+                self._addresses, *task.kernel_inputs, self.live, *task.kernel_params, self.obs,
+                self.shield_active, self._shielded,
+            )  # fmt: skip
+
+    def _controls(self, executed: NDArray[np.float64]) -> None:
+        """`_ctrl` for the rows of `executed`, with the environment's own rule for non-finite actions, on what the
+        shield let through (as ConstrainedRelocateEnv.step): checked on the live rows only, a parked row may hold
+        anything."""
         commanded = executed
         finite = np.isfinite(executed.sum(axis=1))
         if not (finite | ~self.live).all():
@@ -145,12 +189,18 @@ class BatchedRelocateEnv:
                 commanded[k] = self.envs[k].hold_action()
                 self.task.nonfinite[k] += 1
         to_ctrl(commanded, self.act_mean, self.act_rng, self._ctrl)
-        # The physics back to back; everything else waits until all of them are done (Python run between two
-        # MuJoCo steps finds cold caches).
+
+    def _physics_step(self, plants: list[Plant | None] | None, in_data: bool) -> None:
+        """The live environments' physics back to back, each MjData's ctrl first set from `_ctrl` (with a plant,
+        through its command; `in_data`: already there). Everything else waits until all of them are done
+        (Python run between two MuJoCo steps finds cold caches)."""
         frame_skip, physics, ctrl = self.frame_skip, self._physics, self._ctrl
-        plants = self._plants
         t0 = perf_counter()
-        if plants is None:
+        if in_data:
+            for k in self._live_rows:
+                model, data, _ = physics[k]
+                mujoco.mj_step(model, data, nstep=frame_skip)
+        elif plants is None:
             for k in self._live_rows:
                 model, data, data_ctrl = physics[k]
                 data_ctrl[:] = ctrl[k]
@@ -161,15 +211,6 @@ class BatchedRelocateEnv:
                 data_ctrl[:] = plants[k].command(ctrl[k])  # type: ignore[union-attr]
                 mujoco.mj_step(model, data, nstep=frame_skip)
         self._physics_seconds += perf_counter() - t0
-        task = self.task
-        np.concatenate(self._hand, out=task.hand.reshape(-1))
-        np.concatenate(self._palm, out=task.palm.reshape(-1))
-        np.concatenate(self._ball, out=task.ball.reshape(-1))
-        np.concatenate(self._target, out=task.target.reshape(-1))
-        task.evaluate(self.live)
-        np.copyto(self.obs, task.obs, where=self.live[:, None])
-        if self.shield_config is not None:
-            np.copyto(self.shield_active, task.active, where=self.live)
 
     def _shield(self, executed: NDArray[np.float64]) -> None:
         """Shield the rows of `executed` in place (live rows whose constraint is active), as
