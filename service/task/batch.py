@@ -90,6 +90,8 @@ class TaskBatch:
         self.constraint = constraint
         self.horizon = horizon
         self.compiled = COMPILED if compiled is None else compiled
+        if self.compiled:
+            kernels.load_kernels()  # once per process: compiled on a first use after an install (seconds)
         self.hand = np.zeros((K, HAND_DOF))
         self.palm = np.zeros((K, 3))
         self.ball = np.zeros((K, 3))

@@ -10,13 +10,17 @@ made exact stays in numpy, in `TaskBatch`: the axis of a cylinder whose far end 
 
 The batched environment's kernels read and write its MuJoCo arrays through their addresses (`env_addresses`):
 `mj_step` itself stays a call per environment, everything around it is one kernel before and one after.
-`load_kernels` compiles (or loads from numba's cache) every kernel here for the types the environments pass.
+`load_kernels` compiles (or loads from numba's cache) every kernel here for the types the environments pass; the
+first compiled `TaskBatch` of a process calls it, with a line on stderr if that takes long (a first use after an
+install compiles them: about 5 s, against under a second from the cache).
 """
 
 from __future__ import annotations
 
 import math
 import sys
+import threading
+import time
 from collections.abc import Sequence
 
 import numba as nb
@@ -451,10 +455,40 @@ def step_out(
     deliver(live, task_obs, obs, flags[0], shield_active, shielded)
 
 
-def load_kernels() -> None:
-    """Compile (or load from numba's cache) every kernel here for the types the environments pass: for a caller
-    that starts many processes at once (the rollout pool), so that they find them cached instead of each
-    compiling them on the first use after an install."""
+_loaded = False
+
+
+def load_kernels(notice_after_s: float = 5.0) -> None:
+    """Compile (or load from numba's cache) every kernel here for the types the environments pass, once per
+    process (the first compiled `TaskBatch` calls it). A caller that starts many processes at once (the rollout
+    pool) can call it first, so that they find the kernels cached instead of each compiling them on the first use
+    after an install. Says so on stderr when it takes longer than `notice_after_s` (numba is compiling)."""
+    global _loaded
+    if _loaded:
+        return
+    _loaded = True
+    timer = threading.Timer(
+        notice_after_s,
+        lambda: print(
+            "dexsafe: compiling the task's numba kernels (first use after an install: seconds; cached afterwards "
+            f"in {getattr(getattr(evaluate, '_cache', None), '_cache_path', 'numba cache')})...",
+            file=sys.stderr,
+            flush=True,
+        ),
+    )
+    timer.daemon = True
+    start = time.perf_counter()
+    timer.start()
+    try:
+        _warm()
+    finally:
+        timer.cancel()
+        if time.perf_counter() - start > notice_after_s:
+            print(f"dexsafe: task kernels ready in {time.perf_counter() - start:.0f} s", file=sys.stderr, flush=True)
+
+
+def _warm() -> None:
+    """One call of every kernel with the types the environments pass."""
     from service.task.batch import TaskBatch
     from shield.config import ConstraintConfig
 
