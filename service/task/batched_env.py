@@ -107,6 +107,8 @@ class BatchedRelocateEnv:
         self._poly_ready = np.zeros(K, dtype=np.bool_)
         self._slots = np.arange(K, dtype=np.int64)
         self._shielded = self.shield_config is not None
+        self._decide = np.full(K, -1, dtype=np.int64)  # `kernels.shield_rows`' outputs
+        self._stale = np.zeros(K, dtype=np.int64)
         self.shield_codes = np.zeros(K, dtype=np.int64)
         self.shield_corrections = np.zeros(K)
         self._tally = BatchTally(K)
@@ -217,20 +219,30 @@ class BatchedRelocateEnv:
         `service.task.shielded.step_envs` does for its wrappers, and count the telemetry."""
         wrappers, face = self.wrappers, self.face
         assert wrappers is not None and face is not None
-        counted = self.live & self.shield_active
-        if not counted.any():
+        # The rows decided (their slot, -1 for the others) and those whose polyhedron is synced first: once per
+        # episode, or every step when its far end follows the ball.
+        fixed = wrappers[0]._fixed_geometry
+        if self.compiled_step:
+            decided, n_stale = kernels.shield_rows(
+                self.live, self.shield_active, self._poly_ready, fixed, self._decide, self._stale
+            )
+            slots, stale = self._decide, self._stale[:n_stale]
+        else:
+            counted = self.live & self.shield_active
+            decided = bool(counted.any())
+            stale = np.flatnonzero(counted & ~self._poly_ready if fixed else counted)
+            self._poly_ready |= counted
+            slots = np.where(counted, self._slots, -1)
+        if not decided:
             self.shield_codes[:] = ShieldStatus.INACTIVE
             self.shield_corrections[:] = 0.0
             return
-        # The polyhedron: once per episode, or every step when its far end follows the ball.
-        stale = counted if not wrappers[0]._fixed_geometry else counted & ~self._poly_ready
-        for k in np.flatnonzero(stale).tolist():
+        for k in stale.tolist():
             wrappers[k].sync_polytope()
-        self._poly_ready |= counted
         if self._plants is not None:
-            for k in np.flatnonzero(counted).tolist():
+            for k in np.flatnonzero(slots >= 0).tolist():
                 wrappers[k].observe()
-        decisions = face.decide_many(np.where(counted, self._slots, -1), executed, self._holds, self._tally)
+        decisions = face.decide_many(slots, executed, self._holds, self._tally)
         self.shield_codes[:] = decisions.statuses
         self.shield_corrections[:] = decisions.corrections
 

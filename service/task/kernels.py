@@ -411,6 +411,32 @@ def deliver(
 
 
 @nb.njit(cache=True, nogil=True)
+def shield_rows(
+    live: NDArray[np.bool_],
+    shield_active: NDArray[np.bool_],
+    poly_ready: NDArray[np.bool_],
+    fixed_geometry: bool,
+    slots: NDArray[np.int64],
+    stale: NDArray[np.int64],
+) -> tuple[bool, int]:
+    """The rows the shield decides this step (live, its constraint active): slots[k] = k for them, -1 for the
+    others; stale[:n] the decided rows whose polyhedron must be synced first (all, unless `fixed_geometry`: those
+    not synced this episode), after which they count as synced (`poly_ready`). Returns (any row decided, n)."""
+    decided, n = False, 0
+    for k in range(live.shape[0]):
+        if live[k] and shield_active[k]:
+            slots[k] = k
+            decided = True
+            if not (fixed_geometry and poly_ready[k]):
+                stale[n] = k
+                n += 1
+            poly_ready[k] = True
+        else:
+            slots[k] = -1
+    return decided, n
+
+
+@nb.njit(cache=True, nogil=True)
 def step_out(
     addresses: NDArray[np.int64],
     hand: NDArray[np.float64],
@@ -503,3 +529,5 @@ def _warm() -> None:
     step_out(addresses, *task.kernel_inputs, live, *task.kernel_params, obs, active, True)
     gather(addresses, task.hand, task.palm, task.ball, task.target)
     deliver(live, task.obs, obs, task.active, active, True)
+    ones = np.ones(1, dtype=np.int64)
+    shield_rows(live, active, live.copy(), True, ones, ones.copy())
