@@ -230,22 +230,27 @@ def service_rate(pool, steps: int, iteration: int, params=None) -> tuple[float, 
 
 def worker_split(steps: int, envs_per_worker: int, params=None) -> dict[str, float]:  # type: ignore[no-untyped-def]
     """CPU seconds per env step of one `RolloutRunner` in this process, by part (timers wrapped around mj_step,
-    the policy's forward pass, `TaskBatch.evaluate`, the resets and the runner's copies, `service.rollout.buffers`;
-    each wrapper adds ~0.3 µs per call). CPU time of this thread (`time.thread_time`), not wall time: what the
-    work costs, whatever else runs on the machine (which still slows it through the caches it shares)."""
+    the policy's forward pass, `TaskBatch.evaluate` or the compiled `kernels.step_out`, the resets and the
+    runner's copies, `service.rollout.buffers`; each wrapper adds ~0.3 µs per call). CPU time of this thread
+    (`time.thread_time`), not wall time: what the work costs, whatever else runs on the machine (which still slows
+    it through the caches it shares)."""
     import mujoco
 
     from learner.networks import NumpyPolicy
     from service.config import load_config
     from service.rollout import buffers
     from service.rollout.runner import RolloutRunner
+    from service.task import kernels
     from service.task.batch import TaskBatch
     from service.task.batched_env import BatchedRelocateEnv
 
     spent = {"physics": 0.0, "policy": 0.0, "env pass": 0.0, "resets": 0.0, "runner copies": 0.0}
+    # The compiled environment (service.task.kernels) does TaskBatch.evaluate's work inside `step_out`, with the
+    # copies out of the MjData: "env pass" times whichever of the two runs.
     patched = [(mujoco, "mj_step", "physics"), (NumpyPolicy, "mean", "policy"), (TaskBatch, "evaluate", "env pass"),
-               (BatchedRelocateEnv, "reset", "resets"), (buffers, "observe", "runner copies"),
-               (buffers, "act", "runner copies"), (buffers, "record", "runner copies")]  # fmt: skip
+               (kernels, "step_out", "env pass"), (BatchedRelocateEnv, "reset", "resets"),
+               (buffers, "observe", "runner copies"), (buffers, "act", "runner copies"),
+               (buffers, "record", "runner copies")]  # fmt: skip
     originals = [getattr(owner, name) for owner, name, _ in patched]
 
     def timer(fn, key):  # type: ignore[no-untyped-def]

@@ -91,12 +91,15 @@ def record(
 
 
 def load_kernels() -> None:
-    """Compile (or load from numba's cache) these kernels and the policy's (`learner.networks`) for the types the
-    runner passes: the pool calls it once in the driver, so that its workers, started together, find them cached
-    instead of each compiling them (seconds, on a first use after an install)."""
+    """Compile (or load from numba's cache) these kernels, the policy's (`learner.networks`) and the task's
+    (`service.task.kernels`) for the types the runner passes: the pool calls it once in the driver, so that its
+    workers, started together, find them cached instead of each compiling them (seconds, on a first use after an
+    install)."""
     from learner.networks import load_policy_kernels
+    from service.task.kernels import load_kernels as load_task_kernels
 
     load_policy_kernels(np.float32)
+    load_task_kernels()
     f32, f64, i64 = np.float32, np.float64, np.int64
     rows, where = np.zeros(1, i64), np.zeros((1, 2), i64)
     mean, actions = np.zeros((1, 1), f32), np.zeros((1, 1), f32)
