@@ -227,9 +227,16 @@ def run_iterations(
 def _summary(row: dict[str, Any], config: RunConfig) -> str:
     """One iteration in a line: the headline numbers and its time."""
     rate = row.get("shield/intervention_rate")
+    # The limit bounds the learner's cost: Eq. 1's, or (shield.learner_cost=intervention) c per shield intervention.
+    on_interventions = config.shield.enabled and config.shield.learner_cost == "intervention"
+    cost = (
+        f"interventions' cost {row['cpo/j_c']:.3f}"
+        if on_interventions
+        else f"cost {row['rollout/cost_per_episode']:.3f}"
+    )
     return (
         f"samples {row['samples']:,} | success {row['rollout/success_rate']:.0f}% | "
-        f"viol/ep {row['rollout/violations_per_episode']:.1f} | cost {row['rollout/cost_per_episode']:.3f}"
+        f"viol/ep {row['rollout/violations_per_episode']:.1f} | {cost}"
         f"/{config.learner.cost_limit:g} | {'' if rate is None else f'shield {100 * rate:.0f}% | '}"
         f"{row['time/iteration']:.1f} s/it"
     )
