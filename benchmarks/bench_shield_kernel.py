@@ -2,9 +2,15 @@
 
     python benchmarks/bench_shield_kernel.py [--against HEAD] [--episodes 3] [--envs 8] [--radius 0.05]
         [--policy random|init|bc|trained] [--policy-file RUN/policy.safetensors] [--bc-params /tmp/bc.npz]
+        [--cached-tree]
 
 The `shield/kernel/` package at git revision --against is loaded as a second package next to the working
-tree's (its modules import each other relatively). Eight
+tree's (its modules import each other relatively), and so is a copy of the working tree's: both are compiled in
+this process, the same way. numba's machine code loaded from its cache ran 22 % slower than the same code
+compiled in the process (byte-identical object code) in a warm loop over 2,904 recorded states (13.9 against
+11.3 µs per shielded row, 2026-12-24); here, in situ, the imported working tree measured 1.09 of the same code
+compiled, against 0.92-1.03 for two compiled copies (one run each, load average 4-7). --cached-tree: the
+working tree as imported (as the workers load it). Eight
 environments run a policy's actions through `service.task.shielded.step_envs` (random 30-D actions, or a learner's
 policy as `bench_shield_overhead.py` samples it: mean + std noise); at every step with a shielded env,
 both versions' `shield_batch` run on that state (the same refresh flags, the order alternating), and their
@@ -38,6 +44,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def load_revision(rev: str, where: Path) -> ModuleType:
     """The `shield/kernel/` package as it was at `rev`, imported as its own package (numba caches it under
     `where`)."""
+    where.mkdir(parents=True, exist_ok=True)
     archive = subprocess.run(["git", "archive", rev, "shield/kernel"], cwd=ROOT, check=True, capture_output=True)
     subprocess.run(["tar", "-x", "-C", str(where)], input=archive.stdout, check=True)
     package = where / "shield" / "kernel"
@@ -51,6 +58,23 @@ def load_revision(rev: str, where: Path) -> ModuleType:
     return module
 
 
+def load_directory(source: Path, where: Path, name: str) -> ModuleType:
+    """A copy of the `shield/kernel/` package at `source`, imported as the package `name` (compiled afresh: its
+    numba cache is under `where`)."""
+    import shutil
+
+    package = where / "shield" / "kernel"
+    shutil.copytree(source, package, ignore=shutil.ignore_patterns("__pycache__"))
+    spec = importlib.util.spec_from_file_location(
+        name, package / "__init__.py", submodule_search_locations=[str(package)]
+    )
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--against", default="HEAD", help="git revision of the baseline (default HEAD)")
@@ -60,6 +84,9 @@ def main() -> None:
     parser.add_argument("--policy", default="random", choices=["random", "init", "bc", "trained"])
     parser.add_argument("--policy-file", type=Path, default=None, help="policy.safetensors for --policy trained")
     parser.add_argument("--bc-params", type=Path, default=None, help="cache (.npz) of the BC policy")
+    parser.add_argument(
+        "--cached-tree", action="store_true", help="the working tree's kernel as imported (numba's cache), not a copy"
+    )
     args = parser.parse_args()
     policy = None
     if args.policy != "random":
@@ -70,7 +97,13 @@ def main() -> None:
         policy = NumpyPolicy(policy_params(args.policy, args.policy_file, args.bc_params))
 
     with tempfile.TemporaryDirectory() as tmp:
-        versions = {args.against: load_revision(args.against, Path(tmp)), "working tree": current}
+        revision = load_revision(args.against, Path(tmp) / "revision")
+        tree = (
+            current
+            if args.cached_tree
+            else load_directory(ROOT / "shield" / "kernel", Path(tmp) / "tree", "kernel_tree")
+        )
+        versions = {args.against: revision, "working tree": tree}
         envs = shield_envs(
             [ConstrainedRelocateEnv(radius=args.radius) for _ in range(args.envs)], ShieldConfig(enabled=True)
         )
