@@ -16,6 +16,7 @@ Like Ray's `ActorPool`, a small stateful class over `ray.wait`, plus what traini
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from collections import deque
@@ -248,7 +249,7 @@ class RolloutPool:
         done: dict[int, EpisodeRecord] = {}
         failures = rerun = steps = 0
         physics = busy = 0.0
-        shield: Any = None
+        shields: dict[int, ShieldTelemetry] = {}  # by the task's first episode: merged in that order, below
         start = time.perf_counter()
         deadline = start + cfg.timeout_s
 
@@ -305,7 +306,7 @@ class RolloutPool:
                 physics += result.physics_seconds
                 busy += result.seconds
                 if result.shield is not None:
-                    shield = result.shield if shield is None else shield.merge(result.shield)
+                    shields[task.indices[0]] = result.shield
                 if on_progress is not None:
                     on_progress(len(done))
             now = time.perf_counter()
@@ -324,6 +325,8 @@ class RolloutPool:
         records = [done[k] for k in range(n)]
         seconds = time.perf_counter() - start
         alive, lost = self._check_nodes(had | {node for node in self.nodes if node is not None})
+        # Merged in episode order, not in the order results arrived: the float sums repeat to the last bit.
+        shield = functools.reduce(ShieldTelemetry.merge, [shields[k] for k in sorted(shields)]) if shields else None
         return IterationResult(records, steps, seconds, failures, rerun, shield, per_node, alive, lost, physics, busy)
 
     def shutdown(self) -> None:

@@ -1,5 +1,6 @@
 """The rollout service and the training driver on a 2-CPU embedded Ray: counts, seeding, faults, resume."""
 
+import functools
 import shutil
 import subprocess
 import threading
@@ -14,12 +15,13 @@ from learner.config import LearnerConfig
 from learner.learner import Learner
 from service.cli.main import main
 from service.config import ConfigError, load_config
-from service.rollout.pool import RolloutPool
+from service.rollout.pool import RolloutPool, split_tasks
 from service.rollout.runner import RolloutRunner, episode_seeds
 from service.training import runs
 from service.training.driver import train
 from service.training.metrics import read_metrics
 from service.training.stats import mean_ci95, wilson_ci95
+from shield.telemetry import ShieldTelemetry
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -356,6 +358,28 @@ def test_shielded_episodes_do_not_depend_on_batch_shape():
     _same(one.records, three.records)
     assert one.shield.status_counts == three.shield.status_counts
     assert three.shield.status_counts["projected"] > 0
+
+
+def test_the_iterations_shield_telemetry_is_merged_in_episode_order(ray_cluster):
+    """The pool's shield tallies are the tasks' merged in episode order, whatever order the workers' results
+    arrive in: float sums that repeat to the last bit (merged as they arrived, the 17th digit of
+    shield/correction_mean differed between two runs). The oracle: the same tasks run one after the other here."""
+    params = _params(log_std=0.5)
+    config = load_config(None, [*TINY, "env.horizon=30", "shield.enabled=true"])
+    pool = RolloutPool(config)
+    try:
+        got = pool.run_iteration(params, iteration=3, num_episodes=12).shield
+    finally:
+        pool.shutdown()
+    runner = RolloutRunner(config)
+    tasks = split_tasks(12, config.rollout.num_workers, config.rollout.envs_per_worker)
+    want = functools.reduce(ShieldTelemetry.merge, [runner.run(params, 3, task).shield for task in tasks])
+    assert (got.steps, got.corrections_sum, got.correction_max) == (
+        want.steps,
+        want.corrections_sum,
+        want.correction_max,
+    )
+    assert got.status_counts == want.status_counts and got.interventions > 0
 
 
 def test_train_with_shield_logs_shield_metrics(ray_cluster, tmp_path, capsys):
