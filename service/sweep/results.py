@@ -321,7 +321,7 @@ def limit_held(trial: TrialData, limit: float) -> LimitHeld | None:
     over = 100.0 * sum(c > limit for c in later) / len(later) if later else None
     over_10 = 100.0 * sum(c > 1.1 * limit for c in later) / len(later) if later else None
     tail = rows[-LAST:]
-    lambdas = [r[LAMBDA] for r in tail if LAMBDA in r]
+    lambdas = [r[LAMBDA] for r in tail if np.isfinite(r.get(LAMBDA, np.nan))]  # CPO's rows: the column, empty
     return LimitHeld(
         limit,
         None if first is None else int(rows[first]["iteration"]),

@@ -409,6 +409,9 @@ def test_the_limit_held_table_from_hand_worked_j_c(tmp_path, monkeypatch):
     held = results.limit_held(cpo.trials[0], 0.05)
     assert held.mean_last == pytest.approx(0.154 / 3) and held.lambda_amplitude == pytest.approx(0.3)
     monkeypatch.undo()
+    # A learner without a multiplier logs the column empty (NaN): no amplitude, not NaN's.
+    no_lambda = cpo.trials[0]._replace(rows=[r | {"lagrangian/lambda": float("nan")} for r in cpo.trials[0].rows])
+    assert results.limit_held(no_lambda, 0.05).lambda_amplitude is None
     assert results.limits_for(trpo, groups) == [0.05] and results.limits_for(shielded, groups) == []
     # TRPO, no J_C column: violations x c = 0.2, 0.1, 0.09, 0.08, 0.07, 0.06, never under 0.05; mean 0.1
     assert report.limit_rows(groups) == [
