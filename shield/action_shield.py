@@ -188,6 +188,8 @@ class ActionShield:
         for _ in range(config.relinearize):
             if result.status not in (ShieldStatus.PROJECTED, ShieldStatus.RECOVERING):
                 break
+            if result.status is ShieldStatus.RECOVERING and not config.relinearize_recovery:
+                break  # keep the recovery as the first QP gave it (ShieldConfig.relinearize_recovery)
             if not np.max(np.abs(result.action - lin)) > config.relinearize_tol:
                 break  # the map's error is second order in the move: negligible for a small one
             # The map is linear around the policy's action; re-linearise around the projected one and project

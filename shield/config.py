@@ -174,6 +174,17 @@ class ShieldConfig(Frozen):
             "the map's error is second order in the move"
         ),
     )
+    relinearize_recovery: bool = Field(
+        True,
+        description=(
+            "re-linearise after a RECOVERING projection too (default, the shield until 2026-12-24). False: a "
+            "recovery is executed as the first QP gave it. Re-linearised around a recovery's action, which sits "
+            "on the box's corners, the map loses the columns of the joints that action drives into their "
+            "limits, so the second QP sees little authority and returns an action near the policy's: in "
+            "shielded training 77 of 86 violating steps (CPO seed 123, iteration 20) were such recoveries, the "
+            "palm flying outwards for up to 17 steps (docs/shield.md, 'Leaks in shielded training, diagnosed')"
+        ),
+    )
     lead_time: float = Field(
         0.0,
         ge=0,

@@ -56,6 +56,7 @@ def _unowned_constants(kc: KernelConstants) -> KernelConstants:
         kc.relinearize_tol,
         kc.refresh_angle,
         unowned(kc.barrier_rho),
+        kc.relinearize_recovery,
     )
 
 

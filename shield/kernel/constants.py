@@ -70,6 +70,7 @@ class KernelConstants(NamedTuple):
     relinearize_tol: float
     refresh_angle: float  # rad; inf: off
     barrier_rho: Array  # [K] the barrier's rho per horizon (`shield.barrier`); all 0: no barrier
+    relinearize_recovery: bool  # re-linearise after a RECOVERING projection too
 
 
 def kernel_constants(amap: PredictiveActionMap, config: ShieldConfig) -> KernelConstants:
@@ -127,4 +128,5 @@ def kernel_constants(amap: PredictiveActionMap, config: ShieldConfig) -> KernelC
         relinearize_tol=float(config.relinearize_tol),
         refresh_angle=math.inf if config.refresh_angle is None else float(config.refresh_angle),
         barrier_rho=floats(barrier_factors(config)),
+        relinearize_recovery=bool(config.relinearize_recovery),
     )

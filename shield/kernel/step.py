@@ -120,6 +120,8 @@ def shield_kernel(
     for _ in range(kc.relinearize):  # relinearize: the map around the projected action, project a0 again
         if status != PROJECTED and status != RECOVERING:
             break
+        if status == RECOVERING and not kc.relinearize_recovery:
+            break  # keep the recovery as the first QP gave it (ShieldConfig.relinearize_recovery)
         move = 0.0
         for j in range(nd):
             move = max(move, abs(a[j] - lin[j]))
