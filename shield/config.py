@@ -178,11 +178,12 @@ class ShieldConfig(Frozen):
         True,
         description=(
             "re-linearise after a RECOVERING projection too (default, the shield until 2026-12-24). False: a "
-            "recovery is executed as the first QP gave it. Re-linearised around a recovery's action, which sits "
-            "on the box's corners, the map loses the columns of the joints that action drives into their "
-            "limits, so the second QP sees little authority and returns an action near the policy's: in "
-            "shielded training 77 of 86 violating steps (CPO seed 123, iteration 20) were such recoveries, the "
-            "palm flying outwards for up to 17 steps (docs/shield.md, 'Leaks in shielded training, diagnosed')"
+            "recovery is executed as the first QP gave it. A recovery's action sits on the box's corners, 2-3 "
+            "action units from the policy's; linearised there, the map is far from the policy's action that the "
+            "second QP projects again, and its answer is often worse by the shield's own prediction (once the "
+            "policy's action itself: 79 mm outside at horizon 3, against 32 mm for the first answer). In shielded "
+            "training 77 of 86 violating steps (CPO seed 123, iteration 20) were such recoveries, the palm flying "
+            "outwards for up to 17 steps (docs/shield.md, 'Leaks in shielded training, diagnosed')"
         ),
     )
     lead_time: float = Field(
