@@ -188,7 +188,8 @@ class ActionShield:
         for _ in range(config.relinearize):
             if result.status not in (ShieldStatus.PROJECTED, ShieldStatus.RECOVERING):
                 break
-            if result.status is ShieldStatus.RECOVERING and not config.relinearize_recovery:
+            recovering = result.status is ShieldStatus.RECOVERING
+            if recovering and config.relinearize_recovery == "never":
                 break  # keep the recovery as the first QP gave it (ShieldConfig.relinearize_recovery)
             if not np.max(np.abs(result.action - lin)) > config.relinearize_tol:
                 break  # the map's error is second order in the move: negligible for a small one
@@ -203,10 +204,26 @@ class ActionShield:
             again = part.shield.project(a0, amap, poly, palm, hold_decision)
             if again.status is ShieldStatus.FALLBACK:
                 break
+            if recovering and config.relinearize_recovery == "best":
+                # Keep the first answer unless the second is predicted (each under its own map) no further out at
+                # the hard horizons.
+                first = self._hard_excess(amap.p0 + amap.M @ lin, poly)
+                trial[dec] = again.action
+                second = barrier_map(part.action_map.at(part.data, trial, config.lead_time), self._rho)
+                clipped = np.minimum(np.maximum(again.action, -1.0), 1.0)
+                if self._hard_excess(second.p0 + second.M @ clipped, poly) > first:
+                    break
             result = again._replace(solve_us=result.solve_us + again.solve_us)
         if result.status is not ShieldStatus.INACTIVE:
             executed[dec] = result.action
         return executed, result
+
+    def _hard_excess(self, points: Array, poly: Polytope) -> float:
+        """How far the worst of the stacked predicted `points` [3K] lies outside the polyhedron at the hard
+        horizons (the first `hard_horizons`, or all)."""
+        k = min(self.config.hard_horizons or self._stack, self._stack)
+        rows = self._rows * k
+        return float(np.max(poly.A[:rows, : 3 * k] @ points[: 3 * k] - poly.b[:rows]))
 
     def _decide_compiled(self, slot: int, executed: Array, hold: Hold) -> tuple[Array, Projection]:
         """`decide` by the compiled kernel: the same result as the reference, in one call."""

@@ -174,16 +174,19 @@ class ShieldConfig(Frozen):
             "the map's error is second order in the move"
         ),
     )
-    relinearize_recovery: bool = Field(
-        True,
+    relinearize_recovery: Literal["always", "never", "best"] = Field(
+        "always",
         description=(
-            "re-linearise after a RECOVERING projection too (default, the shield until 2026-12-24). False: a "
-            "recovery is executed as the first QP gave it. A recovery's action sits on the box's corners, 2-3 "
-            "action units from the policy's; linearised there, the map is far from the policy's action that the "
-            "second QP projects again, and its answer is often worse by the shield's own prediction (once the "
-            "policy's action itself: 79 mm outside at horizon 3, against 32 mm for the first answer). In shielded "
-            "training 77 of 86 violating steps (CPO seed 123, iteration 20) were such recoveries, the palm flying "
-            "outwards for up to 17 steps (docs/shield.md, 'Leaks in shielded training, diagnosed')"
+            "after a RECOVERING projection: 'always' re-linearise as after any other (default, the shield until "
+            "2026-12-24); 'never' execute the recovery as the first QP gave it; 'best' re-linearise, predict the "
+            "second answer's palm under its own map too and keep whichever of the two answers the shield predicts "
+            "less far outside at the hard horizons (one more prediction per recovering step). A recovery's action "
+            "sits on the box's corners, 2-3 action units from the policy's; linearised there, the map is far from "
+            "the policy's action that the second QP projects again, and its answer is often worse by the shield's "
+            "own prediction (once the policy's action itself: 79 mm outside at horizon 3, against 32 mm for the "
+            "first answer). In shielded training 77 of 86 violating steps (CPO seed 123, iteration 20) were such "
+            "recoveries, the palm flying outwards for up to 17 steps (docs/shield.md, 'Leaks in shielded "
+            "training, diagnosed')"
         ),
     )
     lead_time: float = Field(

@@ -70,7 +70,7 @@ ADDED_LATER: tuple[tuple[str, str, Any], ...] = (
     ("shield", "barrier_gamma", None),
     ("shield", "knows_delay", False),
     ("shield", "learner_cost", "violation"),
-    ("shield", "relinearize_recovery", True),
+    ("shield", "relinearize_recovery", "always"),
 )
 
 #: Settings that act only while another is on (section, key, switch): a run with the switch off is the same run

@@ -23,6 +23,10 @@ from shield.projection import INSIDE_TOL, PREDICTIVE_SLACK_PENALTY, SLACK_QUADRA
 Array = NDArray[np.float64]
 Index = NDArray[np.int64]
 
+#: `ShieldConfig.relinearize_recovery` as the kernel's integer.
+RELINEARIZE_ALWAYS, RELINEARIZE_NEVER, RELINEARIZE_BEST = 0, 1, 2
+RELINEARIZE_RECOVERY = {"always": RELINEARIZE_ALWAYS, "never": RELINEARIZE_NEVER, "best": RELINEARIZE_BEST}
+
 SLIDE, HINGE = int(mujoco.mjtJoint.mjJNT_SLIDE), int(mujoco.mjtJoint.mjJNT_HINGE)
 
 
@@ -70,7 +74,7 @@ class KernelConstants(NamedTuple):
     relinearize_tol: float
     refresh_angle: float  # rad; inf: off
     barrier_rho: Array  # [K] the barrier's rho per horizon (`shield.barrier`); all 0: no barrier
-    relinearize_recovery: bool  # re-linearise after a RECOVERING projection too
+    relinearize_recovery: int  # after a RECOVERING projection: RELINEARIZE_ALWAYS, _NEVER or _BEST
 
 
 def kernel_constants(amap: PredictiveActionMap, config: ShieldConfig) -> KernelConstants:
@@ -128,5 +132,5 @@ def kernel_constants(amap: PredictiveActionMap, config: ShieldConfig) -> KernelC
         relinearize_tol=float(config.relinearize_tol),
         refresh_angle=math.inf if config.refresh_angle is None else float(config.refresh_angle),
         barrier_rho=floats(barrier_factors(config)),
-        relinearize_recovery=bool(config.relinearize_recovery),
+        relinearize_recovery=RELINEARIZE_RECOVERY[config.relinearize_recovery],
     )

@@ -10,7 +10,7 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
-from .constants import HINGE, KernelConstants
+from .constants import HINGE, RELINEARIZE_BEST, RELINEARIZE_NEVER, KernelConstants
 from .dynamics import decision_columns, predict_cached, relock
 from .layout import CacheViews, KernelWork, ScratchViews, cache_views, scratch_views
 from .qp import FALLBACK, INACTIVE, PROJECTED, RECOVERING, QpWork, project
@@ -120,7 +120,8 @@ def shield_kernel(
     for _ in range(kc.relinearize):  # relinearize: the map around the projected action, project a0 again
         if status != PROJECTED and status != RECOVERING:
             break
-        if status == RECOVERING and not kc.relinearize_recovery:
+        recovering = status == RECOVERING
+        if recovering and kc.relinearize_recovery == RELINEARIZE_NEVER:
             break  # keep the recovery as the first QP gave it (ShieldConfig.relinearize_recovery)
         move = 0.0
         for j in range(nd):
@@ -137,11 +138,21 @@ def shield_kernel(
         # p0 is now the prediction for the projected action itself.
         if _worst_excess(A, b, p0, K, rho) <= kc.inside_tol:
             break  # it is already inside at every horizon under its own map: keep it (as the reference)
+        best = recovering and kc.relinearize_recovery == RELINEARIZE_BEST
+        kh = K if kc.k_hard == 0 or kc.k_hard > K else kc.k_hard
+        first = _worst_excess(A, b, p0, kh, rho) if best else 0.0  # the first answer's, under its own map
         decision_columns(cv.MK, JK, free, u_try, p0, M)
         _barrier_rows(p0, M, rho)
         a2, status2 = _project(a0, p0, M, A, b, palm, kc, work.qp)
         if status2 == FALLBACK:
             break
+        if best:  # the second answer's prediction under its own map: keep the first unless it is no further out
+            for j in range(nd):
+                u_try[j] = min(max(a2[j], -1.0), 1.0)
+            relock(cv.MI, s.q, s.v, s.qacc, s.u_prev, u_try, no, kc, cv, LK, lock)
+            predict_cached(s.q, s.v, s.qacc, s.u_prev, u_try, lock, kc, cv, s.fk_q, p0, free, JK, s.predict)
+            if _worst_excess(A, b, p0, kh, rho) > first:
+                break
         a, status = a2, status2
     corr = 0.0
     for j in range(nd):
