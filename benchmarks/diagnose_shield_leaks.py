@@ -19,10 +19,15 @@ shield's action sits on the box. Each violating step (Eq. 1's cost > 0 after it)
   already outside the cylinder (the compiled map, refreshed every `refresh_every` steps, disagreed);
 - `fallback`.
 
-Usage (a run directory's checkpoint or final policy; the iteration gives the training seeds):
+Usage (a run directory's checkpoint, its final policy, or a policy file rolled out with the run's config; the
+iteration gives the training seeds):
 
-    python benchmarks/diagnose_shield_leaks.py RUN_DIR --checkpoint 20 --iteration 20 --episodes 100 \
-        [--set shield.KEY=VALUE ...] [--json out.json]
+    python benchmarks/diagnose_shield_leaks.py RUN_DIR [--checkpoint 20 | --policy FILE] --iteration 20 \
+        --episodes 100 [--set shield.KEY=VALUE ...] [--json out.json]
+
+e.g. `--set shield.relinearize_recovery=never`, the fix for the `continuing` class (docs/shield.md, "Leaks in
+shielded training, diagnosed"). The summary printed: constrained and violating steps, violating steps per class
+(`classes`) and per class of the step a run of them started with (`entries`), the shield's statuses, success.
 
 With `--checkpoint N --iteration N` the roll-out is the run's training iteration N itself (checked: the script
 prints the metrics row's violating share beside its own when the run's metrics.csv has it).
@@ -68,9 +73,10 @@ def load_config(run_dir: Path, overrides: list[str]) -> RunConfig:
     return build_config(tree)
 
 
-def load_params(run_dir: Path, config: RunConfig, checkpoint: int | None) -> dict[str, Any]:
-    if checkpoint is None:
-        params, _ = runs.load_final_policy(run_dir)
+def load_params(run_dir: Path, config: RunConfig, checkpoint: int | None, policy: Path | None = None) -> dict[str, Any]:
+    """The policy to roll out: a policy file, the run's checkpoint `checkpoint`, or the run's final policy."""
+    if policy is not None or checkpoint is None:
+        params, _ = runs.load_final_policy(policy if policy is not None else run_dir)
         return params
     arrays, meta, _ = runs.load_checkpoint(runs.checkpoint_path(run_dir, checkpoint))
     learner = Learner(OBS_DIM, ACT_DIM, config.learner, seed=config.seed)
@@ -244,6 +250,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run_dir", type=Path)
     ap.add_argument("--checkpoint", type=int, default=None, help="checkpoint iteration (default: final policy)")
+    ap.add_argument("--policy", type=Path, default=None, help="a policy.safetensors to roll out (the run's config)")
     ap.add_argument("--iteration", type=int, default=0, help="the training iteration whose seeds to use")
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--envs", type=int, default=8)
@@ -255,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
     if not config.shield.enabled:
         print("the shield is off in this config: --set shield.enabled=true", file=sys.stderr)
         return 2
-    params = load_params(args.run_dir, config, args.checkpoint)
+    params = load_params(args.run_dir, config, args.checkpoint, args.policy)
     runner = RolloutRunner(config, num_envs=args.envs)
     probe = Probe(runner)
     result = runner.run(params, args.iteration, list(range(args.episodes)))
