@@ -68,9 +68,9 @@ class ShieldConfig(Frozen):
             "the per-step cost the learner trains on (its J_C, cost advantages and cost limit): 'violation' "
             "(default), Eq. 1's cost of the executed step, which the shield keeps near 0 so a cost limit does not "
             "bind; 'intervention', c (constraint.penalty) at each step whose action the shield changed (its status "
-            "not 'inactive', the steps shield/intervention_rate counts), else 0: CPO then learns to need the "
-            "shield less. The violations the metrics report stay Eq. 1's either way (docs/shield.md, 'The "
-            "learner's cost as the shield's intervention')"
+            "not 'inactive', the steps shield/intervention_rate counts), else 0, so that CPO may learn to need the "
+            "shield less (a 30-iteration probe did not see it). The violations the metrics report stay Eq. 1's "
+            "either way (docs/shield.md, 'The learner's cost as the shield's intervention')"
         ),
     )
     sides: int = Field(16, ge=3, description="N of the regular N-gon prism inscribed in the cylinder")
