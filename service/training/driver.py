@@ -257,10 +257,13 @@ def finish_run(config: RunConfig, run_dir: Path, learner: Learner) -> None:
     )
 
 
-def _config_digest_for_resume(config: RunConfig, *, inert_kept: bool = False) -> str:
-    """A digest of what the run learns: everything except length and sampling settings and settings that do not act
-    (`runs.ACTS_ONLY_WITH`; `inert_kept` keeps those, as checkpoints written before commit e9d1f2a did)."""
-    learned = config.model_dump(mode="json", exclude={"iterations", "checkpoint_every", "eval_episodes", "rollout"})
+def _config_digest_for_resume(config: RunConfig, *, inert_kept: bool = False, name_kept: bool = False) -> str:
+    """A digest of what the run learns: everything except its name, length and sampling settings and settings that
+    do not act (`runs.ACTS_ONLY_WITH`). Checkpoints written before commit e9d1f2a kept those (`inert_kept`), and
+    before the name was left out (2026-12-24) they kept the name (`name_kept`): a run renamed, e.g. a probe that
+    becomes a sweep's trial, is the same run."""
+    exclude = {"iterations", "checkpoint_every", "eval_episodes", "rollout"} | (set() if name_kept else {"name"})
+    learned = config.model_dump(mode="json", exclude=exclude)
     # A setting added later counts only away from the value older runs implied: they still resume.
     for section, key, implied in runs.ADDED_LATER:
         if learned[section][key] == implied:
@@ -271,8 +274,12 @@ def _config_digest_for_resume(config: RunConfig, *, inert_kept: bool = False) ->
 
 
 def _digest_matches(digest: object, config: RunConfig) -> bool:
-    """Whether a checkpoint's digest is `config`'s, by today's rule or the one it may have been written under."""
-    return digest in {_config_digest_for_resume(config), _config_digest_for_resume(config, inert_kept=True)}
+    """Whether a checkpoint's digest is `config`'s, by today's rule or one it may have been written under."""
+    return digest in {
+        _config_digest_for_resume(config),
+        _config_digest_for_resume(config, name_kept=True),
+        _config_digest_for_resume(config, inert_kept=True, name_kept=True),
+    }
 
 
 def _checkpoint(run_dir: Path, learner: Learner, completed: int, samples: int, config: RunConfig) -> None:

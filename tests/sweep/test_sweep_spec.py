@@ -204,8 +204,8 @@ def test_the_binding_sweeps_are_the_trials_issue_34_asks_for():
             got.add((c.learner.algorithm, c.constraint.radius, c.learner.cost_limit, t.seed))
             if c.learner.algorithm == "cpo":  # the paper's CPO (cpo_honest, dexsafe's cost step, collapsed)
                 assert (c.learner.cost_gae_lambda, c.learner.cost_gradient_folds) == (0.97, 0)
-            elif c.learner.algorithm in ("trpo_pid", "trpo_lag"):  # as probed
-                assert (c.learner.cost_gae_lambda, c.learner.cost_limit_margin) == (0.5, 0.2)
+            elif c.learner.algorithm in ("trpo_pid", "trpo_lag"):  # as probed; at cost GAE 0.5 trpo_pid collapsed
+                assert (c.learner.cost_gae_lambda, c.learner.cost_limit_margin) == (0.97, 0.2)
     limits = ((0.03, 0.05), (0.05, 0.02))
     want = {(a, r, cl, s) for a in ("cpo", "trpo_pid") for r, cl in limits for s in (123, 1, 2)}
     want |= {("trpo_lag", 0.03, 0.05, 123), ("trpo", 0.03, 0.05, 1), ("trpo", 0.03, 0.05, 2)}

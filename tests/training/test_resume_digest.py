@@ -31,12 +31,13 @@ def test_a_run_written_before_learner_action_existed_reads_as_executed_and_still
     assert "learner_action" not in (DATA / "trpo_shield_seed123_config.yaml").read_text()
     config = _old_config(tmp_path)
     assert config.shield.enabled and config.shield.learner_action == "executed"
-    assert _config_digest_for_resume(config) == OLD_DIGEST
+    assert _config_digest_for_resume(config, name_kept=True) == OLD_DIGEST
+    assert _digest_matches(OLD_DIGEST, config)
 
 
 def test_learning_from_the_proposed_action_is_a_different_run(tmp_path):
     config = _old_config(tmp_path)
-    assert _config_digest_for_resume(_learning_from(config, "proposed")) != OLD_DIGEST
+    assert _config_digest_for_resume(_learning_from(config, "proposed"), name_kept=True) != OLD_DIGEST
     assert not _digest_matches(OLD_DIGEST, _learning_from(config, "proposed"))
 
 
@@ -46,18 +47,31 @@ def test_an_unshielded_run_from_before_the_default_changed_resumes_under_the_new
     config = _old_config(tmp_path, "cpo_seed2_config.yaml")
     assert not config.shield.enabled and config.shield.learner_action == "executed"
     for action in ("executed", "proposed"):
-        assert _config_digest_for_resume(_learning_from(config, action)) == CPO_SEED2_DIGEST
+        assert _config_digest_for_resume(_learning_from(config, action), name_kept=True) == CPO_SEED2_DIGEST
         assert _digest_matches(CPO_SEED2_DIGEST, _learning_from(config, action))
 
 
 def test_an_unshielded_checkpoint_that_kept_the_inert_setting_still_resumes(tmp_path):
     config = _old_config(tmp_path, "trpo_seed2_config.yaml")
     assert config.shield.learner_action == "proposed"
-    assert _config_digest_for_resume(config, inert_kept=True) == TRPO_SEED2_DIGEST
-    assert _config_digest_for_resume(config) != TRPO_SEED2_DIGEST  # today's rule leaves the setting out
+    assert _config_digest_for_resume(config, inert_kept=True, name_kept=True) == TRPO_SEED2_DIGEST
+    assert _config_digest_for_resume(config, name_kept=True) != TRPO_SEED2_DIGEST  # the rule since leaves it out
     assert _digest_matches(TRPO_SEED2_DIGEST, config)
     # but the digest still sees what the run learns
     assert not _digest_matches(TRPO_SEED2_DIGEST, config.model_copy(update={"seed": 3}))
+
+
+def test_a_renamed_run_is_the_same_run_but_a_changed_one_is_not(tmp_path):
+    # A probe that becomes a sweep's trial keeps its checkpoints: the name is not what the run learns.
+    config = _old_config(tmp_path, "cpo_seed2_config.yaml")
+    today = _config_digest_for_resume(config)
+    assert today != CPO_SEED2_DIGEST  # written without the name
+    renamed = config.model_copy(update={"name": "cpo,r=0.05,seed=2"})
+    assert _config_digest_for_resume(renamed) == today and _digest_matches(today, renamed)
+    learner = config.learner.model_copy(update={"cost_gae_lambda": 0.5})
+    assert not _digest_matches(today, renamed.model_copy(update={"learner": learner}))
+    # A checkpoint written while the name was in the digest resumes under its own name only.
+    assert not _digest_matches(CPO_SEED2_DIGEST, renamed)
 
 
 def test_new_shielded_runs_train_on_the_proposed_action_unless_told():
