@@ -276,7 +276,11 @@ def test_wire_format_with_rosbags_types_and_malformed_joint_states(net: dict[str
     run_dir = net["tmp"] / "run"
     params, meta = make_policy(seed=7, shift=0.2)
     write_run(run_dir, params, meta)
-    bridge = _bridge(net, robot, "--set", "shield.enabled=false", "--set", "watchdog_s=5")
+    # Generous clocks: on a loaded machine a state can take longer than _bridge's 0.5 s to arrive, and its pose
+    # longer than the default 10 ms wait (then the state is answered without it); this test is about the wire
+    # format, not latency. The stale stamp below is 30 s old, far past even these.
+    clocks = ("--set", "max_state_age_s=5", "--set", "pose_wait_s=2")
+    bridge = _bridge(net, robot, "--set", "shield.enabled=false", "--set", "watchdog_s=5", *clocks)
     bridge.wait_for_line("ready", STARTUP_S)
     _publisher(net, run_dir, robot, follow=False).wait_for_line("published v1", STARTUP_S)
     obs = net["observe"](robot)
@@ -303,7 +307,8 @@ def test_wire_format_with_rosbags_types_and_malformed_joint_states(net: dict[str
     order = np.arange(30)[::-1]
     now = time.time()
     cmd, status = send(now, [names[i] for i in order], d.qpos[:30][order], d.qvel[:30][order])
-    assert status.level == 0 and list(cmd.joint_names) == names and len(cmd.points) == 1
+    assert status.level == 0, (status.message, {kv.key: kv.value for kv in status.values})
+    assert list(cmd.joint_names) == names and len(cmd.points) == 1
     assert (cmd.header.stamp.sec, cmd.header.stamp.nanosec) == (int(now), int((now - int(now)) * 1e9))
     mu = NumpyPolicy(params).mean(reset_obs)
     ctrl = env.act_mean + np.clip(mu, -1, 1) * env.act_rng
