@@ -75,7 +75,8 @@ def decompose(params: dict[str, np.ndarray], radius: float, episodes: int = 3, n
     same step, so always after `shielded`: the shielded trajectory, checked bit for bit). So replay / off is
     what the changed trajectory costs (more contacts when the hand stays near the ball: not the shield's
     compute) and shielded / replay the shield's cost on the same trajectory; of that, `call` is the compiled
-    call itself. `niter_off` / `niter_on`: MuJoCo's constraint-solver iterations (the last substep's
+    call itself (`CompiledPredictiveShield.decide_many`: the refreshes' mj_solveM, every row, the tally), and the
+    rest is the Python around it and the physics' colder caches. `niter_off` / `niter_on`: MuJoCo's constraint-solver iterations (the last substep's
     `solver_niter`) per env step on the unshielded and on the shielded trajectory, which is where a changed
     trajectory costs time."""
     import time
@@ -93,7 +94,7 @@ def decompose(params: dict[str, np.ndarray], radius: float, episodes: int = 3, n
     }
     compiled = sets["shielded"].compiled
     assert compiled is not None
-    inner = compiled.step_many
+    inner = compiled.decide_many  # the one compiled call of a step (`shield_step`: refreshes, rows, tally)
     spent = {"off": 0.0, "shielded": 0.0, "replay": 0.0, "call": 0.0}
     niter = {"off": 0, "replay": 0}
 
@@ -103,7 +104,7 @@ def decompose(params: dict[str, np.ndarray], radius: float, episodes: int = 3, n
         spent["call"] += time.perf_counter() - t0
         return codes
 
-    compiled.step_many = timed_call  # type: ignore[method-assign]
+    compiled.decide_many = timed_call  # type: ignore[method-assign]
     # the order rotates; `replay` needs this step's shielded actions, so it always comes after `shielded`
     orders = [("off", "shielded", "replay"), ("shielded", "replay", "off"), ("shielded", "off", "replay")]
     steps = 0

@@ -25,7 +25,6 @@ from shield.barrier import barrier_factors, barrier_map
 from shield.config import ShieldConfig
 from shield.geometry import CylinderGeometry
 from shield.kernel import CompiledPredictiveShield
-from shield.kernel.batch import settle_batch
 from shield.polytope import Polytope, inscribed_prism
 from shield.projection import INSIDE_TOL, Projection, Shield
 from shield.status import ShieldStatus
@@ -261,27 +260,31 @@ class ActionShield:
         INACTIVE), in place; holds[r]: row r's hold action. With the compiled kernel, one call for all rows.
         `tally`: count each shielded row's decision in its row (one compiled call, not a Python loop)."""
         k = len(slots)
-        statuses = np.full(k, _INACTIVE, dtype=np.int64)
-        corrections, solve_us = np.zeros(k), np.zeros(k)
         compiled = self.compiled
         if compiled is None:  # the Python reference, one row at a time
+            statuses = np.full(k, _INACTIVE, dtype=np.int64)
+            corrections, solve_us = np.zeros(k), np.zeros(k)
             for r in np.flatnonzero(slots >= 0).tolist():
                 actions[r], result = self.decide(int(slots[r]), np.array(actions[r], dtype=np.float64), holds[r])
                 statuses[r], corrections[r], solve_us[r] = result.status, result.correction, result.solve_us
             if tally is not None:
                 tally.add(slots, statuses, corrections, solve_us)
             return Decisions(statuses, corrections, solve_us)
-        shielded = int(np.count_nonzero(slots >= 0))
+        statuses, corrections, solve_us = np.empty(k, dtype=np.int64), np.empty(k), np.empty(k)
+        # One compiled call (`CompiledPredictiveShield.decide_many`): the refreshes, every row's decision, the
+        # corrections and, unless a row fell back, the tally; Python around it runs on the caches the physics left.
+        start = time.perf_counter()
+        shielded, fallbacks, counted = compiled.decide_many(slots, actions, statuses, corrections, solve_us, tally)
         if not shielded:
             return Decisions(statuses, corrections, solve_us)
-        start = time.perf_counter()
-        statuses[:] = compiled.step_many(slots, actions)
         share = (time.perf_counter() - start) * 1e6 / shielded
-        if settle_batch(slots, statuses, compiled.outs, corrections):  # rows that fell back: hold their palms
+        if fallbacks:  # rows that fell back: hold their palms, then count the step
             for r in np.flatnonzero(statuses == _FALLBACK).tolist():
                 actions[r], result = self.fallback(int(slots[r]), actions[r], holds[r], share)
                 corrections[r] = result.correction
-        solve_us[statuses != _INACTIVE] = share
-        if tally is not None:
-            tally.add(slots, statuses, corrections, share)
+            if tally is not None:
+                tally.add(slots, statuses, corrections, share)
+        elif tally is not None:
+            tally.add_solves(share, counted)
+        solve_us *= share  # 1.0 where the status is not INACTIVE, else 0.0
         return Decisions(statuses, corrections, solve_us)

@@ -131,7 +131,18 @@ class BatchTally:
         solved = tally_rows(slots, statuses, corrections, self.counts, self.corrections_sum, self.correction_max)
         if isinstance(solve_us, np.ndarray):
             self._solves.extend((float(us), 1) for us in solve_us[solve_us > 0])
-        elif solved and solve_us > 0:
+        else:
+            self.add_solves(solve_us, solved)
+
+    @property
+    def arrays(self) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+        """(counts, corrections_sum, correction_max): what `tally_rows` updates (a compiled caller's)."""
+        return self.counts, self.corrections_sum, self.correction_max
+
+    def add_solves(self, solve_us: float, solved: int) -> None:
+        """`add`'s solve times for a step whose rows a compiled caller has already counted (`tally_rows`):
+        `solved` rows (tally_rows's count) each took `solve_us`."""
+        if solved and solve_us > 0:
             self._solves.append((solve_us, solved))
 
     def take(self) -> ShieldTelemetry:

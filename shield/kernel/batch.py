@@ -8,9 +8,11 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
+from shield.telemetry import tally_rows
+
 from .constants import KernelConstants
 from .layout import KernelWork, kernel_work
-from .pointers import floats_at, unowned
+from .pointers import floats_at, solve_m, unowned
 from .qp import FALLBACK, INACTIVE, PROJECTED, RECOVERING, QpWork
 from .step import shield_kernel
 
@@ -184,3 +186,74 @@ def settle_batch(slots: NDArray[np.int64], codes: NDArray[np.int64], out: Array,
         corrections[r] = out[slots[r], last] if slots[r] >= 0 and (code == PROJECTED or code == RECOVERING) else 0.0
         fallbacks += code == FALLBACK
     return fallbacks
+
+
+@nb.njit(cache=True)
+def shield_step(
+    slots: NDArray[np.int64],
+    actions: Array,
+    state: NDArray[np.int64],
+    sizes: NDArray[np.int64],
+    minv_full: Array,
+    do_refresh: NDArray[np.bool_],
+    A: Array,
+    b: Array,
+    out: Array,
+    codes: NDArray[np.int64],
+    packed: tuple,
+    cache: Array,
+    LK: NDArray[np.bool_],
+    age: NDArray[np.int64],
+    refresh_every: int,
+    bound: NDArray[np.bool_],
+    solve_address: int,
+    mujoco: NDArray[np.int64],
+    unit: Array,
+    corrections: Array,
+    solved: Array,
+    tally: bool,
+    counts: NDArray[np.int64],
+    corrections_sum: Array,
+    correction_max: Array,
+) -> tuple[int, int, int]:
+    """A worker's whole shield step in one compiled call: `schedule`, the due slots' inverse inertia
+    (`mj_solveM` through its address `solve_address`, on the slot's mjModel and mjData at mujoco[slot] = (model,
+    data) addresses, with right-hand side `unit`), `shield_batch`, `settle_batch` (into corrections [k]),
+    solved[r] = 1.0 where the row's status is not INACTIVE (else 0.0; the caller scales it by the call's time)
+    and, if `tally` and no row fell back, `tally_rows` into (counts, corrections_sum, correction_max). Returns
+    (rows shielded, rows that fell back, rows counted by the tally as solved). The same numbers as those
+    functions called one by one from Python (tested), which cost a few µs each on the caches the physics left.
+    With no row shielded only codes, corrections and solved are written (INACTIVE, 0, 0)."""
+    shielded = 0
+    for r in range(slots.shape[0]):
+        e = slots[r]
+        if e >= 0:
+            shielded += 1
+            if not bound[e]:
+                raise ValueError("step_many: bind() every slot it shields first")
+    if shielded == 0:
+        for r in range(slots.shape[0]):
+            codes[r] = INACTIVE
+            corrections[r] = 0.0
+            solved[r] = 0.0
+        return 0, 0, 0
+    flag = cache.shape[1] - 1
+    for r in range(slots.shape[0]):  # `schedule`, each due slot's inverse inertia at once
+        e = slots[r]
+        if e < 0:
+            continue
+        due_now = age[e] >= refresh_every or cache[e, flag] > 0.0
+        do_refresh[e] = due_now
+        if due_now:
+            age[e] = 1
+            solve_m(solve_address, mujoco[e, 0], mujoco[e, 1], minv_full[e], unit)
+        else:
+            age[e] += 1
+    shield_batch(slots, actions, state, sizes, minv_full, do_refresh, A, b, out, codes, packed, cache, LK)
+    fallbacks = settle_batch(slots, codes, out, corrections)
+    for r in range(slots.shape[0]):
+        solved[r] = 1.0 if codes[r] != INACTIVE else 0.0
+    counted = 0
+    if tally and fallbacks == 0:
+        counted = tally_rows(slots, codes, corrections, counts, corrections_sum, correction_max)
+    return shielded, fallbacks, counted

@@ -12,10 +12,11 @@ from shield.config import ShieldConfig
 from shield.notice import compile_notice
 from shield.telemetry import BatchTally
 
-from .batch import schedule, settle_batch, shield_batch
+from .batch import schedule, settle_batch, shield_batch, shield_step
 from .constants import kernel_constants
 from .dynamics import decision_columns
 from .layout import cache_size, kernel_work, scratch_size
+from .pointers import solve_m_address
 from .step import prepare, shield_one
 
 Array = NDArray[np.float64]
@@ -73,6 +74,11 @@ class CompiledPredictiveShield:
         self._sizes = np.array([m.nq, m.nv, m.nv, m.nu, 3], dtype=np.int64)
         self._unbound = np.zeros(int(self._sizes.max()))
         self._addr = np.full((S, 5), self._unbound.ctypes.data, dtype=np.int64)
+        # And of each slot's mjModel and mjData, for `mj_solveM` inside `shield_step` (at `_solve_m`).
+        self._mujoco = np.zeros((S, 2), dtype=np.int64)
+        self._solve_m = solve_m_address()
+        # `shield_step`'s tally arrays when there is no tally (never written: its tally flag is off).
+        self._no_tally = (np.zeros((0, 1), dtype=np.int64), np.zeros(0), np.zeros(0))
         self._slot_views = [(self._minv[s], self.outs[s], self.caches[s], self.locks[s]) for s in range(S)]
         self._works: dict[int, tuple] = {}  # `_work`
         # Load (or compile) the machine code now, not inside the first timed roll-out step.
@@ -83,13 +89,16 @@ class CompiledPredictiveShield:
             self.bind(0, scratch)
             slots, corrections = np.zeros(1, dtype=np.int64), np.zeros(1)
             codes = self.step_many(slots, np.zeros((1, m.nu)))
-            settle_batch(slots, codes, self.outs, corrections)  # and what decide_many calls after it
-            BatchTally(1).add(slots, codes, corrections, 1.0)
+            settle_batch(slots, codes, self.outs, corrections)
+            tally = BatchTally(1)
+            tally.add(slots, codes, corrections, 1.0)  # and what decide_many calls after a fallback
+            self.decide_many(slots, np.zeros((1, m.nu)), codes, corrections, np.zeros(1), tally)
         for s in range(S):
             self.reset(s)
             self._data[s] = None
         self._bound[:] = False
         self._addr[:] = self._unbound.ctypes.data  # the scratch MjData dies with this call
+        self._mujoco[:] = 0
 
     def bind(self, slot: int, data: mujoco.MjData, model: mujoco.MjModel | None = None) -> None:
         """Make `slot` read the state of `data` (of `model`: an identical copy of the shield's by default)."""
@@ -100,6 +109,7 @@ class CompiledPredictiveShield:
         arrays = (data.qpos, data.qvel, data.qacc, data.ctrl, data.site_xpos[site])
         assert all(a.dtype == np.float64 and a.flags.c_contiguous for a in arrays)
         self._addr[slot] = [a.ctypes.data for a in arrays]
+        self._mujoco[slot] = model._address, data._address
         self._data[slot], self._models[slot], self._state[slot] = data, model, arrays[:4]
         self._bound[slot] = True
 
@@ -156,15 +166,32 @@ class CompiledPredictiveShield:
         """Shield row r of `actions` [k, nu] (float64, C order) for slot slots[r] (-1: skip it), in place:
         projected rows get their decision actions replaced. Returns the statuses [k] (`ShieldStatus` values); a
         non-finite row is FALLBACK and left unchanged (the caller holds the palm)."""
+        k = len(slots)
+        codes = np.empty(k, dtype=np.int64)
+        self.decide_many(slots, actions, codes, np.empty(k), np.empty(k), None)
+        return codes
+
+    def decide_many(
+        self,
+        slots: NDArray[np.int64],
+        actions: Array,
+        codes: NDArray[np.int64],
+        corrections: Array,
+        solved: Array,
+        tally: BatchTally | None,
+    ) -> tuple[int, int, int]:
+        """`step_many` into codes [k], and in the same compiled call (`shield_step`) each row's correction
+        (corrections [k], 0 for a row that fell back: the caller holds its palm), solved [k] (1.0 where the
+        status is not INACTIVE, else 0.0) and, unless a row fell back, the rows counted into `tally`. Returns
+        (rows shielded, rows that fell back, rows the tally counted as solved)."""
         if actions.dtype != np.float64 or not actions.flags.c_contiguous or len(actions) != len(slots):
             raise ValueError("step_many: actions must be C-ordered float64 [len(slots), nu]")
-        self._due_many(slots)
-        codes = np.empty(len(slots), dtype=np.int64)
-        shield_batch(
+        counts, sums, maxima = self._no_tally if tally is None else tally.arrays
+        return shield_step(
             slots, actions, self._addr, self._sizes, self._minv, self._refresh, self.A, self.b, self.outs, codes,
-            self._packed, self.caches, self.locks,
+            self._packed, self.caches, self.locks, self._age, self.refresh_every, self._bound, self._solve_m,
+            self._mujoco, self._unit, corrections, solved, tally is not None, counts, sums, maxima,
         )  # fmt: skip
-        return codes
 
     def correction(self, slot: int = 0) -> float:
         """|executed − policy| of the decision actions at the slot's last step."""

@@ -53,3 +53,61 @@ unowned = cast("Callable[[Any], Any]", _strip_meminfo)  # the intrinsic, typed f
 def floats_at(address: int, size: int) -> Array:
     """The `size` float64 values at `address` as an array (a view, no copy)."""
     return nb.carray(_float_pointer(address), (size,))  # type: ignore[call-arg]
+
+
+@intrinsic
+def _call_solve_m(typingctx, function, model, data, x, y):
+    """MuJoCo's `mj_solveM(model, data, x, y, n)` called through its address `function` (int64), on the mjModel
+    and mjData at the integer addresses `model` and `data`, for x, y [n, nv] (float64, C order; n = rows of y):
+    the very C function `mujoco.mj_solveM` calls, so the same numbers, without a return to Python. The addresses
+    are arguments, not constants, so the machine code stays cacheable."""
+    if not (
+        isinstance(function, types.Integer)
+        and isinstance(model, types.Integer)
+        and isinstance(data, types.Integer)
+        and isinstance(x, types.Array)
+        and isinstance(y, types.Array)
+    ):
+        return None
+    sig = types.void(function, model, data, x, y)
+
+    def codegen(context, builder, signature, args):
+        from llvmlite import ir
+
+        byte_ptr = ir.IntType(8).as_pointer()
+        double_ptr = ir.DoubleType().as_pointer()
+        fnty = ir.FunctionType(ir.VoidType(), [byte_ptr, byte_ptr, double_ptr, double_ptr, ir.IntType(32)])
+        target = builder.inttoptr(args[0], fnty.as_pointer())
+        xs = context.make_array(signature.args[3])(context, builder, value=args[3])
+        ys = context.make_array(signature.args[4])(context, builder, value=args[4])
+        rows = builder.trunc(builder.extract_value(ys.shape, 0), ir.IntType(32))
+        builder.call(
+            target,
+            [
+                builder.inttoptr(args[1], byte_ptr),
+                builder.inttoptr(args[2], byte_ptr),
+                builder.bitcast(xs.data, double_ptr),
+                builder.bitcast(ys.data, double_ptr),
+                rows,
+            ],
+        )
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+solve_m = cast("Callable[..., None]", _call_solve_m)  # the intrinsic, typed for mypy
+
+
+def solve_m_address() -> int:
+    """The address of MuJoCo's `mj_solveM` in the library the `mujoco` package loaded (for `solve_m`)."""
+    import ctypes
+    import glob
+    import os
+
+    import mujoco
+
+    (library,) = glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "libmujoco.so*"))
+    # RTLD_NOLOAD: the library the package already loaded, never a second copy.
+    handle = ctypes.CDLL(library, mode=os.RTLD_NOLOAD | ctypes.RTLD_GLOBAL)
+    return int(ctypes.cast(handle.mj_solveM, ctypes.c_void_p).value or 0)
