@@ -75,10 +75,12 @@ def decompose(params: dict[str, np.ndarray], radius: float, episodes: int = 3, n
     same step, so always after `shielded`: the shielded trajectory, checked bit for bit). So replay / off is
     what the changed trajectory costs (more contacts when the hand stays near the ball: not the shield's
     compute) and shielded / replay the shield's cost on the same trajectory; of that, `call` is the compiled
-    call itself (`CompiledPredictiveShield.decide_many`: the refreshes' mj_solveM, every row, the tally), and the
-    rest is the Python around it and the physics' colder caches. `niter_off` / `niter_on`: MuJoCo's constraint-solver iterations (the last substep's
-    `solver_niter`) per env step on the unshielded and on the shielded trajectory, which is where a changed
-    trajectory costs time."""
+    call itself (`CompiledPredictiveShield.decide_many`: the refreshes' mj_solveM, every row, the tally),
+    `shield` the batched environment's whole shield part of the step (`BatchedRelocateEnv._shield`: the call and
+    the Python around it), and what is left of the difference is the rest of the step run slower (the physics
+    and the copies out of MjData on caches the shield's code and data took). `niter_off` / `niter_on`:
+    MuJoCo's constraint-solver iterations (the last substep's `solver_niter`) per env step on the unshielded and
+    on the shielded trajectory, which is where a changed trajectory costs time."""
     import time
 
     from learner.networks import NumpyPolicy
@@ -95,7 +97,7 @@ def decompose(params: dict[str, np.ndarray], radius: float, episodes: int = 3, n
     compiled = sets["shielded"].compiled
     assert compiled is not None
     inner = compiled.decide_many  # the one compiled call of a step (`shield_step`: refreshes, rows, tally)
-    spent = {"off": 0.0, "shielded": 0.0, "replay": 0.0, "call": 0.0}
+    spent = {"off": 0.0, "shielded": 0.0, "replay": 0.0, "call": 0.0, "shield": 0.0}
     niter = {"off": 0, "replay": 0}
 
     def timed_call(*args):  # type: ignore[no-untyped-def]
@@ -105,6 +107,14 @@ def decompose(params: dict[str, np.ndarray], radius: float, episodes: int = 3, n
         return codes
 
     compiled.decide_many = timed_call  # type: ignore[method-assign]
+    whole = sets["shielded"]._shield  # the batched environment's whole shield part of a step, the call included
+
+    def timed_shield(executed):  # type: ignore[no-untyped-def]
+        t0 = time.perf_counter()
+        whole(executed)
+        spent["shield"] += time.perf_counter() - t0
+
+    sets["shielded"]._shield = timed_shield  # type: ignore[method-assign]
     # the order rotates; `replay` needs this step's shielded actions, so it always comes after `shielded`
     orders = [("off", "shielded", "replay"), ("shielded", "replay", "off"), ("shielded", "off", "replay")]
     steps = 0
@@ -215,16 +225,18 @@ def split(args: argparse.Namespace) -> None:
     print("\nin one process, batched environments of 8 (µs per env step): what the slowdown is made of")
     print(
         f"{'policy':<8} {'off':>7} {'replay':>7} {'shielded':>8} {'call':>6} | trajectory (replay/off)  "
-        "shield on the same trajectory (shielded/replay; goal <= 5 %): total = the compiled call + the rest "
-        "(the batched env's shield bookkeeping, polyhedra, colder caches) | solver iterations off -> on"
+        "shield on the same trajectory (shielded/replay; goal <= 5 %): total = the compiled call + the Python "
+        "around it (the batched env's shield part) + the rest of the step slower (colder caches) | solver "
+        "iterations off -> on"
     )
     for name in args.policies:
         d = decompose(policy_params(name, args.policy_file, args.bc_params), args.radius, args.split_episodes)
         total, call = 100 * (d["shielded"] / d["replay"] - 1), 100 * d["call"] / d["replay"]
+        around = 100 * (d["shield"] - d["call"]) / d["replay"]
         print(
             f"{name:<8} {d['off']:>7.1f} {d['replay']:>7.1f} {d['shielded']:>8.1f} {d['call']:>6.1f} | "
-            f"{100 * (d['replay'] / d['off'] - 1):>+22.1f}%  {total:>+10.1f}% = {call:.1f}% + {total - call:.1f}% | "
-            f"{d['niter_off']:.2f} -> {d['niter_on']:.2f}"
+            f"{100 * (d['replay'] / d['off'] - 1):>+22.1f}%  {total:>+10.1f}% = {call:.1f}% + {around:.1f}% + "
+            f"{total - call - around:.1f}% | {d['niter_off']:.2f} -> {d['niter_on']:.2f}"
         )
 
 
