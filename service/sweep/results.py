@@ -149,10 +149,15 @@ def label(config: Any, varying: Sequence[str]) -> str:
 
 
 def relabel(groups: Sequence[Group], with_radius: bool) -> list[Group]:
-    """The groups labelled by what varies among them (the radius too, where no panel tells it)."""
+    """The groups labelled by what varies among those of their own learner (the radius too, where no panel
+    tells it): `CPO cl=0.05` beside `CPO cl=0.25`, and `TRPO-PID` alone, not every key in which any two of the
+    learners differ written beside each."""
     skip = _NOT_IN_LABEL - ({"constraint.radius"} if with_radius else set())
-    varying = _varying([g.config for g in groups], skip)
-    return [g._replace(label=label(g.config, varying)) for g in groups]
+    families: dict[str, list[Any]] = {}
+    for g in groups:
+        families.setdefault(algorithm_label(g.config), []).append(g.config)
+    varying = {name: _varying(configs, skip) for name, configs in families.items()}
+    return [g._replace(label=label(g.config, varying[algorithm_label(g.config)])) for g in groups]
 
 
 def group_trials(trials: Sequence[TrialData]) -> list[Group]:

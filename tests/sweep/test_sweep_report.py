@@ -176,12 +176,13 @@ def test_each_learner_is_set_beside_the_cpo_most_like_it_on_the_seeds_both_evalu
     groups = results.group_trials(results.load_trials(d))
     by_label = {(g.label, g.radius): g for g in groups}
     cpo, cpo_cl = by_label[("CPO cl=0.25", 0.05)], by_label[("CPO cl=0.1", 0.05)]
-    trpo, trpo_rp = by_label[("TRPO cl=0.25", 0.05)], by_label[("TRPO-RP cl=0.1", 0.05)]
+    # labelled by what varies among their own learner's configurations: TRPO and TRPO-RP use no cost limit
+    trpo, trpo_rp = by_label[("TRPO", 0.05)], by_label[("TRPO-RP", 0.05)]
     assert results.reference_for(trpo, groups) is cpo
     assert results.reference_for(trpo_rp, groups) is cpo_cl
     assert results.reference_for(cpo, groups) is None
-    assert results.reference_for(by_label[("TRPO cl=0.25", 0.03)], groups) is None
-    shielded = by_label[("TRPO+shield cl=0.25", 0.05)]
+    assert results.reference_for(by_label[("TRPO", 0.03)], groups) is None
+    shielded = by_label[("TRPO+shield", 0.05)]
     assert results.unshielded_for(shielded, groups) is trpo and results.reference_for(shielded, groups) is cpo
     assert results.unshielded_for(trpo, groups) is None
     # 0.1 % violating in training, but 1 of 100 constrained steps in evaluation, 1 %: not met. The same episodes'
@@ -196,7 +197,7 @@ def test_each_learner_is_set_beside_the_cpo_most_like_it_on_the_seeds_both_evalu
     assert result.per_seed["authors"][1] == pytest.approx((3.0, 1.96 * 2**0.5 / 2**0.5))
     mean, half = result.violations["authors"]  # 1, 1, 2, 4: mean 2, sd sqrt(2), 1.96 * sqrt(2) / 2
     assert (mean, half) == pytest.approx((2.0, 1.96 * 2**0.5 / 2))
-    row = next(r for r in report.paired_rows(groups) if r[0] == "TRPO cl=0.25")
+    row = next(r for r in report.paired_rows(groups) if r[0] == "TRPO")
     assert row[2:5] == ["CPO cl=0.25", "123, 1", "+2.00 [+0.61, +3.39]"]
     assert row[-1] == "more than CPO cl=0.25 (per seed: more, more)"
     assert report.verdict(0.1, 0.2) == "not told apart" and report.verdict(-0.3, 0.2) == "fewer"

@@ -23,7 +23,7 @@ learner:
   gamma: 0.995
   cost_gamma: 0.995
   gae_lambda: 0.97
-  cost_gae_lambda: 0.5
+  cost_gae_lambda: 0.97
   kl_delta: 0.01
   cg_iters: 10
   cg_damping: 0.0001
@@ -75,6 +75,7 @@ demos:
 shield:
   enabled: false
   learner_action: proposed
+  learner_cost: violation
   sides: 16
   margin: 0.005
   solver: closed_form
@@ -104,6 +105,7 @@ shield:
   refresh_angle: null
   relinearize: 1
   relinearize_tol: 0.05
+  relinearize_recovery: always
   lead_time: 0.0
   barrier_gamma: 0.4
   knows_delay: true
