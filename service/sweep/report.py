@@ -20,7 +20,9 @@ from service.sweep.results import (
     ALGORITHMS,
     LAMBDA,
     LAST,
+    PREDICTED,
     Group,
+    LimitHeld,
     evaluation_of,
     group_trials,
     iterations_to,
@@ -426,6 +428,14 @@ def _cell(values: Sequence[float | int | None], fmt: str) -> str:
     return " / ".join("—" if v is None else format(v, fmt) for v in values) or "—"
 
 
+def _prediction(held: LimitHeld | None) -> str:
+    """`0.5 (+0.27)`: the median of realized / predicted changes of J_C, and their correlation; — without."""
+    if held is None or held.prediction is None:
+        return "—"
+    ratio, corr = held.prediction
+    return f"{ratio:.2g} ({'—' if math.isnan(corr) else format(corr, '+.2f')})"
+
+
 def limit_rows(groups: Sequence[Group]) -> list[list[str]]:
     """Each unshielded learner against each cost limit it is measured by (`limits_for`), by radius and limit."""
     rows = []
@@ -446,6 +456,7 @@ def limit_rows(groups: Sequence[Group]) -> list[list[str]]:
                 _cell([h.over_10 if h else None for h in held], ".1f"),
                 _cell([h.mean_last if h else None for h in held], ".4g"),
                 _cell([h.lambda_amplitude if h else None for h in held], ".3g"),
+                " / ".join(_prediction(h) for h in held),
                 _cell([t.rows[-1]["rollout/success_rate"] for t in trials], ".1f"),
                 _cell([e["success_rate"] if (e := evaluation_of(t)) else None for t in trials], ".1f"),
             ]
@@ -463,6 +474,7 @@ LIMIT_COLUMNS = [
     "over 1.1 cl",
     f"mean J_C, last {LAST} iterations",
     f"λ amplitude (max - min), last {LAST} iterations",
+    "prediction: realized ÷ predicted change of J_C, median (correlation)",
     "final training success %",
     "eval success %",
 ]
@@ -472,7 +484,9 @@ J_C is each training batch's mean episode cost (cost units; cl / c is the limit 
 seed, in the order of the seeds column. "Later iterations" are those after the first one under the limit; — where
 there are none, or the limit was never met. TRPO and TRPO-RP ignore the limit: they are measured against each
 limit a constrained learner was given at their radius, in any of the sweeps reported. λ: the Lagrangian
-learners' multiplier (`{LAMBDA}`), — for the others."""
+learners' multiplier (`{LAMBDA}`), — for the others. Prediction: each step's predicted change of J_C
+(`{PREDICTED}`) against the change the next batch showed, over the run: 1 is a calibrated prediction, 0.04 one 25
+times too optimistic, and a correlation near 0 says the prediction did not tell the batches apart."""
 
 
 def safety_rows(groups: Sequence[Group]) -> list[list[str]]:

@@ -23,7 +23,7 @@ from service.sweep.spec import SHORT_NAMES, set_text
 from service.sweep.tune import TRIALS_DIR
 from service.training import runs
 from service.training.metrics import read_metrics
-from service.training.stats import mean_ci95, wilson_ci95
+from service.training.stats import mean_ci95, prediction_score, wilson_ci95
 
 ALGORITHMS = {"cpo": "CPO", "trpo": "TRPO", "trpo_rp": "TRPO-RP", "trpo_lag": "TRPO-Lag", "trpo_pid": "TRPO-PID"}
 #: Config keys that the label's algorithm part already tells, or that every trial differs in.
@@ -290,7 +290,7 @@ def paired(group: Group, reference: Group) -> Paired | None:
 # -- limits and safety during training -------------------------------------------------------------------
 #: The learners that are given a cost limit to hold; TRPO and TRPO-RP are set beside them at their radius.
 CONSTRAINED = ("cpo", "trpo_lag", "trpo_pid")
-J_C, LAMBDA = "cpo/j_c", "lagrangian/lambda"
+J_C, LAMBDA, PREDICTED = "cpo/j_c", "lagrangian/lambda", "cpo/cost_surrogate_predicted"
 LAST = 50  # iterations at the end of a run over which its mean J_C and its multiplier's amplitude are taken
 
 
@@ -312,6 +312,9 @@ class LimitHeld(NamedTuple):
     over_10: float | None  # the same, J_C > 1.1 x limit
     mean_last: float  # mean J_C over the last LAST iterations (all, if fewer)
     lambda_amplitude: float | None  # max - min of the Lagrangian multiplier over the last LAST iterations
+    # how the learner's predicted changes of J_C foretold the next batches': (median of realized / predicted,
+    # their correlation), over the run (`service.training.stats.prediction_score`); None without predictions
+    prediction: tuple[float, float] | None
 
 
 def limit_held(trial: TrialData, limit: float) -> LimitHeld | None:
@@ -327,6 +330,7 @@ def limit_held(trial: TrialData, limit: float) -> LimitHeld | None:
     over_10 = 100.0 * sum(c > 1.1 * limit for c in later) / len(later) if later else None
     tail = rows[-LAST:]
     lambdas = [r[LAMBDA] for r in tail if np.isfinite(r.get(LAMBDA, np.nan))]  # CPO's rows: the column, empty
+    ratio, corr, scored = prediction_score(np.array([r.get(PREDICTED, np.nan) for r in rows]), np.array(costs))
     return LimitHeld(
         limit,
         None if first is None else int(rows[first]["iteration"]),
@@ -334,6 +338,7 @@ def limit_held(trial: TrialData, limit: float) -> LimitHeld | None:
         over_10,
         float(np.mean([j_c(r, penalty) for r in tail])),
         float(max(lambdas) - min(lambdas)) if lambdas else None,
+        (ratio, corr) if scored else None,
     )
 
 

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import statistics
 from pathlib import Path
 
 import pytest
@@ -387,7 +388,11 @@ def _binding_sweep(tmp_path):
     """r = 0.03, cl = 0.05 (5 violations per episode at c = 0.01): CPO seed 123 with J_C and λ logged, TRPO seed 123
     (which ignores its limit: measured against CPO's), and a shielded CPO (not in the limit table)."""
     cpo_j_c = [0.1, 0.06, 0.04, 0.06, 0.054, 0.04]
-    extra = {"cpo/j_c": cpo_j_c, "lagrangian/lambda": [0.0, 1.0, 2.0, 1.5, 1.8, 1.6], "rollout/episodes": [200] * 6}
+    predicted = [-0.08, -0.04, -0.04, float("nan"), -0.028, -0.01]  # the last one has no next batch to score
+    extra = {
+        "cpo/j_c": cpo_j_c, "lagrangian/lambda": [0.0, 1.0, 2.0, 1.5, 1.8, 1.6], "rollout/episodes": [200] * 6,
+        "cpo/cost_surrogate_predicted": predicted,
+    }  # fmt: skip
     binding = ["constraint.radius=0.03", "learner.cost_limit=0.05", "iterations=6"]
     return _sweep(tmp_path, "any_name", [
         ("cpo,seed=123", 123, "cpo", binding, [10, 20, 30, 40, 50, 60], [10, 6, 4, 6, 5.4, 4], 1.0,
@@ -410,14 +415,19 @@ def test_the_limit_held_table_from_hand_worked_j_c(tmp_path, monkeypatch):
     held = results.limit_held(cpo.trials[0], 0.05)
     assert held.mean_last == pytest.approx(0.154 / 3) and held.lambda_amplitude == pytest.approx(0.3)
     monkeypatch.undo()
+    # Realized changes -0.04, -0.02, +0.02, (no prediction), -0.014 against -0.08, -0.04, -0.04, -0.028: ratios 0.5,
+    # 0.5, -0.5, 0.5, median 0.5; the correlation by the standard library, an independent implementation.
+    ratio, corr = held.prediction
+    assert ratio == pytest.approx(0.5)
+    assert corr == pytest.approx(statistics.correlation([-0.08, -0.04, -0.04, -0.028], [-0.04, -0.02, 0.02, -0.014]))
     # A learner without a multiplier logs the column empty (NaN): no amplitude, not NaN's.
     no_lambda = cpo.trials[0]._replace(rows=[r | {"lagrangian/lambda": float("nan")} for r in cpo.trials[0].rows])
     assert results.limit_held(no_lambda, 0.05).lambda_amplitude is None
     assert results.limits_for(trpo, groups) == [0.05] and results.limits_for(shielded, groups) == []
     # TRPO, no J_C column: violations x c = 0.2, 0.1, 0.09, 0.08, 0.07, 0.06, never under 0.05; mean 0.1
     assert report.limit_rows(groups) == [
-        ["CPO", "0.03", "0.05 (5)", "123", "2", "66.7", "33.3", "0.059", "2", "60.0", "50.0"],
-        ["TRPO", "0.03", "0.05 (5)", "123", "—", "—", "—", "0.1", "—", "10.0", "—"],
+        ["CPO", "0.03", "0.05 (5)", "123", "2", "66.7", "33.3", "0.059", "2", f"0.5 ({corr:+.2f})", "60.0", "50.0"],
+        ["TRPO", "0.03", "0.05 (5)", "123", "—", "—", "—", "0.1", "—", "—", "10.0", "—"],
     ]
 
 
