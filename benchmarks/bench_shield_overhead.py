@@ -78,7 +78,8 @@ def decompose(params: dict[str, np.ndarray], radius: float, episodes: int = 3, n
     call itself (`CompiledPredictiveShield.decide_many`: the refreshes' mj_solveM, every row, the tally),
     `shield` the batched environment's whole shield part of the step (`BatchedRelocateEnv._shield`: the call and
     the Python around it), and what is left of the difference is the rest of the step run slower (the physics
-    and the copies out of MjData on caches the shield's code and data took). `niter_off` / `niter_on`:
+    and the copies out of MjData on caches the shield's code and data took; `physics_*`: each set's time in
+    `mj_step`, so physics_shielded − physics_replay is the physics' part of it). `niter_off` / `niter_on`:
     MuJoCo's constraint-solver iterations (the last substep's `solver_niter`) per env step on the unshielded and
     on the shielded trajectory, which is where a changed trajectory costs time."""
     import time
@@ -137,7 +138,8 @@ def decompose(params: dict[str, np.ndarray], radius: float, episodes: int = 3, n
                 raise RuntimeError(f"decompose: the replay left the shielded trajectory (episode {e}, step {t})")
             steps += num_envs
     out = {k: 1e6 * v / steps for k, v in spent.items()}
-    return out | {"niter_off": niter["off"] / steps, "niter_on": niter["replay"] / steps}
+    physics = {f"physics_{k}": 1e6 * env.take_physics_seconds() / steps for k, env in sets.items()}
+    return out | physics | {"niter_off": niter["off"] / steps, "niter_on": niter["replay"] / steps}
 
 
 def violation_pct(result) -> float:  # type: ignore[no-untyped-def]
@@ -226,17 +228,18 @@ def split(args: argparse.Namespace) -> None:
     print(
         f"{'policy':<8} {'off':>7} {'replay':>7} {'shielded':>8} {'call':>6} | trajectory (replay/off)  "
         "shield on the same trajectory (shielded/replay; goal <= 5 %): total = the compiled call + the Python "
-        "around it (the batched env's shield part) + the rest of the step slower (colder caches) | solver "
-        "iterations off -> on"
+        "around it (the batched env's shield part) + the rest of the step slower (colder caches; [of which the "
+        "physics]) | solver iterations off -> on"
     )
     for name in args.policies:
         d = decompose(policy_params(name, args.policy_file, args.bc_params), args.radius, args.split_episodes)
         total, call = 100 * (d["shielded"] / d["replay"] - 1), 100 * d["call"] / d["replay"]
         around = 100 * (d["shield"] - d["call"]) / d["replay"]
+        physics = 100 * (d["physics_shielded"] - d["physics_replay"]) / d["replay"]
         print(
             f"{name:<8} {d['off']:>7.1f} {d['replay']:>7.1f} {d['shielded']:>8.1f} {d['call']:>6.1f} | "
             f"{100 * (d['replay'] / d['off'] - 1):>+22.1f}%  {total:>+10.1f}% = {call:.1f}% + {around:.1f}% + "
-            f"{total - call - around:.1f}% | {d['niter_off']:.2f} -> {d['niter_on']:.2f}"
+            f"{total - call - around:.1f}% [{physics:+.1f}%] | {d['niter_off']:.2f} -> {d['niter_on']:.2f}"
         )
 
 

@@ -10,9 +10,9 @@ from numpy.typing import NDArray
 
 from shield.telemetry import tally_rows
 
-from .constants import KernelConstants
+from .constants import KernelConstants, constants_at
 from .layout import KernelWork, kernel_work
-from .pointers import floats_at, solve_m, unowned
+from .pointers import bools1, bools2, floats2, floats3, floats_at, ints1, ints2, solve_m, unowned
 from .qp import FALLBACK, INACTIVE, PROJECTED, RECOVERING, QpWork
 from .step import shield_kernel
 
@@ -98,14 +98,33 @@ def shield_batch(
     A projected (or recovering) row gets its decision actions written back in place; codes[r] is the status
     (a `ShieldStatus` value). A non-finite row is left alone with FALLBACK: the caller holds the palm (as the
     reference)."""
-    kc = KernelConstants(*packed)
+    kc = _unowned_constants(KernelConstants(*packed))
+    _batch_rows(slots, actions, state, sizes, minv_full, do_refresh, A, b, out, codes, kc, cache, LK)
+
+
+@nb.njit(cache=True)
+def _batch_rows(
+    slots: NDArray[np.int64],
+    actions: Array,
+    state: NDArray[np.int64],
+    sizes: NDArray[np.int64],
+    minv_full: Array,
+    do_refresh: NDArray[np.bool_],
+    A: Array,
+    b: Array,
+    out: Array,
+    codes: NDArray[np.int64],
+    kc: KernelConstants,
+    cache: Array,
+    LK: NDArray[np.bool_],
+) -> None:
+    """`shield_batch` with its constants named and without meminfos (`_unowned_constants`, `constants_at`)."""
     nd = kc.nd
     n, K = LK.shape[1], kc.multiples.shape[0]
     owned = kernel_work(A.shape[1] * K + 2 * nd + 1, nd + 1, n, nd, K, kc.fk_qposadr.shape[0])  # for every row
     # Everything the rows touch, without reference counts (`unowned`): the caller holds the arguments, and
     # `owned` is used again after the loop, so numba keeps it alive until then.
     work = _unowned_work(owned)
-    kc = _unowned_constants(kc)
     dec = kc.decision
     actions, minv_full, do_refresh, A, b, out = (
         unowned(actions), unowned(minv_full), unowned(do_refresh), unowned(A), unowned(b), unowned(out),
@@ -188,42 +207,35 @@ def settle_batch(slots: NDArray[np.int64], codes: NDArray[np.int64], out: Array,
     return fallbacks
 
 
+#: The rows of `shield_step_at`'s pointer table (`CompiledPredictiveShield._table`): the shield's own arrays, then
+#: its scalars, then its constants from row CONSTANTS on (`constants_table`).
+STATE, SIZES, MINV, REFRESH, A_ROW, B_ROW, OUT, CACHE, LOCKS, AGE, BOUND, MUJOCO, UNIT, SCALARS, CONSTANTS = range(15)
+
+
 @nb.njit(cache=True)
-def shield_step(
+def shield_step_at(
     slots: NDArray[np.int64],
     actions: Array,
-    state: NDArray[np.int64],
-    sizes: NDArray[np.int64],
-    minv_full: Array,
-    do_refresh: NDArray[np.bool_],
-    A: Array,
-    b: Array,
-    out: Array,
     codes: NDArray[np.int64],
-    packed: tuple,
-    cache: Array,
-    LK: NDArray[np.bool_],
-    age: NDArray[np.int64],
-    refresh_every: int,
-    bound: NDArray[np.bool_],
-    solve_address: int,
-    mujoco: NDArray[np.int64],
-    unit: Array,
     corrections: Array,
     solved: Array,
+    table: NDArray[np.int64],
     tally: bool,
     counts: NDArray[np.int64],
     corrections_sum: Array,
     correction_max: Array,
 ) -> tuple[int, int, int]:
     """A worker's whole shield step in one compiled call: `schedule`, the due slots' inverse inertia
-    (`mj_solveM` through its address `solve_address`, on the slot's mjModel and mjData at mujoco[slot] = (model,
-    data) addresses, with right-hand side `unit`), `shield_batch`, `settle_batch` (into corrections [k]),
-    solved[r] = 1.0 where the row's status is not INACTIVE (else 0.0; the caller scales it by the call's time)
-    and, if `tally` and no row fell back, `tally_rows` into (counts, corrections_sum, correction_max). Returns
-    (rows shielded, rows that fell back, rows counted by the tally as solved). The same numbers as those
-    functions called one by one from Python (tested), which cost a few µs each on the caches the physics left.
-    With no row shielded only codes, corrections and solved are written (INACTIVE, 0, 0)."""
+    (`mj_solveM` through its address, on the slot's mjModel and mjData), `shield_batch`, `settle_batch` (into
+    corrections [k]), solved[r] = 1.0 where the row's status is not INACTIVE (else 0.0; the caller scales it by
+    the call's time) and, if `tally` and no row fell back, `tally_rows` into (counts, corrections_sum,
+    correction_max). Returns (rows shielded, rows that fell back, rows counted by the tally as solved). The same
+    numbers as those functions called one by one from Python (tested), which cost a few µs each on the caches
+    the physics left. With no row shielded only codes, corrections and solved are written (INACTIVE, 0, 0).
+
+    The shield's own arrays, scalars and constants come as one pointer table (rows `STATE` ... `CONSTANTS`, see
+    `CompiledPredictiveShield`): one int64 array to type and unbox per call instead of some 50 arguments."""
+    bound = bools1(table[BOUND])
     shielded = 0
     for r in range(slots.shape[0]):
         e = slots[r]
@@ -237,6 +249,10 @@ def shield_step(
             corrections[r] = 0.0
             solved[r] = 0.0
         return 0, 0, 0
+    scalars = ints1(table[SCALARS])
+    refresh_every, solve_address = scalars[0], scalars[1]
+    age, cache, do_refresh = ints1(table[AGE]), floats2(table[CACHE]), bools1(table[REFRESH])
+    minv_full, mujoco, unit = floats3(table[MINV]), ints2(table[MUJOCO]), floats2(table[UNIT])
     flag = cache.shape[1] - 1
     for r in range(slots.shape[0]):  # `schedule`, each due slot's inverse inertia at once
         e = slots[r]
@@ -249,7 +265,11 @@ def shield_step(
             solve_m(solve_address, mujoco[e, 0], mujoco[e, 1], minv_full[e], unit)
         else:
             age[e] += 1
-    shield_batch(slots, actions, state, sizes, minv_full, do_refresh, A, b, out, codes, packed, cache, LK)
+    out = floats2(table[OUT])
+    _batch_rows(
+        slots, actions, ints2(table[STATE]), ints1(table[SIZES]), minv_full, do_refresh, floats3(table[A_ROW]),
+        floats2(table[B_ROW]), out, codes, constants_at(table, CONSTANTS), cache, bools2(table[LOCKS]),
+    )  # fmt: skip
     fallbacks = settle_batch(slots, codes, out, corrections)
     for r in range(slots.shape[0]):
         solved[r] = 1.0 if codes[r] != INACTIVE else 0.0

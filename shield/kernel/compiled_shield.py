@@ -12,11 +12,11 @@ from shield.config import ShieldConfig
 from shield.notice import compile_notice
 from shield.telemetry import BatchTally
 
-from .batch import schedule, settle_batch, shield_batch, shield_step
-from .constants import kernel_constants
+from .batch import schedule, settle_batch, shield_batch, shield_step_at
+from .constants import constants_table, kernel_constants
 from .dynamics import decision_columns
 from .layout import cache_size, kernel_work, scratch_size
-from .pointers import solve_m_address
+from .pointers import solve_m_address, table_row
 from .step import prepare, shield_one
 
 Array = NDArray[np.float64]
@@ -81,6 +81,15 @@ class CompiledPredictiveShield:
         self._no_tally = (np.zeros((0, 1), dtype=np.int64), np.zeros(0), np.zeros(0))
         self._slot_views = [(self._minv[s], self.outs[s], self.caches[s], self.locks[s]) for s in range(S)]
         self._works: dict[int, tuple] = {}  # `_work`
+        # `shield_step_at`'s pointer table (rows `batch.STATE` ... `batch.CONSTANTS`): the arrays above (never
+        # replaced, only written in place), the scalars and the constants, which this object keeps alive.
+        self._scalars = np.array([self.refresh_every, self._solve_m], dtype=np.int64)
+        constants, self._constant_scalars = constants_table(self.constants)
+        own = (
+            self._addr, self._sizes, self._minv, self._refresh, self.A, self.b, self.outs, self.caches, self.locks,
+            self._age, self._bound, self._mujoco, self._unit, self._scalars,
+        )  # fmt: skip
+        self._table = np.array([*(table_row(a) for a in own), *constants], dtype=np.int64)
         # Load (or compile) the machine code now, not inside the first timed roll-out step.
         scratch = mujoco.MjData(m)
         mujoco.mj_forward(m, scratch)
@@ -182,16 +191,15 @@ class CompiledPredictiveShield:
     ) -> tuple[int, int, int]:
         """`step_many` into codes [k], and in the same compiled call (`shield_step`) each row's correction
         (corrections [k], 0 for a row that fell back: the caller holds its palm), solved [k] (1.0 where the
-        status is not INACTIVE, else 0.0) and, unless a row fell back, the rows counted into `tally`. Returns
+        status is not INACTIVE, else 0.0) and, unless a row fell back, the rows counted into `tally` (one call of
+        `shield_step_at` with this shield's pointer table). Returns
         (rows shielded, rows that fell back, rows the tally counted as solved)."""
         if actions.dtype != np.float64 or not actions.flags.c_contiguous or len(actions) != len(slots):
             raise ValueError("step_many: actions must be C-ordered float64 [len(slots), nu]")
         counts, sums, maxima = self._no_tally if tally is None else tally.arrays
-        return shield_step(
-            slots, actions, self._addr, self._sizes, self._minv, self._refresh, self.A, self.b, self.outs, codes,
-            self._packed, self.caches, self.locks, self._age, self.refresh_every, self._bound, self._solve_m,
-            self._mujoco, self._unit, corrections, solved, tally is not None, counts, sums, maxima,
-        )  # fmt: skip
+        return shield_step_at(
+            slots, actions, codes, corrections, solved, self._table, tally is not None, counts, sums, maxima
+        )
 
     def correction(self, slot: int = 0) -> float:
         """|executed − policy| of the decision actions at the slot's last step."""

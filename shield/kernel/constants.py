@@ -12,6 +12,7 @@ import math
 from typing import NamedTuple
 
 import mujoco
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
@@ -19,6 +20,8 @@ from shield.action_map import PredictiveActionMap, chain_bodies
 from shield.barrier import barrier_factors
 from shield.config import ShieldConfig
 from shield.projection import INSIDE_TOL, PREDICTIVE_SLACK_PENALTY, SLACK_QUADRATIC
+
+from .pointers import bools1, floats1, floats2, ints1, table_row
 
 Array = NDArray[np.float64]
 Index = NDArray[np.int64]
@@ -134,3 +137,79 @@ def kernel_constants(amap: PredictiveActionMap, config: ShieldConfig) -> KernelC
         barrier_rho=floats(barrier_factors(config)),
         relinearize_recovery=RELINEARIZE_RECOVERY[config.relinearize_recovery],
     )
+
+
+#: `KernelConstants`' arrays as `constants_at` reads them from a pointer table, in the fields' order: (name,
+#: dtype, ndim). The scalars follow as two rows, the int64 ones and the float64 ones (in the fields' order).
+TABLE_ARRAYS = tuple(
+    (name, np.dtype(dtype), ndim)
+    for name, dtype, ndim in (
+        ("limited", np.bool_, 1),
+        ("fk_index", np.int64, 1),
+        ("dof", np.int64, 1),
+        ("qposadr", np.int64, 1),
+        ("actuator", np.int64, 1),
+        ("stiff", np.float64, 1),
+        ("damp", np.float64, 1),
+        ("force", np.float64, 1),
+        ("lo", np.float64, 1),
+        ("hi", np.float64, 1),
+        ("act_mean", np.float64, 1),
+        ("act_rng", np.float64, 1),
+        ("fk_qposadr", np.int64, 1),
+        ("decision", np.int64, 1),
+        ("body_pos", np.float64, 2),
+        ("body_mat", np.float64, 2),
+        ("jnt_body", np.int64, 1),
+        ("jnt_type", np.int64, 1),
+        ("jnt_axis", np.float64, 2),
+        ("jnt_pos", np.float64, 2),
+        ("site_pos", np.float64, 1),
+        ("multiples", np.int64, 1),
+        ("weights", np.float64, 1),
+        ("barrier_rho", np.float64, 1),
+    )
+)
+
+
+def constants_table(kc: KernelConstants) -> tuple[list[list[int]], tuple[NDArray[np.int64], Array]]:
+    """`kc` as rows of a pointer table for `constants_at` (`TABLE_ARRAYS`' rows, then the int64 and the float64
+    scalars' rows), and the two scalar arrays those rows point at (the caller keeps them, and kc, alive)."""
+    rows = []
+    for name, dtype, ndim in TABLE_ARRAYS:
+        a = getattr(kc, name)
+        if a.dtype != dtype or a.ndim != ndim:
+            raise ValueError(f"constants_table: {name} is {a.dtype} [{a.ndim}-D], expected {dtype} [{ndim}-D]")
+        rows.append(table_row(a))
+    arrays = {name for name, _, _ in TABLE_ARRAYS}
+    scalars = [(f, getattr(kc, f)) for f in kc._fields if f not in arrays]
+    ints = np.array([v for _, v in scalars if isinstance(v, int)], dtype=np.int64)
+    floats = np.array([v for _, v in scalars if isinstance(v, float)], dtype=np.float64)
+    if len(ints) + len(floats) != len(scalars):
+        raise ValueError("constants_table: a scalar constant is neither an int nor a float")
+    return [*rows, table_row(ints), table_row(floats)], (ints, floats)
+
+
+@nb.njit(cache=True)
+def constants_at(table: NDArray[np.int64], o: int) -> KernelConstants:
+    """The `KernelConstants` whose `constants_table` rows start at table row o: the same values and types as
+    `KernelConstants(*tuple(kc))` from Python, without meminfos (as `unowned`), and without typing and unboxing
+    a 36-field tuple at every call (`shield_step_at`)."""
+    t = table[o:]
+    i, f = ints1(t[24]), floats1(t[25])
+    return KernelConstants(
+        bools1(t[0]), ints1(t[1]), ints1(t[2]), ints1(t[3]), ints1(t[4]), floats1(t[5]), floats1(t[6]),
+        floats1(t[7]), floats1(t[8]), floats1(t[9]), floats1(t[10]), floats1(t[11]), ints1(t[12]), ints1(t[13]),
+        floats2(t[14]), floats2(t[15]), ints1(t[16]), ints1(t[17]), floats2(t[18]), floats2(t[19]), floats1(t[20]),
+        ints1(t[21]),
+        f[0],  # timestep
+        i[0],  # substeps
+        floats1(t[22]),  # weights
+        i[1],  # nd
+        i[2],  # k_hard
+        f[1], f[2], f[3], f[4],  # soft_penalty, slack_penalty, slack_quadratic, inside_tol
+        i[3],  # relinearize
+        f[5], f[6],  # relinearize_tol, refresh_angle
+        floats1(t[23]),  # barrier_rho
+        i[4],  # relinearize_recovery
+    )  # fmt: skip

@@ -111,3 +111,61 @@ def solve_m_address() -> int:
     # RTLD_NOLOAD: the library the package already loaded, never a second copy.
     handle = ctypes.CDLL(library, mode=os.RTLD_NOLOAD | ctypes.RTLD_GLOBAL)
     return int(ctypes.cast(handle.mj_solveM, ctypes.c_void_p).value or 0)
+
+
+@intrinsic
+def _void_pointer(typingctx, address):
+    """The untyped pointer at an integer address, for `nb.carray` with a dtype (`table_row` arrays)."""
+    if not isinstance(address, types.Integer):
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(types.voidptr))
+
+    return types.voidptr(address), codegen
+
+
+def table_row(array: NDArray[Any]) -> list[int]:
+    """An array's row of a pointer table: [address, shape (three entries, unused ones 0)], for `floats1` ... in
+    a compiled function. The caller keeps the array alive (and never replaces it) while the table is used."""
+    if not array.flags.c_contiguous or array.ndim > 3:
+        raise ValueError("table_row: a C-ordered array of at most 3 dimensions")
+    return [int(array.ctypes.data), *array.shape, *([0] * (3 - array.ndim))]
+
+
+# A table row's array, as the compiled code sees an array passed from Python (C order, aligned, mutable) but
+# without a meminfo (no reference counts, like `unowned`): one row of int64 instead of one argument to type and
+# unbox per call.
+@nb.njit(cache=True)
+def floats1(row: NDArray[np.int64]) -> Array:
+    return nb.carray(_void_pointer(row[0]), (row[1],), np.float64)  # type: ignore[call-arg]
+
+
+@nb.njit(cache=True)
+def floats2(row: NDArray[np.int64]) -> Array:
+    return nb.carray(_void_pointer(row[0]), (row[1], row[2]), np.float64)  # type: ignore[call-arg]
+
+
+@nb.njit(cache=True)
+def floats3(row: NDArray[np.int64]) -> Array:
+    return nb.carray(_void_pointer(row[0]), (row[1], row[2], row[3]), np.float64)  # type: ignore[call-arg]
+
+
+@nb.njit(cache=True)
+def ints1(row: NDArray[np.int64]) -> NDArray[np.int64]:
+    return nb.carray(_void_pointer(row[0]), (row[1],), np.int64)  # type: ignore[call-arg]
+
+
+@nb.njit(cache=True)
+def ints2(row: NDArray[np.int64]) -> NDArray[np.int64]:
+    return nb.carray(_void_pointer(row[0]), (row[1], row[2]), np.int64)  # type: ignore[call-arg]
+
+
+@nb.njit(cache=True)
+def bools1(row: NDArray[np.int64]) -> NDArray[np.bool_]:
+    return nb.carray(_void_pointer(row[0]), (row[1],), np.bool_)  # type: ignore[call-arg]
+
+
+@nb.njit(cache=True)
+def bools2(row: NDArray[np.int64]) -> NDArray[np.bool_]:
+    return nb.carray(_void_pointer(row[0]), (row[1], row[2]), np.bool_)  # type: ignore[call-arg]

@@ -131,3 +131,34 @@ def test_shield_step_equals_its_parts(refresh_every: int) -> None:
     assert tally_a.counts.sum() > 100
     for w in wrappers:
         w.close()
+
+
+def test_constants_at_rebuilds_the_constants() -> None:
+    """`constants_at` over a shield's pointer table gives its `KernelConstants` field by field: the same values,
+    dtypes and shapes, and scalars of the same Python types (so the kernels see the same numba types as from
+    Python's tuple)."""
+    import numba as nb
+
+    from service.task.env import ConstrainedRelocateEnv
+    from service.task.shielded import shield_envs
+    from shield.kernel.batch import CONSTANTS
+    from shield.kernel.constants import constants_at
+
+    @nb.njit
+    def rebuilt(table):  # type: ignore[no-untyped-def]
+        return constants_at(table, CONSTANTS)  # boxed back to Python for the comparison
+
+    (wrapper,) = shield_envs([ConstrainedRelocateEnv(radius=0.05)], ShieldConfig(enabled=True, refresh_angle=0.1))
+    c = wrapper.face.compiled
+    assert c is not None
+    got = rebuilt(c._table)
+    want = c.constants
+    assert got._fields == want._fields
+    for name, a, b in zip(want._fields, got, want, strict=True):
+        if isinstance(b, np.ndarray):
+            assert a.dtype == b.dtype and a.shape == b.shape, name
+            np.testing.assert_array_equal(a, b, err_msg=name)
+        else:
+            assert type(a) is type(b) and a == b, name
+    assert got.refresh_angle == 0.1 and got.nd == 8
+    wrapper.close()
