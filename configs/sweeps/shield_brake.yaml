@@ -4,11 +4,10 @@
 # trial with shield_learner_action (today's shield, horizons 1, 2, 3, 6, 9) and with repro_learners' unshielded
 # learners on the same evaluation resets. The shield presets pin today's shield, so the braking one is set here.
 #
-# Evaluation on perturbed plants (p = 0.2; the sweep file has no field for extra evaluations), per trial after
-# the sweep:
-#   dexsafe eval RUN --set env.plant_scale=0.2                            (shield on)
-#   dexsafe eval RUN --set env.plant_scale=0.2 --set shield.enabled=false  (shield off)
-# (`dexsafe eval` names its output eval[_shield].json whatever the plant: copy it away between the two.)
+# Each final policy is also evaluated on perturbed plants (p = 0.2: every mass, inertia, damping, armature and
+# servo gain scaled by its own factor in [0.8, 1.2], drawn per episode), shield on and off, from the same resets
+# (`extra_evals`, stored under those names in each trial's evaluation.json; `dexsafe report`'s "Other
+# evaluations" sets them beside the nominal plant's).
 name: shield_brake
 description: TRPO and CPO with the braking shield, trained on the proposed action (r = 0.05, c = 0.01, cl = 0.25)
 base: trpo_shield
@@ -31,3 +30,6 @@ grid:
   - preset: [trpo_shield, cpo_shield]
 seeds: [123, 1, 2]
 eval_episodes: 500
+extra_evals:
+  plant_p0.2: [env.plant_scale=0.2]
+  plant_p0.2_shield_off: [env.plant_scale=0.2, shield.enabled=false]

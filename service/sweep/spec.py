@@ -8,6 +8,8 @@
       - constraint.radius: [0.10, 0.05, 0.03]
       - [constraint.penalty=10 learner.cost_limit=250, ...]   # or points in `--set` syntax
     seeds: [123, 1, 2]
+    extra_evals:                               # more evaluations of each final policy, after the usual ones
+      plant_p0.2: [env.plant_scale=0.2]
 
 Every trial's run config is built (defaults, preset, overrides) before anything starts, so a typo in a key or a
 bad value anywhere in the grid stops the sweep with the trial and the key named, as `dexsafe train` does.
@@ -31,6 +33,7 @@ from service.config import (
     build_config,
     config_to_yaml,
     load_yaml,
+    override_config,
     parse_value,
     resolve_preset,
 )
@@ -44,6 +47,12 @@ PRESET = "preset"
 RESERVED = ("seed", "name")
 #: Short names in trial ids and labels: the paper's symbols where it has them.
 SHORT_NAMES = {"constraint.radius": "r", "constraint.penalty": "c", "learner.cost_limit": "cl"}
+#: Names of the evaluations every trial makes (service/sweep/evaluate.py): not names for `extra_evals`.
+EVALUATIONS = ("as_trained", "shield_off")
+#: The parts of a run config an extra evaluation may change: it rolls out the trained policy again, so the
+#: learner's, behaviour cloning's and the demonstrations' settings have no say (the network's would not load).
+EVAL_SECTIONS = ("env", "constraint", "shield", "rollout")
+_EVAL_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_.-]*")
 
 Point = tuple[tuple[str, Any], ...]
 
@@ -79,6 +88,27 @@ class SweepSpec(Frozen):
     )
     max_failures: int = Field(2, ge=0, description="retries of a crashed trial, each from its last checkpoint")
     max_concurrent_trials: int = Field(0, ge=0, description="trials at once (0: as many as the CPUs hold)")
+    extra_evals: dict[str, list[str]] = Field(
+        default_factory=dict,
+        description=(
+            "more evaluations of each final policy, after the usual ones (as trained, and shield off for a shielded "
+            "trial), from the same resets: NAME: [key=value, ...], `--set` overrides of the trial's env, "
+            "constraint, shield and rollout settings, e.g. plant_p0.2: [env.plant_scale=0.2]. Each is stored "
+            "under NAME in evaluation.json and reported in the section Other evaluations of `dexsafe report`"
+        ),
+    )
+
+    @field_validator("extra_evals")
+    @classmethod
+    def _eval_names(cls, evals: dict[str, list[str]]) -> dict[str, list[str]]:
+        for name, overrides in evals.items():
+            if name in EVALUATIONS:
+                raise ValueError(f"{name!r} is the name of an evaluation every trial makes: choose another")
+            if not _EVAL_NAME.fullmatch(name):
+                raise ValueError(f"{name!r}: a name is a letter, then letters, digits, '_', '.' or '-'")
+            if not overrides:
+                raise ValueError(f"{name}: give at least one key=value (without, it is the evaluation as trained)")
+        return evals
 
     @field_validator("seeds")
     @classmethod
@@ -241,7 +271,42 @@ def expand(
     duplicates = sorted({i for i in ids if ids.count(i) > 1})
     if duplicates:
         raise ConfigError(f"{source}: trials with the same id {duplicates}: two grid points give the same values")
+    for name, eval_overrides in spec.extra_evals.items():
+        check_extra_eval(name, eval_overrides, trials, source)
     return trials
+
+
+def check_extra_eval(name: str, overrides: Sequence[str], trials: Sequence[Trial], source: str = "<sweep>") -> None:
+    """Refuse an extra evaluation that could not run: a key outside `EVAL_SECTIONS`, a bad key or value (the
+    first trial's config overridden, validated), or rollout workers the trial's placement group cannot hold
+    (they would wait for CPUs that never free)."""
+    where = f"{source}: extra_evals.{name}"
+    for item in overrides:
+        key, sep, _ = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"{where}: {item!r} must look like key=value, for example env.plant_scale=0.2")
+        if key.strip().split(".", 1)[0] not in EVAL_SECTIONS:
+            raise ConfigError(
+                f"{where}: {key.strip()} cannot change in an evaluation of the trained policy: only "
+                f"{', '.join(s + '.*' for s in EVAL_SECTIONS)} keys can"
+            )
+    if not trials:
+        return
+    try:
+        override_config(trials[0].config, overrides)
+    except ConfigError as e:
+        head, *rest = str(e).splitlines()
+        detail = " ".join([head, "; ".join(line.strip() for line in rest)]).strip()
+        raise ConfigError(f"{where}: {detail}") from None
+    if not any(item.startswith("rollout.") for item in overrides):
+        return
+    for trial in trials:
+        r, t = override_config(trial.config, overrides).rollout, trial.config.rollout
+        if r.worker_cpus > t.worker_cpus or r.num_workers > t.num_workers:
+            raise ConfigError(
+                f"{where}: {r.num_workers} rollout workers x {r.worker_cpus:g} CPU do not fit in trial {trial.id}'s "
+                f"{t.num_workers} x {t.worker_cpus:g} (an evaluation runs in the trial's CPUs)"
+            )
 
 
 def resolved_sweep_yaml(spec: SweepSpec, overrides: Sequence[str], seeds: Sequence[int] | None) -> str:

@@ -1,6 +1,7 @@
 """Sweep files: validation before anything starts (keys and values named), expansion, the shipped files, --dry-run."""
 
 import pytest
+import yaml
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -282,3 +283,71 @@ def test_resume_with_more_seeds_adds_their_trials_and_keeps_the_rest(tmp_path, c
     assert ran == [ids]
     assert load_sweep(sweep_dir / "sweep.yaml").seeds == [123, 7]
     assert main(["sweep", "--resume", str(sweep_dir)]) == 0 and ran[-1] == ids
+
+
+PLANT = {"plant_p0.2": ["env.plant_scale=0.2"]}
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        ({"as_trained": ["env.plant_scale=0.2"]}, r"'as_trained' is the name of an evaluation every trial makes"),
+        ({"shield_off": ["shield.enabled=false"]}, r"'shield_off' is the name of an evaluation every trial makes"),
+        ({"p 0.2": ["env.plant_scale=0.2"]}, r"'p 0.2': a name is a letter, then letters, digits"),
+        ({"0.2": ["env.plant_scale=0.2"]}, r"'0.2': a name is a letter"),
+        ({"plant": []}, r"plant: give at least one key=value"),
+    ],
+)
+def test_extra_evaluation_names_are_checked_when_the_file_loads(extra, message):
+    with pytest.raises(ConfigError, match=r"invalid sweep: extra_evals = .*" + message):
+        _spec(extra_evals=extra)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["env.plant_scal=0.2"], r"invalid configuration: unknown key 'env.plant_scal'"),
+        (["env.plant_scale=1.5"], r"invalid configuration: env.plant_scale = 1.5: Input should"),
+        (["env.plant_scale"], r"'env.plant_scale' must look like key=value"),
+        (["learner.algorithm=trpo"], r"learner.algorithm cannot change in an evaluation"),
+        (["seed=5"], r"seed cannot change in an evaluation"),
+        # smoke's 2 workers of 1 CPU: the trial's placement group holds no third
+        (["rollout.num_workers=3"], r"3 rollout workers x 1 CPU do not fit in trial seed=123's 2 x 1"),
+        (["rollout.worker_cpus=2"], r"2 rollout workers x 2 CPU do not fit"),
+    ],
+)
+def test_bad_extra_evaluation_overrides_name_the_evaluation(overrides, message):
+    with pytest.raises(ConfigError, match=r"<sweep>: extra_evals.plant: " + message):
+        expand(_spec(extra_evals={"plant": overrides}))
+
+
+def test_extra_evaluations_are_kept_in_the_resolved_sweep_and_absent_in_an_old_one():
+    tree = yaml.safe_load(resolved_sweep_yaml(_spec(), [], None))
+    assert tree.pop("extra_evals") == {}
+    old = parse_sweep(tree)  # a sweep.yaml written before the field (--resume reads it): nothing more to evaluate
+    assert old.extra_evals == {} and expand(old)
+    evals = {**PLANT, "off": ["env.plant_scale=0.2", "shield.enabled=false"]}
+    spec = _spec(extra_evals=evals, grid=[{"rollout.num_workers": [1, 2]}])
+    again = parse_sweep(yaml.safe_load(resolved_sweep_yaml(spec, [], None)))
+    assert again.extra_evals == evals and list(again.extra_evals) == ["plant_p0.2", "off"]  # in the file's order
+    assert [t.config for t in expand(again)] == [t.config for t in expand(_spec(grid=spec.grid))]
+
+
+def test_fewer_rollout_workers_fit_in_every_trial():
+    spec = _spec(grid=[{"rollout.num_workers": [1, 2]}], extra_evals={"one": ["rollout.num_workers=1"]})
+    assert len(expand(spec)) == 6  # 2 points x the default seeds 123, 1, 2
+    with pytest.raises(ConfigError, match=r"extra_evals.two: 2 rollout workers x 1 CPU do not fit in trial "):
+        expand(spec.model_copy(update={"extra_evals": {"two": ["rollout.num_workers=2"]}}))
+
+
+def test_the_braking_shield_sweep_evaluates_on_perturbed_plants_shield_on_and_off():
+    spec = load_sweep("shield_brake")
+    assert spec.extra_evals == {
+        "plant_p0.2": ["env.plant_scale=0.2"],
+        "plant_p0.2_shield_off": ["env.plant_scale=0.2", "shield.enabled=false"],
+    }
+    trials = expand(spec)
+    # the same six trials as before the field (their ids name their run directories)
+    assert [t.id for t in trials] == [f"{p},seed={s}" for s in (123, 1, 2) for p in ("trpo_shield", "cpo_shield")]
+    for t in trials:
+        assert t.config.env.plant_scale == 0.0 and t.config.shield.enabled
