@@ -2,7 +2,8 @@
 success and violations per episode with 95 % intervals, violations counted by Eq. 1 and by the authors' code.
 
 Episode k is seeded from (run seed, EVAL_STREAM, k), as in `dexsafe eval`, so every trial of a seed meets the
-same resets. A shielded policy is evaluated twice, shield on (as trained) and off, from those same resets.
+same resets. A shielded policy is evaluated twice, shield on (as trained) and off, from those same resets; then
+come the sweep file's `extra_evals` (the trial's config with overrides: a perturbed plant, say), from them too.
 """
 
 from __future__ import annotations
@@ -168,24 +169,48 @@ def summarise(episodes: Sequence[CountedEpisode]) -> dict[str, Any]:
     return out
 
 
-def evaluate_run(config: RunConfig, run_dir: Path, episodes: int, pool: RolloutPool | None = None) -> dict[str, Any]:
-    """Evaluate the run's final policy (and, if it trained with the shield, also with the shield off); write
-    RUN_DIR/evaluation.json (atomically: it marks the trial finished) and return what it holds.
+def evaluate_run(
+    config: RunConfig,
+    run_dir: Path,
+    episodes: int,
+    pool: RolloutPool | None = None,
+    extra_evals: Mapping[str, Sequence[str]] | None = None,
+) -> dict[str, Any]:
+    """Evaluate the run's final policy (and, if it trained with the shield, also with the shield off), then under
+    each of `extra_evals` (name -> `--set` overrides of `config`, the sweep file's `extra_evals`); write
+    RUN_DIR/evaluation.json (atomically, once all are done: it marks the trial finished) and return what it holds.
 
-    `pool`: running `CountingRunner` workers of `config` (see `evaluate_policy`). With the shield, it is shut down
-    after the first evaluation: its workers hold the trial's CPUs, which the unshielded workers need."""
+    `pool`: running `CountingRunner` workers of `config` (see `evaluate_policy`). It is shut down after the first
+    evaluation if another follows: its workers hold the trial's CPUs, which the next evaluation's workers need."""
     params, _ = runs.load_final_policy(run_dir)
     evaluations = {"as_trained": evaluate_policy(config, params, episodes, pool)}
     if config.shield.enabled:
         if pool is not None:
             pool.shutdown()
         evaluations["shield_off"] = evaluate_policy(override_config(config, ["shield.enabled=false"]), params, episodes)
+    for name, overrides in (extra_evals or {}).items():
+        if pool is not None:
+            pool.shutdown()  # a second time does nothing
+        evaluations[name] = evaluate_under(config, overrides, params, episodes)
     out = {"episodes": episodes, "seed": config.seed, "evaluations": evaluations}
     path = run_dir / EVALUATION_FILE
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(out, indent=1) + "\n")
     tmp.replace(path)
     return out
+
+
+def evaluate_under(
+    config: RunConfig, overrides: Sequence[str], params: Mapping[str, NDArray[np.floating]], episodes: int
+) -> dict[str, Any]:
+    """`evaluate_policy` under `config` with `overrides` (from the same resets: the run seed is kept), its
+    summary with what it was evaluated under: the overrides and the plant (env.plant_*)."""
+    under = override_config(config, overrides)
+    summary = evaluate_policy(under, params, episodes)
+    env = under.env
+    summary["overrides"] = list(overrides)
+    summary["plant"] = {"scale": env.plant_scale, "delay": env.plant_delay, "seed": env.plant_seed}
+    return summary
 
 
 def read_evaluation(run_dir: Path) -> dict[str, Any] | None:
@@ -195,9 +220,9 @@ def read_evaluation(run_dir: Path) -> dict[str, Any] | None:
     return json.loads(path.read_text())
 
 
-def one_line(evaluation: Mapping[str, Any]) -> str:
+def one_line(evaluation: Mapping[str, Any], which: str = "as_trained") -> str:
     """`success 97.0 % [95.2-98.2], violations/ep 1.20 ± 0.31 (Eq. 1), 0.80 ± 0.22 (authors')`."""
-    e = evaluation["evaluations"]["as_trained"]
+    e = evaluation["evaluations"][which]
     lo, hi = e["success_ci95"]
     v = e["violations"]
 

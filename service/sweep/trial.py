@@ -1,7 +1,8 @@
 """One trial of a sweep, as a Ray Tune function trainable: `dexsafe train` in the trial's run directory, then
 the evaluation. Its run directory is its state: a trial started again (Tune retrying a crash, or `dexsafe
 sweep --resume` after the driver died) continues from its last checkpoint through `train(resume=True)`, the
-exact resume, and a finished trial (evaluation.json written) only reports its results.
+exact resume, and a finished trial (evaluation.json written) only reports its results: one finished before the
+sweep file had `extra_evals` is not evaluated again.
 """
 
 from __future__ import annotations
@@ -106,9 +107,12 @@ def execute_trial(payload: dict[str, Any], report: Callable[[dict[str, float]], 
         try:
             train(config, run_dir, resume=state.has_checkpoint, progress=False, on_iteration=on_iteration, pool=pool)
             draw_training_curves(run_dir)
-            evaluation = evaluate_run(config, run_dir, payload["eval_episodes"], pool)
+            extra = payload.get("extra_evals", {})  # name -> overrides: the sweep file's extra_evals
+            evaluation = evaluate_run(config, run_dir, payload["eval_episodes"], pool, extra)
         finally:
             pool.shutdown()
         print(f"dexsafe: {one_line(evaluation)}", flush=True)
+        for name in extra:
+            print(f"dexsafe: {name}: {one_line(evaluation, name)}", flush=True)
     report(final_result(evaluation))
     return evaluation

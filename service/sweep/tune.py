@@ -97,6 +97,7 @@ def payload(trial: Trial, sweep_dir: Path, spec: SweepSpec) -> dict[str, Any]:
         "log": str(sweep_dir / LOGS_DIR / f"{trial.id}.log"),
         "config": trial.config.model_dump(mode="json"),
         "eval_episodes": spec.eval_episodes,
+        "extra_evals": {name: list(overrides) for name, overrides in spec.extra_evals.items()},
         "threads": max(1, round(spec.learner_cpus + trial.cpus)),
         "demo_cache": str(cache_dir().resolve()),
     }
