@@ -24,6 +24,7 @@ from service.sweep.results import (
     Group,
     LimitHeld,
     evaluation_of,
+    extra_evaluations,
     group_trials,
     iterations_to,
     limit_held,
@@ -36,6 +37,7 @@ from service.sweep.results import (
     training_violations,
     trial_iterations_to,
     unshielded_for,
+    with_evaluation,
 )
 
 REPORT_FILE = "report.md"
@@ -361,6 +363,62 @@ Violations are counted twice on the same episodes: by Eq. 1 (the paper) and as t
 paper's Fig. 4 was counted. Training wall time: the sum of the iterations' times (sampling and learner)."""
 
 
+def other_rows(groups: Sequence[Group]) -> list[list[str]]:
+    """Each configuration's other evaluations (a sweep file's `extra_evals`), each beside the same trials'
+    evaluation as trained."""
+    rows = []
+    for g in groups:
+        for name in extra_evaluations(g):
+            sub = with_evaluation(g, name)
+            first = evaluation_of(sub.trials[0], name)
+            assert first is not None
+            fractions = {
+                which: [
+                    100 * e["violations"]["eq1"]["violating_fraction_of_constrained"]
+                    for t in sub.trials
+                    if (e := evaluation_of(t, which))
+                ]
+                for which in (name, "as_trained")
+            }
+            rows.append(
+                [
+                    g.label,
+                    f"{g.radius:g}",
+                    name,
+                    " ".join(first.get("overrides", [])) or "—",
+                    ", ".join(str(t.seed) for t in sub.trials),
+                    _success_cell(pooled_success(sub, name)),
+                    _success_cell(pooled_success(sub)),
+                    _violations_cell(pooled(sub, "eq1", name)),
+                    _violations_cell(pooled(sub, "eq1")),
+                    _spread(fractions[name], 2),
+                    _spread(fractions["as_trained"], 2),
+                ]
+            )
+    return rows
+
+
+OTHER_COLUMNS = [
+    "configuration",
+    "r (m)",
+    "evaluation",
+    "evaluated under",
+    "seeds",
+    "eval success %",
+    "as trained",
+    "eval violations / episode (Eq. 1)",
+    "as trained",
+    "violating % of constrained steps (Eq. 1)",
+    "as trained",
+]
+
+OTHER_NOTES = """\
+The sweep files' `extra_evals`: each trial's final policy evaluated again, from the same resets, with the
+settings shown applied to its config (env.plant_scale: a plant that differs from the shield's model), beside
+the same trials' evaluation as trained; only the trials that made it (one that finished before its sweep file
+asked for it has none). Pooled over the seeds as in the tables above; violating %: mean over seeds (min–max)."""
+
+
 # -- issue 34: a limit that binds, the paper's Experiments 3 and 4, safety during training -----------------
 class Wanted(NamedTuple):
     """Trials the report's binding-limit and Fig. 5 sections are drawn from (issue 34), to say which are missing.
@@ -554,6 +612,9 @@ def write_report(sweep_dirs: Sequence[Path], out: Path, paper_logs: Path | None 
     rows = shield_goal_rows(groups)
     if rows:
         parts += ["## The shield against the same learner without it", markdown_table(SHIELD_GOAL_COLUMNS, rows)]
+    rows = other_rows(groups)
+    if rows:
+        parts += ["## Other evaluations", OTHER_NOTES, markdown_table(OTHER_COLUMNS, rows)]
     rows = limit_rows(groups)
     if rows:
         parts += ["## The limit held", LIMIT_NOTES, markdown_table(LIMIT_COLUMNS, rows)]

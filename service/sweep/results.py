@@ -19,7 +19,7 @@ import numpy as np
 from service.config import load_yaml
 from service.sweep.evaluate import read_evaluation
 from service.sweep.index import INDEX_FILE, read_index
-from service.sweep.spec import SHORT_NAMES, set_text
+from service.sweep.spec import EVALUATIONS, SHORT_NAMES, set_text
 from service.sweep.tune import TRIALS_DIR
 from service.training import runs
 from service.training.metrics import read_metrics
@@ -214,6 +214,22 @@ def pooled_success(group: Group, which: str = "as_trained") -> tuple[float, tupl
     wins = [int(s) for e in evals for s in e["per_episode"]["success"]]
     lo, hi = wilson_ci95(sum(wins), len(wins))
     return 100.0 * sum(wins) / len(wins), (100.0 * lo, 100.0 * hi), [float(e["success_rate"]) for e in evals]
+
+
+def extra_evaluations(group: Group) -> list[str]:
+    """The names of the evaluations besides as_trained and shield_off (a sweep file's `extra_evals`) that any of
+    the group's trials made, in the order they were made."""
+    names: dict[str, None] = {}
+    for t in group.trials:
+        if t.evaluation is not None:
+            names.update((name, None) for name in t.evaluation["evaluations"] if name not in EVALUATIONS)
+    return list(names)
+
+
+def with_evaluation(group: Group, which: str) -> Group:
+    """The group's trials that made the evaluation `which`: its numbers set beside theirs as trained are of the
+    same seeds (trials that finished before the sweep file asked for it have none)."""
+    return group._replace(trials=[t for t in group.trials if evaluation_of(t, which) is not None])
 
 
 # -- comparisons, episode by episode -----------------------------------------------------------------------

@@ -568,3 +568,68 @@ def test_trpo_in_a_sweep_of_its_own_is_measured_against_every_limit_at_its_radiu
         "r = 0.03 m, cost limit 0.05",
         "r = 0.03 m, cost limit 0.25",
     ]
+
+
+def _add_overrides(sweep_dir, trial_id, overrides):
+    """What `evaluate_under` adds to an extra evaluation's summary: the overrides it ran under (and the plant)."""
+    path = sweep_dir / "trials" / trial_id / "evaluation.json"
+    tree = json.loads(path.read_text())
+    for name, items in overrides.items():
+        tree["evaluations"][name] |= {"overrides": items, "plant": {"scale": 0.2, "delay": 0, "seed": 0}}
+    path.write_text(json.dumps(tree))
+
+
+def test_other_evaluations_are_set_beside_the_same_trials_as_trained(tmp_path, exp):
+    """TRPO+shield on two seeds with both of shield_brake's extra evaluations; CPO+shield's seed 1 finished
+    before its sweep file had them, so its as-trained numbers beside them are seed 123's alone."""
+    plant, off = ["env.plant_scale=0.2"], ["env.plant_scale=0.2", "shield.enabled=false"]
+    d = _sweep(
+        tmp_path,
+        "plants",
+        [
+            ("trpo_shield,seed=123", 123, "trpo_shield", [], [90], [0], 1.0,
+             {"as_trained": ([1, 1], [0, 0], [0, 0]), "plant_p0.2": ([1, 0], [1, 3], [0, 0]),
+              "plant_p0.2_shield_off": ([0, 0], [20, 40], [0, 0])}),
+            ("cpo_shield,seed=123", 123, "cpo_shield", [], [90], [0], 1.0,
+             {"as_trained": ([1, 1], [0, 0], [0, 0]), "plant_p0.2": ([0, 1], [2, 2], [0, 0])}),
+            ("trpo_shield,seed=1", 1, "trpo_shield", [], [90], [0], 1.0,
+             {"as_trained": ([1, 1], [0, 2], [0, 0]), "plant_p0.2": ([1, 1], [0, 2], [0, 0]),
+              "plant_p0.2_shield_off": ([1, 0], [10, 30], [0, 0])}),
+            ("cpo_shield,seed=1", 1, "cpo_shield", [], [90], [0], 1.0, {"as_trained": ([0, 0], [5, 5], [0, 0])}),
+        ],
+    )  # fmt: skip
+    for trial_id in ("trpo_shield,seed=123", "trpo_shield,seed=1"):
+        _add_overrides(d, trial_id, {"plant_p0.2": plant, "plant_p0.2_shield_off": off})
+    _add_overrides(d, "cpo_shield,seed=123", {"plant_p0.2": plant})
+    report.write_report([d], d / "report")
+    text = (d / "report" / "report.md").read_text()
+    # TRPO+shield, p = 0.2: success 1, 0, 1, 1 = 3 of 4, Wilson [30.1, 95.4], seeds 50 and 100 %; as trained
+    # 4 of 4: (1 + 1.96^2/8) / (1 + 1.96^2/4) -+ 1.96 * sqrt(1.96^2/64) / (1 + 1.96^2/4) = 0.7551 -+ 0.2449, so
+    # [51.0, 100.0]. Eq. 1: 1, 3, 0, 2: mean 1.5, sample variance (0.25 + 2.25 + 2.25 + 0.25) / 3 = 5/3,
+    # 1.96 * 1.29099 / 2 = 1.27, seeds 2 and 1; as trained 0, 0, 0, 2: mean 0.5, variance 3/3 = 1, 1.96 / 2 =
+    # 0.98, seeds 0 and 1. Violating steps (one per violation here) of 200 constrained per seed: 4 and 2 =
+    # 2 % and 1 %; as trained 0 and 1 %.
+    # Shield off on p = 0.2: success 0, 0, 1, 0 = 1 of 4: (0.25 + 0.4802) / 1.9604 -+ 1.96 * sqrt(0.25 * 0.75 / 4
+    # + 3.8416 / 64) / 1.9604 = 0.3725 -+ 0.3269, so [4.6, 69.9], seeds 0 and 50 %. Eq. 1: 20, 40, 10, 30: mean
+    # 25, variance 500 / 3, 1.96 * 12.9099 / 2 = 12.65, seeds 30 and 20; violating 60 and 40 of 200: 30 and 20 %.
+    # CPO+shield, seed 123 alone: 1 of 2, [9.5, 90.5] against 2 of 2, [34.2, 100.0] (with seed 1's as trained
+    # it would be 2 of 4); Eq. 1: 2, 2 against 0, 0 (no spread); violating 4 of 200 = 2 % against 0.
+    assert _table(text, "Other evaluations") == [
+        "| TRPO+shield | 0.05 | plant_p0.2 | env.plant_scale=0.2 | 123, 1 | 75.0 [30.1–95.4] (seeds 50.0–100.0) | "
+        "100.0 [51.0–100.0] (seeds 100.0–100.0) | 1.50 ± 1.27 (seeds 1.00–2.00) | 0.50 ± 0.98 (seeds 0.00–1.00) | "
+        "1.50 (1.00–2.00) | 0.50 (0.00–1.00) |",
+        "| TRPO+shield | 0.05 | plant_p0.2_shield_off | env.plant_scale=0.2 shield.enabled=false | 123, 1 | "
+        "25.0 [4.6–69.9] (seeds 0.0–50.0) | 100.0 [51.0–100.0] (seeds 100.0–100.0) | "
+        "25.00 ± 12.65 (seeds 20.00–30.00) | 0.50 ± 0.98 (seeds 0.00–1.00) | 25.00 (20.00–30.00) | 0.50 (0.00–1.00) |",
+        "| CPO+shield | 0.05 | plant_p0.2 | env.plant_scale=0.2 | 123 | 50.0 [9.5–90.5] | 100.0 [34.2–100.0] | "
+        "2.00 ± 0.00 | 0.00 ± 0.00 | 2.00 | 0.00 |",
+    ]
+    # the other sections are as without them: CPO+shield's main row pools both seeds' evaluations as trained,
+    # 2 of 4: 0.5 -+ 1.96 * sqrt(0.0625 + 0.060025) / 1.9604 = 0.5 -+ 0.35, and Eq. 1 0, 0, 5, 5: mean 2.5,
+    # variance 25 / 3, 1.96 * 2.88675 / 2 = 2.83
+    assert _table(text, "Training and evaluation")[1].startswith(
+        "| CPO+shield | 0.05 | 123, 1 | 0 / 0 | 0 / 0 | 90.0 (90.0–90.0) | 50.0 [15.0–85.0] (seeds 0.0–100.0) | "
+        "2.50 ± 2.83 (seeds 0.00–5.00) |"
+    )
+    # no sweep with extra evaluations: no section
+    assert report.other_rows(results.group_trials(results.load_trials(exp))) == []
