@@ -10,7 +10,7 @@ this process, the same way. numba's machine code loaded from its cache once ran 
 compiled in the process (byte-identical object code) in a warm loop over 2,904 recorded states (13.9 against
 11.3 µs per shielded row, 2026-12-24, morning), and here, in situ, the imported working tree measured 1.09 of
 the same code compiled, against 0.92-1.03 for two compiled copies (one run each, load average 4-7); later that
-day it did not reproduce (cached / compiled 0.92 and 1.05 here, 0.94-0.97 in the warm loop: docs/shield.md,
+day it did not reproduce (cached / compiled 0.92 and 1.05 here, 0.94-0.96 in the warm loop: docs/shield.md,
 "Overhead"). --cached-tree: the working tree as imported (as the workers load it). Eight
 environments run a policy's actions through `service.task.shielded.step_envs` (random 30-D actions, or a learner's
 policy as `bench_shield_overhead.py` samples it: mean + std noise); at every step with a shielded env,

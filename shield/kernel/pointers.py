@@ -107,10 +107,13 @@ def solve_m_address() -> int:
 
     import mujoco
 
-    (library,) = glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "libmujoco.so*"))
-    # RTLD_NOLOAD: the library the package already loaded, never a second copy.
-    handle = ctypes.CDLL(library, mode=os.RTLD_NOLOAD | ctypes.RTLD_GLOBAL)
-    return int(ctypes.cast(handle.mj_solveM, ctypes.c_void_p).value or 0)
+    for library in sorted(glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "libmujoco*"))):
+        try:  # RTLD_NOLOAD: only a library the package already loaded, never a second copy
+            handle = ctypes.CDLL(library, mode=os.RTLD_NOLOAD | ctypes.RTLD_GLOBAL)
+        except OSError:
+            continue
+        return int(ctypes.cast(handle.mj_solveM, ctypes.c_void_p).value or 0)
+    raise RuntimeError(f"solve_m_address: no loaded libmujoco next to {mujoco.__file__}")
 
 
 @intrinsic
