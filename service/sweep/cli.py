@@ -97,10 +97,13 @@ def dry_run_text(spec: SweepSpec, trials: Sequence[Trial], sweep_dir: Path) -> s
         steps += c.iterations * c.rollout.episodes_per_iteration * c.env.horizon
     evals = len(trials) * spec.eval_episodes
     shielded = sum(t.config.shield.enabled for t in trials)
+    extra = len(spec.extra_evals)
     lines.append(
         f"total: {iterations:,} iterations, {episodes:,} training episodes ({steps:,} steps); "
-        f"{evals + shielded * spec.eval_episodes:,} evaluation episodes ({spec.eval_episodes} per trial"
+        f"{evals * (1 + extra) + shielded * spec.eval_episodes:,} evaluation episodes ({spec.eval_episodes} per "
+        "trial"
         + (f", twice for the {shielded} shielded: shield on and off" if shielded else "")
+        + (f", and once more in each of {extra} other evaluations ({', '.join(spec.extra_evals)})" if extra else "")
         + f"); each trial retried up to {spec.max_failures} times"
     )
     return "\n".join(lines)

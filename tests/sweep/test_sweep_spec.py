@@ -239,6 +239,10 @@ def test_dry_run_prints_the_trials_and_starts_nothing(tmp_path, capsys):
     assert main(["sweep", "ci", "--dry-run", "--seeds", "4,5", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "4 trials" in text and "algorithm=trpo,seed=5 " in text and "(1,920 steps)" in text
+    # shield_brake: 6 shielded trials x 500 episodes with the shield on, off, and on each of its two other
+    # evaluations (p = 0.2 with the shield on and off): 6 x 500 x 4 = 12,000
+    assert main(["sweep", "shield_brake", "--dry-run", "--out", str(out)]) == 0
+    assert "12,000 evaluation episodes" in capsys.readouterr().out
 
 
 def test_sweep_cli_errors_are_one_line(tmp_path, capsys):
