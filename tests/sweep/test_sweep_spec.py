@@ -146,7 +146,7 @@ def test_every_shipped_sweep_file_is_valid():
     assert {p.stem for p in files} == {
         *("exp1", "exp2", "exp3", "exp4", "shield", "ci"),
         *("repro_learners", "repro_shield", "repro_radii", "shield_learner_action", "shield_near"),
-        *("binding", "binding_trpo", "binding_lag", "shield_brake"),
+        *("binding", "binding_honest", "binding_trpo", "binding_lag", "shield_brake"),
     }
     for path in files:
         assert expand(load_sweep(path))
@@ -211,6 +211,23 @@ def test_the_binding_sweeps_are_the_trials_issue_34_asks_for():
     want = {(a, r, cl, s) for a in ("cpo", "trpo_pid") for r, cl in limits for s in (123, 1, 2)}
     want |= {("trpo_lag", 0.03, 0.05, 123), ("trpo", 0.03, 0.05, 1), ("trpo", 0.03, 0.05, 2)}
     assert got == want
+
+
+def test_binding_honest_is_the_honest_cost_step_at_cost_gae_097_on_the_binding_limits():
+    """cpo_honest (4 folds, 20 % margin, the guard) with the paper's cost GAE 0.97, at both binding limits on three
+    seeds, with binding's settings otherwise: the same trials as binding's CPO but for the cost step."""
+    honest = expand(load_sweep("binding_honest"))
+    binding = expand(load_sweep("binding"))
+    paper = {(t.config.constraint.radius, t.seed): t.config for t in binding if t.config.learner.algorithm == "cpo"}
+    assert len(honest) == 6
+    for t in honest:
+        c = t.config.learner
+        assert c.algorithm == "cpo"
+        assert (c.cost_gae_lambda, c.cost_gradient_folds, c.cost_limit_margin) == (0.97, 4, 0.2)
+        twin = paper[(t.config.constraint.radius, t.seed)]
+        assert twin.learner.cost_gae_lambda == 0.97 and twin.learner.cost_gradient_folds == 0  # the paper's CPO
+        assert (c.cost_limit, t.config.env) == (twin.learner.cost_limit, twin.env)
+        assert t.config.constraint == twin.constraint and t.config.iterations == twin.iterations == 200
 
 
 def test_trials_run_seed_by_seed():
