@@ -139,12 +139,22 @@ def _varying(configs: Sequence[Any], skip: set[str]) -> list[str]:
     return [k for k in keys if k not in skip and len({json.dumps(f[k]) for f in flats if k in f}) > 1]
 
 
+#: Shorter names in labels only (trial ids keep `SHORT_NAMES`): the cost step's settings, as docs/learning.md
+#: calls them.
+_LABEL_NAMES = SHORT_NAMES | {
+    "learner.cost_gradient_folds": "folds",
+    "learner.cost_limit_margin": "margin",
+    "learner.line_search_max_ratio": "guard",
+    "learner.cost_gae_lambda": "cost_gae",
+}
+
+
 def label(config: Any, varying: Sequence[str]) -> str:
     """The algorithm, then the `varying` keys' values: `CPO cl=0.1`, `CPO c=10 cl=250`, `TRPO+shield`. The
     shield's own keys only where it is on: an unshielded CPO is not `CPO learner_action=executed`."""
     flat = _flat(config.model_dump(mode="json"))
     told = [k for k in varying if config.shield.enabled or not k.startswith("shield.")]
-    extra = " ".join(f"{SHORT_NAMES.get(k, k.rsplit('.', 1)[-1])}={set_text(flat[k])}" for k in told)
+    extra = " ".join(f"{_LABEL_NAMES.get(k, k.rsplit('.', 1)[-1])}={set_text(flat[k])}" for k in told)
     return f"{algorithm_label(config)} {extra}".strip()
 
 
