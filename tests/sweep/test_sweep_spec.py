@@ -146,7 +146,7 @@ def test_every_shipped_sweep_file_is_valid():
     assert {p.stem for p in files} == {
         *("exp1", "exp2", "exp3", "exp4", "shield", "ci"),
         *("repro_learners", "repro_shield", "repro_radii", "shield_learner_action", "shield_near"),
-        *("binding", "binding_honest", "binding_trpo", "binding_lag", "shield_brake"),
+        *("binding", "binding_honest", "binding_pid", "binding_trpo", "binding_lag", "shield_brake"),
     }
     for path in files:
         assert expand(load_sweep(path))
@@ -196,7 +196,7 @@ def test_the_binding_sweeps_are_the_trials_issue_34_asks_for():
     """CPO and TRPO-PID at (r, cl) = (0.03, 0.05) and (0.05, 0.02) on seeds 123, 1, 2; TRPO-Lagrangian at r = 0.03
     on seed 123; TRPO at r = 0.03 on seeds 1, 2 (seed 123's is the reproduction's); the paper's settings."""
     got = set()
-    for name in ("binding", "binding_trpo", "binding_lag"):
+    for name in ("binding", "binding_pid", "binding_trpo", "binding_lag"):
         for t in expand(load_sweep(name)):
             c = t.config
             assert (c.iterations, c.rollout.episodes_per_iteration, c.env.horizon) == (200, 200, 200)

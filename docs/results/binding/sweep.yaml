@@ -1,6 +1,6 @@
 name: binding
-description: CPO and TRPO-PID at r = 0.03, cl = 0.05 and r = 0.05, cl = 0.02 (c =
-  0.01), 200 iterations, seeds 123, 1, 2
+description: the paper's CPO at r = 0.03, cl = 0.05 and r = 0.05, cl = 0.02 (c = 0.01),
+  200 iterations, seeds 123, 1, 2
 base: cpo
 set:
 - iterations=200
@@ -12,7 +12,6 @@ set:
 grid:
 - preset:
   - cpo
-  - trpo_pid
 - - constraint.radius=0.03 learner.cost_limit=0.05
   - constraint.radius=0.05 learner.cost_limit=0.02
 seeds:
@@ -23,3 +22,4 @@ eval_episodes: 500
 learner_cpus: 0.0
 max_failures: 2
 max_concurrent_trials: 0
+extra_evals: {}
