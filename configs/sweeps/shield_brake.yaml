@@ -5,7 +5,8 @@
 # learners on the same evaluation resets. The shield presets pin today's shield, so the braking one is set here.
 #
 # Each final policy is also evaluated on perturbed plants (p = 0.2: every mass, inertia, damping, armature and
-# servo gain scaled by its own factor in [0.8, 1.2], drawn per episode), shield on and off, from the same resets
+# servo gain scaled by its own factor in [0.8, 1.2], drawn per episode), with each command applied one control
+# step late (the shield told so: shield.knows_delay), and with both, shield on and off, from the same resets
 # (`extra_evals`, stored under those names in each trial's evaluation.json; `dexsafe report`'s "Other
 # evaluations" sets them beside the nominal plant's).
 name: shield_brake
@@ -33,3 +34,7 @@ eval_episodes: 500
 extra_evals:
   plant_p0.2: [env.plant_scale=0.2]
   plant_p0.2_shield_off: [env.plant_scale=0.2, shield.enabled=false]
+  delay1: [env.plant_delay=1]
+  delay1_shield_off: [env.plant_delay=1, shield.enabled=false]
+  plant_p0.2_delay1: [env.plant_scale=0.2, env.plant_delay=1]
+  plant_p0.2_delay1_shield_off: [env.plant_scale=0.2, env.plant_delay=1, shield.enabled=false]

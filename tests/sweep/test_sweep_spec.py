@@ -256,10 +256,10 @@ def test_dry_run_prints_the_trials_and_starts_nothing(tmp_path, capsys):
     assert main(["sweep", "ci", "--dry-run", "--seeds", "4,5", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "4 trials" in text and "algorithm=trpo,seed=5 " in text and "(1,920 steps)" in text
-    # shield_brake: 6 shielded trials x 500 episodes with the shield on, off, and on each of its two other
-    # evaluations (p = 0.2 with the shield on and off): 6 x 500 x 4 = 12,000
+    # shield_brake: 6 shielded trials x 500 episodes with the shield on, off, and on each of its six other
+    # evaluations (p = 0.2, a delay of one step, both; each with the shield on and off): 6 x 500 x 8 = 24,000
     assert main(["sweep", "shield_brake", "--dry-run", "--out", str(out)]) == 0
-    assert "12,000 evaluation episodes" in capsys.readouterr().out
+    assert "24,000 evaluation episodes" in capsys.readouterr().out
 
 
 def test_sweep_cli_errors_are_one_line(tmp_path, capsys):
@@ -361,11 +361,15 @@ def test_fewer_rollout_workers_fit_in_every_trial():
         expand(spec.model_copy(update={"extra_evals": {"two": ["rollout.num_workers=2"]}}))
 
 
-def test_the_braking_shield_sweep_evaluates_on_perturbed_plants_shield_on_and_off():
+def test_the_braking_shield_sweep_evaluates_on_perturbed_plants_and_late_commands_shield_on_and_off():
     spec = load_sweep("shield_brake")
     assert spec.extra_evals == {
         "plant_p0.2": ["env.plant_scale=0.2"],
         "plant_p0.2_shield_off": ["env.plant_scale=0.2", "shield.enabled=false"],
+        "delay1": ["env.plant_delay=1"],
+        "delay1_shield_off": ["env.plant_delay=1", "shield.enabled=false"],
+        "plant_p0.2_delay1": ["env.plant_scale=0.2", "env.plant_delay=1"],
+        "plant_p0.2_delay1_shield_off": ["env.plant_scale=0.2", "env.plant_delay=1", "shield.enabled=false"],
     }
     trials = expand(spec)
     # the same six trials as before the field (their ids name their run directories)
