@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # dexsafe's trials as resumable sweeps, one after the other, in two queues. binding (the default; issues 34 and
-# 35): CPO with the honest cost step, TRPO and CPO with the braking shield, the PID Lagrangian at two limits that
-# bind, TRPO and TRPO-Lagrangian beside them, the paper's Experiments 3 and 4, and the paper's CPO at the binding
-# limits. repro (DEXSAFE_QUEUE=repro; issue 19, done and
-# published in docs/results/repro): Experiment 1 at r = 0.05 on three seeds, the shield at r = 0.05, r = 0.03 and
-# 0.10 on seed 123, two shield ablations. Runs of one to two hours on 2 cores: start it detached, and run it
-# again to continue.
+# 35): CPO's honest cost step (seed 123), TRPO and CPO with the braking shield, CPO as dexsafe runs it at two
+# limits that bind, the PID Lagrangian at them, TRPO and TRPO-Lagrangian beside them, the paper's Experiments 3
+# and 4, and the paper's CPO at the binding limits. repro (DEXSAFE_QUEUE=repro; issue 19, done and published in
+# docs/results/repro): Experiment 1 at r = 0.05 on three seeds, the shield at r = 0.05, r = 0.03 and 0.10 on
+# seed 123, two shield ablations. Runs of one to two hours on 2 cores: start it detached, and run it again to
+# continue.
 #
 #   deploy/reproduce.sh run [SWEEPS_DIR]          # each sweep into SWEEPS_DIR/NAME, resumed if it exists
 #   deploy/reproduce.sh publish SWEEPS_DIR OUT    # copy the small files (configs, metrics, evaluations,
@@ -21,7 +21,7 @@ set -euo pipefail
 REPRO=(repro_learners shield_learner_action repro_radii repro_shield shield_near)
 # In the binding queue the shielded trials run second and the paper's CPO (binding) last: shortest first, so that
 # each issue's trials finish as early as they can; the paper's CPO's seed 123 trials already show it over both limits.
-BINDING=(binding_honest shield_brake binding_pid binding_trpo binding_lag exp3 exp4 binding)
+BINDING=(binding_honest shield_brake binding_cpo binding_pid binding_trpo binding_lag exp3 exp4 binding)
 case "${DEXSAFE_QUEUE:-binding}" in
   repro) SWEEPS=("${REPRO[@]}") ;;
   binding) SWEEPS=("${BINDING[@]}") ;;

@@ -79,9 +79,9 @@ class LearnerConfig(Frozen):
         gt=0,
         description=(
             "cpo: the trust region of an infeasible-recovery step (no policy within kl_delta is predicted safe, so "
-            "the step descends the cost alone); None: kl_delta, as the paper's CPO (0.04, twice the step, cut "
-            "violations by about 12 % over iterations 8-15 at r = 0.03 and made the predicted change of J_C worse: "
-            "docs/learning.md)"
+            "the step descends the cost alone); None: kl_delta, as the paper's CPO. 0.04 (twice the step; preset "
+            "cpo_binding) brought the honest cost step under a binding limit 14 iterations sooner; with the paper's "
+            "cost step it cut violations by only 12 % (docs/learning.md)"
         ),
     )
     line_search_max_ratio: float = Field(

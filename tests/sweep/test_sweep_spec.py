@@ -146,7 +146,7 @@ def test_every_shipped_sweep_file_is_valid():
     assert {p.stem for p in files} == {
         *("exp1", "exp2", "exp3", "exp4", "shield", "ci"),
         *("repro_learners", "repro_shield", "repro_radii", "shield_learner_action", "shield_near"),
-        *("binding", "binding_honest", "binding_pid", "binding_trpo", "binding_lag", "shield_brake"),
+        *("binding", "binding_honest", "binding_cpo", "binding_pid", "binding_trpo", "binding_lag", "shield_brake"),
     }
     for path in files:
         assert expand(load_sweep(path))
@@ -219,7 +219,7 @@ def test_binding_honest_is_the_honest_cost_step_at_cost_gae_097_on_the_binding_l
     honest = expand(load_sweep("binding_honest"))
     binding = expand(load_sweep("binding"))
     paper = {(t.config.constraint.radius, t.seed): t.config for t in binding if t.config.learner.algorithm == "cpo"}
-    assert len(honest) == 6
+    assert len(honest) == 2 and {t.seed for t in honest} == {123}  # binding_cpo's ablation
     for t in honest:
         c = t.config.learner
         assert c.algorithm == "cpo"
@@ -228,6 +228,24 @@ def test_binding_honest_is_the_honest_cost_step_at_cost_gae_097_on_the_binding_l
         assert twin.learner.cost_gae_lambda == 0.97 and twin.learner.cost_gradient_folds == 0  # the paper's CPO
         assert (c.cost_limit, t.config.env) == (twin.learner.cost_limit, twin.env)
         assert t.config.constraint == twin.constraint and t.config.iterations == twin.iterations == 200
+
+
+def test_binding_cpo_is_binding_honest_with_a_wider_recovery_step_on_three_seeds():
+    """CPO's binding sweep: binding_honest's trials but for the recovery trust region (0.04, not kl_delta), on
+    seeds 123, 1, 2, with the same ids' order (seed by seed)."""
+    wide = expand(load_sweep("binding_cpo"))
+    honest = {(t.config.constraint.radius, t.seed): t.config for t in expand(load_sweep("binding_honest"))}
+    assert [(t.config.constraint.radius, t.config.learner.cost_limit, t.seed) for t in wide] == [
+        (r, cl, s) for s in (123, 1, 2) for r, cl in ((0.03, 0.05), (0.05, 0.02))
+    ]
+    for t in wide:
+        c = t.config
+        assert c.learner.recovery_kl_delta == 0.04 and c.learner.kl_delta == 0.01
+        twin = honest.get((c.constraint.radius, t.seed))
+        if twin is not None:  # seed 123: everything else equal
+            assert twin.learner.recovery_kl_delta is None
+            assert c.model_copy(update={"name": twin.name, "learner": twin.learner}) == twin
+            assert c.learner.model_copy(update={"recovery_kl_delta": None}) == twin.learner
 
 
 def test_trials_run_seed_by_seed():
