@@ -146,6 +146,7 @@ _LABEL_NAMES = SHORT_NAMES | {
     "learner.cost_limit_margin": "margin",
     "learner.line_search_max_ratio": "guard",
     "learner.cost_gae_lambda": "cost_gae",
+    "learner.recovery_kl_delta": "recovery_kl",
 }
 
 

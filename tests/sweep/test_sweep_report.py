@@ -224,6 +224,17 @@ def test_the_shields_own_settings_label_only_shielded_configurations(tmp_path):
     assert [results.unshielded_for(g, groups) for g in groups[1:]] == [groups[0], groups[0]]
 
 
+def test_cpo_variants_are_labelled_by_the_short_names_of_what_differs_among_them():
+    """Within the CPO family only the keys that vary are written, by their short names; TRPO-PID, alone in its
+    family, gets none."""
+    paper, honest, wide = (load_config(p) for p in ("cpo", "cpo_honest", "cpo_binding"))
+    varying = results._varying([paper, honest, wide], results._NOT_IN_LABEL)
+    assert results.label(wide, varying) == "CPO cost_gae=0.97 folds=4 margin=0.2 guard=10.0 recovery_kl=0.04"
+    assert results.label(honest, varying) == "CPO cost_gae=0.5 folds=4 margin=0.2 guard=10.0 recovery_kl=null"
+    assert results.label(paper, varying) == "CPO cost_gae=0.97 folds=0 margin=0.0 guard=0.0 recovery_kl=null"
+    assert results.label(load_config("trpo_pid"), []) == "TRPO-PID"
+
+
 def test_a_setting_that_does_not_act_splits_no_configuration(tmp_path):
     """Unshielded seeds written before and after `shield.learner_action`'s default changed are one TRPO (the
     setting does nothing with the shield off), so the shielded TRPO is paired with both seeds' episodes."""
