@@ -1,6 +1,6 @@
 name: binding_honest
 description: CPO with the honest cost step, cost GAE 0.97, at r = 0.03, cl = 0.05
-  and r = 0.05, cl = 0.02 (c = 0.01), 200 iterations, seeds 123, 1, 2
+  and r = 0.05, cl = 0.02 (c = 0.01), 200 iterations, seed 123
 base: cpo_honest
 set:
 - iterations=200
@@ -17,8 +17,6 @@ grid:
   - constraint.radius=0.05 learner.cost_limit=0.02
 seeds:
 - 123
-- 1
-- 2
 eval_episodes: 500
 learner_cpus: 0.0
 max_failures: 2
