@@ -2,7 +2,11 @@
 # 6 soft as a discrete-time barrier, h(p_6) >= (1 - 0.4)^3 h(p_3); docs/shield.md, "A shield that brakes"),
 # r = 0.05, the paper's settings, three seeds, the learner trained on the proposed action. Compare trial for
 # trial with shield_learner_action (today's shield, horizons 1, 2, 3, 6, 9) and with repro_learners' unshielded
-# learners on the same evaluation resets. The shield presets pin today's shield, so the braking one is set here.
+# learners on the same evaluation resets. The shield presets pin today's shield, so the braking one is set here,
+# with a recovery executed as its QP gave it (shield.relinearize_recovery=never): in a 30-iteration probe it kept
+# every training iteration under 0.5 % violating where the re-linearised recovery (the default) leaked up to
+# 1.67 %, and the first trial of this sweep with the default leaked 0.71-1.63 % at iterations 1-3 (docs/shield.md,
+# "Leaks in shielded training, diagnosed").
 #
 # Each final policy is also evaluated on perturbed plants (p = 0.2: every mass, inertia, damping, armature and
 # servo gain scaled by its own factor in [0.8, 1.2], drawn per episode), with each command applied one control
@@ -27,6 +31,7 @@ set:
   - shield.hard_horizons=3
   - shield.barrier_gamma=0.4
   - shield.knows_delay=true
+  - shield.relinearize_recovery=never
 grid:
   - preset: [trpo_shield, cpo_shield]
 seeds: [123, 1, 2]

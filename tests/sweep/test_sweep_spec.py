@@ -394,3 +394,4 @@ def test_the_braking_shield_sweep_evaluates_on_perturbed_plants_and_late_command
     assert [t.id for t in trials] == [f"{p},seed={s}" for s in (123, 1, 2) for p in ("trpo_shield", "cpo_shield")]
     for t in trials:
         assert t.config.env.plant_scale == 0.0 and t.config.shield.enabled
+        assert t.config.shield.relinearize_recovery == "never"  # the leak's fix (docs/shield.md)
