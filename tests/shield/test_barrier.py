@@ -92,14 +92,16 @@ def test_compiled_equals_reference_with_a_barrier():
     assert ShieldStatus.PROJECTED in statuses and differs > 0
 
 
-def test_the_brake_sweep_runs_the_default_shield_and_differs_from_the_learner_action_sweep_in_it_alone():
+def test_the_brake_sweep_runs_the_default_shield_but_its_recovery_and_differs_from_the_learner_action_sweep_in_it_alone():
+    """shield_brake: the default (braking) shield with recoveries executed as the QP gave them (the training
+    leak's fix, docs/shield.md), trained on the proposed action; otherwise shield_learner_action's trials."""
     from service.sweep.spec import expand, load_sweep
 
     brake = expand(load_sweep("shield_brake"))
     today = {t.id: t.config for t in expand(load_sweep("shield_learner_action"))}
     assert len(brake) == len(today) == 6
     for t in brake:
-        assert t.config.shield == ShieldConfig(enabled=True, learner_action="proposed")
+        assert t.config.shield == ShieldConfig(enabled=True, learner_action="proposed", relinearize_recovery="never")
         twin = today[t.id]
         assert (twin.shield.horizons, twin.shield.barrier_gamma, twin.shield.knows_delay) == (
             (1, 2, 3, 6, 9),
