@@ -56,14 +56,6 @@ def approach(axial: np.ndarray, radial: np.ndarray, lift: int) -> tuple[float, f
     return float(np.max(axial[:end])), float(np.max(radial[max(0, end - APPROACH_STEPS) : end]))
 
 
-def axial_radial(palm: np.ndarray, x_h: np.ndarray, unit: np.ndarray, length: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Per environment, the palm's t (0 at the palm's start, 1 at the ball's first position) and its distance
-    from the axis."""
-    rel = palm - x_h
-    along = np.einsum("ij,ij->i", rel, unit)
-    return along / length, np.linalg.norm(rel - along[:, None] * unit, axis=1)
-
-
 def roll(
     policy, radius: float, shield: ShieldConfig | None, plant: PlantSpec, plants: int, rounds: int,
     shield_t_max: float | None, horizon: int = 200,
@@ -85,7 +77,7 @@ def roll(
             for t in range(horizon):
                 env.step(policy(env.obs))
                 task = env.task
-                rec["axial"][t], rec["radial"][t] = axial_radial(task.palm, task.x_h, task.unit, task.length)
+                rec["axial"][t], rec["radial"][t] = task.axial, task.radial  # Eq. 1's (d, t), as the step computed them
                 rec["ball"][t] = np.linalg.norm(task.palm - task.ball, axis=1)
                 rec["cost"][t], active[t] = task.cost, task.active
                 lift[(lift < 0) & task.lifted] = t

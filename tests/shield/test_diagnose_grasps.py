@@ -1,4 +1,4 @@
-"""benchmarks/diagnose_shield_grasps.py: the palm's approach coordinates, worked by hand, and one short roll-out."""
+"""benchmarks/diagnose_shield_grasps.py: the approach summary, worked by hand, and one short roll-out."""
 
 from __future__ import annotations
 
@@ -9,22 +9,9 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
-from diagnose_shield_grasps import APPROACH_STEPS, approach, axial_radial, roll  # noqa: E402
+from diagnose_shield_grasps import APPROACH_STEPS, approach, roll  # noqa: E402
 
 from service.task.plant import PlantSpec  # noqa: E402
-
-
-def test_axial_radial_by_hand():
-    # env 0: axis along +x, 0.4 m long; the palm 0.2 m along it and 0.03 m to the side (+y): t = 0.5, d = 0.03.
-    # env 1: axis along +z from (1, 1, 1), 0.25 m; the palm 0.3 m up (past the ball: t = 1.2) and (0.03, 0.04)
-    # off the axis: d = 0.05.
-    x_h = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
-    unit = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-    length = np.array([0.4, 0.25])
-    palm = np.array([[0.2, 0.03, 0.0], [1.03, 1.04, 1.3]])
-    t, d = axial_radial(palm, x_h, unit, length)
-    np.testing.assert_allclose(t, [0.5, 1.2], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(d, [0.03, 0.05], rtol=0, atol=1e-12)
 
 
 def test_approach_stops_at_the_lift():
