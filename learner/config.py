@@ -62,6 +62,16 @@ class LearnerConfig(Frozen):
             "seldom crosses the limit itself (0: the paper's CPO)"
         ),
     )
+    cost_limit_margin_sigmas: float = Field(
+        0.0,
+        ge=0,
+        description=(
+            "cpo, trpo_lag, trpo_pid: a margin sized from the batch's own noise: aim at cost_limit - max(cost_limit "
+            "x cost_limit_margin, sigmas x SE), SE the standard error of the batch's J_C (its episode costs' "
+            "standard deviation / sqrt(episodes)), so that a batch at the aim reads over the limit with the normal "
+            "tail's chance of sigmas (1.645: 5 %); 0: off"
+        ),
+    )
     cost_gradient_folds: int = Field(
         0,
         ge=0,
@@ -176,8 +186,15 @@ class LearnerConfig(Frozen):
 
     @property
     def cost_target(self) -> float:
-        """The J_C the constrained learners aim at: cost_limit x (1 - cost_limit_margin)."""
+        """The J_C the constrained learners aim at without a noise margin: cost_limit x (1 - cost_limit_margin)."""
         return self.cost_limit * (1.0 - self.cost_limit_margin)
+
+    def cost_target_at(self, j_c_se: float) -> float:
+        """The J_C aimed at for a batch whose J_C has standard error `j_c_se`: cost_limit - max(cost_limit x
+        cost_limit_margin, cost_limit_margin_sigmas x j_c_se); `cost_target` itself when the sigmas are 0."""
+        if self.cost_limit_margin_sigmas == 0.0:
+            return self.cost_target
+        return self.cost_limit - max(self.cost_limit * self.cost_limit_margin, self.cost_limit_margin_sigmas * j_c_se)
 
     @model_validator(mode="after")
     def _check_sizes(self) -> LearnerConfig:

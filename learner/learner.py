@@ -60,6 +60,8 @@ class UpdateMetrics(NamedTuple):
     cost_gradient_scale: float
     j_c: float
     j_c_change: float
+    j_c_se: float
+    cost_target: float
     constraint_value: float
     lagrange_lambda: float
     lagrange_p: float
@@ -89,6 +91,8 @@ class UpdateMetrics(NamedTuple):
                 "nu",
                 "j_c",
                 "j_c_change",
+                "j_c_se",
+                "cost_target",
                 "constraint_value",
                 "cost_surrogate_predicted",
                 "cost_surrogate_actual",
@@ -206,12 +210,13 @@ class Learner:
 
         episode_cost = np.bincount(batch.episode_index, weights=batch.costs, minlength=batch.num_episodes)
         episode_return = np.bincount(batch.episode_index, weights=batch.rewards, minlength=batch.num_episodes)
-        j_c, horizon = self._cost_estimate(batch)
-        constraint_value = j_c - cfg.cost_target  # c of the CPO subproblem, cost per episode
+        j_c, j_c_se, horizon = self._cost_estimate(batch)
+        cost_target = cfg.cost_target_at(j_c_se)
+        constraint_value = j_c - cost_target  # c of the CPO subproblem, cost per episode
         j_c_change = j_c - self.state.last_j_c  # the previous step's realized change (NaN at the first)
         self.state.last_j_c = j_c
         # The Lagrangian learners set this step's multiplier from this batch's J_C; the others keep it.
-        self.state.multiplier = self.algorithm.observe(self.state.multiplier, j_c)
+        self.state.multiplier = self.algorithm.observe(self.state.multiplier, j_c, cost_target)
         multiplier = self.state.multiplier
 
         cost: _Advantages | None = None
@@ -246,6 +251,8 @@ class Learner:
             **step,
             j_c=j_c,
             j_c_change=j_c_change,
+            j_c_se=j_c_se,
+            cost_target=cost_target,
             constraint_value=constraint_value,
             lagrange_lambda=logged.lam,
             lagrange_p=logged.p,
@@ -282,8 +289,9 @@ class Learner:
         for net in (self.policy, self.value, self.cost_value):
             preserve_first_layer(linears(net.layers)[0], old_mean, old_std, norm.mean, norm.std)
 
-    def _cost_estimate(self, batch: Batch) -> tuple[float, float]:
-        """(J_C, H): mean episode cost over all episodes, and the horizon that scales the per-step cost
+    def _cost_estimate(self, batch: Batch) -> tuple[float, float, float]:
+        """(J_C, SE, H): mean episode cost over all episodes, its standard error (the episode costs' sample
+        standard deviation / sqrt(episodes); NaN for one episode), and the horizon that scales the per-step cost
         surrogate into per-episode units (module docstring)."""
         cfg = self.config
         lengths = batch.episode_lengths.astype(np.float64)
@@ -297,7 +305,9 @@ class Learner:
             g = cfg.cost_gamma
             horizon = float(np.mean((1 - g**lengths) / (1 - g))) if g < 1 else float(lengths.mean())
         per_episode = np.bincount(batch.episode_index, weights=batch.costs * weights, minlength=batch.num_episodes)
-        return float(per_episode.mean()), horizon
+        n = len(per_episode)
+        se = float(per_episode.std(ddof=1) / np.sqrt(n)) if n > 1 else float("nan")
+        return float(per_episode.mean()), se, horizon
 
     @torch.no_grad()
     def _advantages(

@@ -49,9 +49,9 @@ class Algorithm(Protocol):
         """The per-step reward[T] the algorithm maximises, from the task's reward[T] and cost[T]."""
         ...
 
-    def observe(self, state: MultiplierState, j_c: float) -> MultiplierState:
-        """The multiplier for this batch's step from its J_C (cost per episode); unchanged for the algorithms
-        without one."""
+    def observe(self, state: MultiplierState, j_c: float, target: float) -> MultiplierState:
+        """The multiplier for this batch's step from its J_C and the J_C aimed at (`LearnerConfig.cost_target_at`;
+        cost per episode); unchanged for the algorithms without one."""
         ...
 
     def advantages(

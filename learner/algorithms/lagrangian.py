@@ -33,9 +33,9 @@ class TrpoLag(Trpo):
     name = "trpo_lag"
     uses_cost = True
 
-    def observe(self, state: MultiplierState, j_c: float) -> MultiplierState:
+    def observe(self, state: MultiplierState, j_c: float, target: float) -> MultiplierState:
         cfg = self.config
-        return gradient_ascent(state, j_c, cfg.cost_target, cfg.lagrangian_lr, cfg.lambda_max)
+        return gradient_ascent(state, j_c, target, cfg.lagrangian_lr, cfg.lambda_max)
 
     def advantages(
         self, reward_adv: NDArray[np.float64], cost_adv: NDArray[np.float64], state: MultiplierState
@@ -52,6 +52,6 @@ class TrpoPid(TrpoLag):
 
     name = "trpo_pid"
 
-    def observe(self, state: MultiplierState, j_c: float) -> MultiplierState:
+    def observe(self, state: MultiplierState, j_c: float, target: float) -> MultiplierState:
         cfg = self.config
-        return pid(state, j_c, cfg.cost_target, cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, cfg.pid_smoothing, cfg.lambda_max)
+        return pid(state, j_c, target, cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, cfg.pid_smoothing, cfg.lambda_max)

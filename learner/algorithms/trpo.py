@@ -23,7 +23,7 @@ class Trpo:
     def rewards(self, rewards: NDArray[np.float64], costs: NDArray[np.float64]) -> NDArray[np.float64]:
         return rewards
 
-    def observe(self, state: MultiplierState, j_c: float) -> MultiplierState:
+    def observe(self, state: MultiplierState, j_c: float, target: float) -> MultiplierState:
         return state  # no multiplier
 
     def advantages(

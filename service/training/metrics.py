@@ -71,7 +71,11 @@ _LEARNER = {
     "cpo/j_c": "J_C, the batch's mean episode cost (cost units per episode)",
     "cpo/j_c_change": "realized change of J_C: this batch's J_C minus the previous batch's (cost units per episode; "
     "compare with the previous row's cpo/cost_surrogate_predicted)",
-    "cpo/constraint_value": "c = J_C - cost limit (cost units per episode)",
+    "cpo/j_c_se": "standard error of J_C: the batch's episode costs' standard deviation / sqrt(episodes) "
+    "(cost units per episode)",
+    "cpo/cost_target": "the J_C this step aims at: the limit less its margin (learner.cost_limit_margin, "
+    "learner.cost_limit_margin_sigmas x cpo/j_c_se; cost units per episode)",
+    "cpo/constraint_value": "c = J_C - the J_C aimed at, cpo/cost_target (cost units per episode)",
     "lagrangian/lambda": "trpo_lag, trpo_pid: the multiplier of this step's cost advantage",
     "lagrangian/p": "trpo_pid: the proportional term K_P (J_C - limit)",
     "lagrangian/i": "trpo_pid: the integral term (kept >= 0)",

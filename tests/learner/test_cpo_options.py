@@ -23,6 +23,24 @@ def test_margin_moves_the_aim_below_the_limit():
     assert m.constraint_value == pytest.approx(m.j_c - 1.5)  # c = J_C - 2 x (1 - 0.25)
 
 
+def test_a_noise_margin_aims_below_the_limit_by_sigmas_standard_errors():
+    """cost_limit - max(cl m, z SE), worked by hand; off (z = 0) it is the relative margin alone."""
+    config = LearnerConfig(cost_limit=0.02, cost_limit_margin=0.2, cost_limit_margin_sigmas=1.645)
+    assert config.cost_target_at(0.0066) == pytest.approx(0.02 - 1.645 * 0.0066)  # the noise wins: 0.009143
+    assert config.cost_target_at(0.001) == pytest.approx(0.016)  # the relative margin wins: 0.02 x 0.8
+    assert LearnerConfig(cost_limit=0.02, cost_limit_margin=0.2).cost_target_at(0.5) == config.cost_target
+    # in an update: four episodes whose costs are 0, 0, 2 and 6 (J_C 2, SE sqrt(8) / 2 = 1.41421)
+    learner = Learner(OBS_DIM, 1, LearnerConfig(cost_limit=3.0, cost_limit_margin_sigmas=1.0, **SMALL), seed=0)
+    batch = rollout(learner.numpy_params(), 4, np.random.default_rng(0))
+    costs = np.zeros((4, LENGTH))
+    costs[2, 0], costs[3, :3] = 2.0, 2.0
+    batch = batch._replace(costs=costs.ravel())
+    m = learner.update(batch)
+    assert m.j_c == pytest.approx(2.0) and m.j_c_se == pytest.approx(math.sqrt(2.0))
+    assert m.cost_target == pytest.approx(3.0 - math.sqrt(2.0))
+    assert m.constraint_value == pytest.approx(2.0 - (3.0 - math.sqrt(2.0)))
+
+
 def test_an_infeasible_recovery_step_takes_the_longer_trust_region():
     """x = -sqrt(2 delta_r / s) H^-1 b: with delta_r = 4 delta the step is twice CPO's, and its KL 4 times."""
     h = np.diag([2.0, 1.0])

@@ -82,10 +82,12 @@ def test_trpo_skips_the_cost_value_fit():
 def test_j_c_is_the_mean_episode_cost_over_all_episodes():
     learner = Learner(OBS_DIM, 1, LearnerConfig(**SMALL), seed=0)
     batch = rollout(learner.numpy_params(), 8, np.random.default_rng(0))
-    j_c, horizon = learner._cost_estimate(batch)
+    j_c, se, horizon = learner._cost_estimate(batch)
     assert j_c == pytest.approx(batch.costs.sum() / 8) and horizon == 10
+    per_episode = batch.costs.reshape(8, 10).sum(axis=1)
+    assert se == pytest.approx(np.std(per_episode, ddof=1) / np.sqrt(8))
     disc = Learner(OBS_DIM, 1, LearnerConfig(cost_estimate="discounted", cost_gamma=0.5, **SMALL), seed=0)
-    j_d, h_d = disc._cost_estimate(batch)
+    j_d, _, h_d = disc._cost_estimate(batch)
     w = 0.5 ** np.tile(np.arange(10), 8)
     assert j_d == pytest.approx((batch.costs * w).sum() / 8)
     assert h_d == pytest.approx((1 - 0.5**10) / 0.5)
