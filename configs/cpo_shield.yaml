@@ -9,3 +9,4 @@ shield:
   horizons: [1, 2, 3, 6, 9]
   barrier_gamma: null
   knows_delay: false
+  relinearize_recovery: always

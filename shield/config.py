@@ -175,10 +175,11 @@ class ShieldConfig(Frozen):
         ),
     )
     relinearize_recovery: Literal["always", "never", "best"] = Field(
-        "always",
+        "never",
         description=(
-            "after a RECOVERING projection: 'always' re-linearise as after any other (default, the shield until "
-            "2026-12-24); 'never' execute the recovery as the first QP gave it; 'best' re-linearise, predict the "
+            "after a RECOVERING projection: 'never' execute the recovery as the first QP gave it (the default since "
+            "2026-12-24, after shield_brake's first trial and the robustness benchmark); 'always' re-linearise as "
+            "after any other (the shield until then); 'best' re-linearise, predict the "
             "second answer's palm under its own map too and keep whichever of the two answers the shield predicts "
             "less far outside at the hard horizons (one more prediction per recovering step). A recovery's action "
             "sits on the box's corners, 2-3 action units from the policy's; linearised there, the map is far from "

@@ -71,6 +71,7 @@ ADDED_LATER: tuple[tuple[str, str, Any], ...] = (
     ("shield", "knows_delay", False),
     ("shield", "learner_cost", "violation"),
     ("shield", "relinearize_recovery", "always"),
+    ("learner", "cost_limit_margin_sigmas", 0.0),
 )
 
 #: Settings that act only while another is on (section, key, switch): a run with the switch off is the same run

@@ -1,6 +1,6 @@
 """`ShieldConfig.relinearize_recovery` after a RECOVERING projection: 'never' executes the first QP's answer (no
 re-linearisation pass), 'best' the first or the re-linearised answer, whichever the shield predicts (each under
-its own map) less far outside at the hard horizons; every other decision is the default's ('always'). Checked on
+its own map) less far outside at the hard horizons; every other decision is 'always''s (the default until 2026-12-24). Checked on
 the states of a palm that random actions, unshielded every other ten steps, drive in and out of a narrow
 cylinder, for the Python reference and the compiled kernel."""
 
@@ -11,10 +11,10 @@ from shield.config import ShieldConfig
 from shield.status import ShieldStatus
 
 
-def test_default_is_always_and_the_kernel_is_told() -> None:
+def test_default_is_never_and_the_kernel_is_told() -> None:
     from shield.kernel.constants import RELINEARIZE_RECOVERY, KernelConstants
 
-    assert ShieldConfig().relinearize_recovery == "always"
+    assert ShieldConfig().relinearize_recovery == "never"
     assert KernelConstants._fields[-1] == "relinearize_recovery"
     assert sorted(RELINEARIZE_RECOVERY.values()) == [0, 1, 2]
     with pytest.raises(ValueError):
@@ -27,7 +27,7 @@ def test_recoveries_keep_the_first_or_the_better_answer_and_the_rest_is_unchange
     from service.task.shielded import ShieldedEnv
     from shield.action_shield import ActionShield
 
-    base = dict(enabled=True, refresh_every=1)
+    base = dict(enabled=True, refresh_every=1, relinearize_recovery="always")
     env = ConstrainedRelocateEnv(radius=0.03)
     driver = ShieldedEnv(env, ShieldConfig(**base))  # type: ignore[arg-type]
 
