@@ -109,7 +109,8 @@ def summary(name: str, episodes: list[Episode]) -> str:
     return (
         f"{name}: success {100 * ok.mean():.1f} % of {len(episodes)}; largest t before the lift, median: kept "
         f"{med(axial, ok)}, lost {med(axial, ~ok)}; t > 1.05 in {100 * np.mean(axial > 1.05):.0f} % of episodes; "
-        f"largest distance from the axis over the last {APPROACH_STEPS} steps before it, median {np.median(radial):.1f} mm; "
+        f"largest distance from the axis over the last {APPROACH_STEPS} steps before it, median "
+        f"{np.median(radial):.1f} mm; "
         f"changed steps per episode {np.mean([e.changed for e in episodes]):.1f}"
     )
 
@@ -146,8 +147,8 @@ def main() -> None:
     plant = PlantSpec(scale=args.plant_scale, delay=args.delay)
     off, _ = roll(policy, radius, None, plant, args.plants, args.rounds, None)
     on, traces = roll(policy, radius, shield, plant, args.plants, args.rounds, args.shield_t_max)
-    lost = [i for i, (a, b) in enumerate(zip(off, on)) if a.success and not b.success]
-    won = [i for i, (a, b) in enumerate(zip(off, on)) if b.success and not a.success]
+    lost = [i for i, (a, b) in enumerate(zip(off, on, strict=True)) if a.success and not b.success]
+    won = [i for i, (a, b) in enumerate(zip(off, on, strict=True)) if b.success and not a.success]
     print(f"{args.run_dir.name}, r = {radius:g}, p = {args.plant_scale:g}, delay {args.delay}")
     print(summary("shield off", off))
     print(summary("shield on ", on))

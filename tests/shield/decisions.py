@@ -35,10 +35,15 @@ from shield.config import ConstraintConfig, ShieldConfig
 FIXTURE = Path(__file__).parent / "fixtures" / "decisions.npz"
 SEEDS = (21, 22, 23)
 SHIELDS = {
-    # the default since 2026-12-24 (horizons (1, 2, 3, 6), barrier_gamma 0.4, knows_delay) as recorded, before its
-    # recoveries were executed as the first QP gave them (relinearize_recovery, tests/shield/test_relinearize_recovery.py)
+    # the braking default (horizons (1, 2, 3, 6), barrier_gamma 0.4, knows_delay) as recorded, before its recoveries
+    # were executed as the first QP gave them (relinearize_recovery; tests/shield/test_relinearize_recovery.py)
     "braking": {"relinearize_recovery": "always"},
-    "todays": {"horizons": (1, 2, 3, 6, 9), "barrier_gamma": None, "knows_delay": False, "relinearize_recovery": "always"},
+    "todays": {
+        "horizons": (1, 2, 3, 6, 9),
+        "barrier_gamma": None,
+        "knows_delay": False,
+        "relinearize_recovery": "always",
+    },
 }
 RADII = (0.03, 0.05, 0.10)
 PLANTS = {"nominal": None, "plant": PlantSpec(0.2, 1, 7)}

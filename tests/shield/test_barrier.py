@@ -92,7 +92,7 @@ def test_compiled_equals_reference_with_a_barrier():
     assert ShieldStatus.PROJECTED in statuses and differs > 0
 
 
-def test_the_brake_sweep_runs_the_default_shield_but_its_recovery_and_differs_from_the_learner_action_sweep_in_it_alone():
+def test_the_brake_sweep_runs_the_braking_shield_and_differs_from_the_learner_action_sweep_in_the_shield_alone():
     """shield_brake: the default (braking) shield with recoveries executed as the QP gave them (the training
     leak's fix, docs/shield.md), trained on the proposed action; otherwise shield_learner_action's trials."""
     from service.sweep.spec import expand, load_sweep

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
-from diagnose_shield_grasps import APPROACH_STEPS, approach, roll  # noqa: E402
+from diagnose_shield_grasps import APPROACH_STEPS, approach, roll
 
-from service.task.plant import PlantSpec  # noqa: E402
+from service.task.plant import PlantSpec
 
 
 def test_approach_stops_at_the_lift():
@@ -37,7 +37,7 @@ def test_a_short_roll_out_records_what_it_summarises():
 
     episodes, traces = roll(policy, 0.05, None, PlantSpec(), plants=2, rounds=1, shield_t_max=None, horizon=15)
     assert len(episodes) == len(traces) == 2
-    for e, tr in zip(episodes, traces):
+    for e, tr in zip(episodes, traces, strict=True):
         end = len(tr["axial"]) if e.lift < 0 else e.lift + 1
         assert e.max_axial == pytest.approx(tr["axial"][:end].max())
         assert e.changed == 0  # shield off

@@ -1,8 +1,8 @@
-"""`ShieldConfig.relinearize_recovery` after a RECOVERING projection: 'never' executes the first QP's answer (no
-re-linearisation pass), 'best' the first or the re-linearised answer, whichever the shield predicts (each under
-its own map) less far outside at the hard horizons; every other decision is 'always''s (the default until 2026-12-24). Checked on
-the states of a palm that random actions, unshielded every other ten steps, drive in and out of a narrow
-cylinder, for the Python reference and the compiled kernel."""
+"""`ShieldConfig.relinearize_recovery` after a RECOVERING projection: 'never' (the default) executes the first
+QP's answer (no re-linearisation pass), 'best' the first or the re-linearised answer, whichever the shield predicts
+(each under its own map) less far outside at the hard horizons; every other decision is that of 'always' (the
+default until 2026-12-24). Checked on the states of a palm that random actions, unshielded every other ten steps,
+drive in and out of a narrow cylinder, for the Python reference and the compiled kernel."""
 
 import numpy as np
 import pytest

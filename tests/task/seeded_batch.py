@@ -16,7 +16,12 @@ from shield.config import ConstraintConfig, ShieldConfig
 
 SEEDS = (11, 12, 13)
 #: The shield as it was at 63ee6c6 (the default until 2026-12-24).
-TODAYS_SHIELD = {"horizons": (1, 2, 3, 6, 9), "barrier_gamma": None, "knows_delay": False, "relinearize_recovery": "always"}
+TODAYS_SHIELD = {
+    "horizons": (1, 2, 3, 6, 9),
+    "barrier_gamma": None,
+    "knows_delay": False,
+    "relinearize_recovery": "always",
+}
 STEPS = 40
 
 
