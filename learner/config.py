@@ -69,7 +69,9 @@ class LearnerConfig(Frozen):
             "cpo, trpo_lag, trpo_pid: a margin sized from the batch's own noise: aim at cost_limit - max(cost_limit "
             "x cost_limit_margin, sigmas x SE), SE the standard error of the batch's J_C (its episode costs' "
             "standard deviation / sqrt(episodes)), so that a batch at the aim reads over the limit with the normal "
-            "tail's chance of sigmas (1.645: 5 %); 0: off"
+            "tail's chance of sigmas (1.645: 5 %); 0: off. Measured worse at r = 0.05, cl = 0.02: the batches "
+            "over the limit are those with a few long excursions, whose SE then sets the aim below 0 "
+            "(docs/learning.md, 'A margin sized from the batch's noise')"
         ),
     )
     cost_gradient_folds: int = Field(
