@@ -17,13 +17,14 @@ def mean_ci95(values: NDArray[np.floating]) -> tuple[float, float]:
 
 
 def wilson_ci95(successes: int, n: int) -> tuple[float, float]:
-    """Wilson score 95 % interval (low, high) of a success rate: honest near 0 % and 100 %."""
+    """Wilson score 95 % interval (low, high) of a success rate: honest near 0 % and 100 %. It always holds the
+    rate itself (at 500 of 500 the formula's high end rounds to 1 - 1e-16, under the rate)."""
     if n == 0:
         return math.nan, math.nan
     z, p = 1.96, successes / n
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
+    return min(p, max(0.0, centre - half)), max(p, min(1.0, centre + half))
 
 
 def prediction_score(predicted: NDArray[np.floating], j_c: NDArray[np.floating]) -> tuple[float, float, int]:

@@ -4,6 +4,7 @@ evaluation figure that says what it shows (issue 37 item 10)."""
 import csv
 
 import matplotlib.pyplot as plt
+import pytest
 
 from service.config import config_to_yaml, load_config
 from service.figures.run import eval_figure, training_figure
@@ -69,4 +70,30 @@ def test_the_evaluation_figure_gives_success_violations_their_intervals_and_a_ti
         "cpo_r005: cpo, r = 0.05 m\n500 evaluation episodes, the policy's mean action"
     )
     assert "95 % intervals" in fig._supxlabel.get_text()  # type: ignore[union-attr]
+    plt.close(fig)
+
+
+def test_a_perfect_evaluation_draws_its_interval_up_to_100() -> None:
+    """500 of 500: the Wilson interval is [99.24, 100] and holds the rate exactly (the formula's high end alone is
+    1 - 1e-16, which once made `dexsafe eval` fail on its figure after writing the JSON)."""
+    from service.training.stats import wilson_ci95
+
+    lo, hi = wilson_ci95(500, 500)
+    assert hi == 1.0 and lo == pytest.approx(1 / (1 + 1.96**2 / 500))  # p = 1: centre + half = 1, centre - half
+    assert wilson_ci95(0, 500)[0] == 0.0
+    report = EvalReport(
+        episodes=500,
+        success_rate=100.0,
+        success_ci=(100 * lo, 100 * (1 - 1e-16)),  # as an older eval.json may hold it
+        violations_per_episode=0.78,
+        violations_ci=0.19,
+        violating_steps_per_episode=2.0,
+        violating_fraction_of_constrained=0.02,
+        cost_per_episode=0.0078,
+        shield=None,
+    )
+    fig = eval_figure(report, "cpo_binding: cpo, r = 0.05 m")
+    (s_bar,) = [c for c in fig.axes[0].collections if c.get_segments()]
+    (low, high) = s_bar.get_segments()[0][:, 1]
+    assert float(low) == pytest.approx(100 * lo) and float(high) == 100.0
     plt.close(fig)
