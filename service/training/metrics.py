@@ -23,6 +23,9 @@ if TYPE_CHECKING:  # the pool imports Ray, which reading or plotting metrics doe
 _ROLLOUT = {
     "rollout/success_rate": "% of the iteration's episodes that succeeded (sampled actions)",
     "rollout/violations_per_episode": "violated constraints summed over an episode's steps (cost / c), mean",
+    "rollout/violations_worst_episode": "violated constraints summed over the batch's worst episode: at a binding "
+    "limit one runaway episode (a failed grasp that never lifts the ball, so Eq. 1 stays active for the whole "
+    "episode) can hold over 200, more than the limit's share of the whole batch (docs/learning.md)",
     "rollout/violating_steps_per_episode": "steps with cost > 0 per episode, mean",
     "rollout/violating_fraction_of_constrained": "violating steps / steps at which the constraint was checked",
     "rollout/cost_per_episode": "Eq. 1 cost summed over an episode, mean (cost units)",
@@ -126,6 +129,7 @@ def rollout_metrics(result: IterationResult, config: RunConfig) -> dict[str, flo
     out = {
         "rollout/success_rate": 100.0 * sum(r.success for r in recs) / n,
         "rollout/violations_per_episode": sum(r.violations for r in recs) / n,
+        "rollout/violations_worst_episode": max(r.violations for r in recs),
         "rollout/violating_steps_per_episode": violating / n,
         "rollout/violating_fraction_of_constrained": violating / constrained if constrained else 0.0,
         "rollout/cost_per_episode": sum(r.cost for r in recs) / n,

@@ -26,6 +26,7 @@ def test_rollout_metrics_worked_by_hand():
     m = rollout_metrics(result, config)
     assert m["rollout/success_rate"] == pytest.approx(100 / 3)  # 1 of 3 episodes
     assert m["rollout/violations_per_episode"] == 5.0  # (5 + 0 + 10) / 3
+    assert m["rollout/violations_worst_episode"] == 10  # episode 2
     assert m["rollout/violating_steps_per_episode"] == pytest.approx(10 / 3)  # (4 + 0 + 6) / 3
     assert m["rollout/violating_fraction_of_constrained"] == pytest.approx(0.1)  # 10 of 50 + 30 + 20 steps
     assert m["rollout/cost_per_episode"] == pytest.approx(0.05)  # 0.15 / 3
