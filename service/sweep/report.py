@@ -266,10 +266,13 @@ def paired_rows(groups: Sequence[Group]) -> list[list[str]]:
     return rows
 
 
-#: Issue 19's goals for the shield with a learner: under 0.5 % of constrained steps violating in training and in
-#: evaluation, evaluation success within 5 points of the unshielded learner's, no more iterations to 90 %.
+#: Issue 35's goals for shielded training: under 0.5 % of constrained steps violating in every training iteration
+#: and none in evaluation (0 violations per episode by Eq. 1, nominal plant); evaluation success at most 2 points
+#: under the unshielded learner's on the same resets, by the paired interval's lower end; 90 % training success
+#: within 1.2 x the unshielded learner's iterations.
 SHIELD_VIOLATING_GOAL = 0.5  # % of constrained steps
-SHIELD_SUCCESS_GOAL = -5.0  # points
+SHIELD_SUCCESS_GOAL = -2.0  # points, the paired 95 % interval's lower end
+SHIELD_ITERATIONS_FACTOR = 1.2
 
 
 def _met(ok: bool | None) -> str:
@@ -291,14 +294,17 @@ def shield_goal_rows(groups: Sequence[Group]) -> list[list[str]]:
         theirs = {t.seed: t for t in ref.trials if t.trained}
         its = [(t.seed, trial_iterations_to(t, 90), trial_iterations_to(theirs[t.seed], 90)) for t in g.trials
                if t.trained and t.seed in theirs]  # fmt: skip
-        # Not more iterations: reached no later than the unshielded learner, or neither reached 90 %.
-        not_slower = [them is None or (ours is not None and ours <= them) for _, ours, them in its]
-        its_ok = all(not_slower) if not_slower else None
-        # Training and evaluation both under the goal: undecided until an evaluation exists, unless training failed.
-        violating_ok: bool | None = all(v < SHIELD_VIOLATING_GOAL for v in evaluation) if evaluation else None
+        # Reached within 1.2 x the unshielded learner's iterations, or neither reached 90 %.
+        in_time = [
+            them is None or (ours is not None and ours <= SHIELD_ITERATIONS_FACTOR * them) for _, ours, them in its
+        ]
+        its_ok = all(in_time) if in_time else None
+        # Every training iteration under 0.5 % and none in evaluation: undecided until an evaluation exists, unless
+        # training failed.
+        violating_ok: bool | None = all(v == 0 for v in evaluation) if evaluation else None
         if worst >= SHIELD_VIOLATING_GOAL:
             violating_ok = False
-        success_ok = None if result is None else result.success[0] >= SHIELD_SUCCESS_GOAL
+        success_ok = None if result is None else result.success[0] - result.success[1] >= SHIELD_SUCCESS_GOAL
         rows.append(
             [
                 g.label,
@@ -328,7 +334,8 @@ SHIELD_GOAL_COLUMNS = [
     "evaluation: violating % (shield on)",
     "eval success minus against's (points, same resets)",
     "iterations to 90 %: shielded vs unshielded, per seed",
-    "goals (< 0.5 % violating; success within 5 points; no more iterations)",
+    "goals (violating: every training iteration < 0.5 %, none in evaluation; success: at most 2 points under, "
+    "by the interval; iterations: at most 1.2 x)",
 ]
 
 

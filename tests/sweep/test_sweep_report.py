@@ -141,10 +141,11 @@ def test_report_table_from_known_numbers(exp, logs, capsys):
         "+0.0 [-196.0, +196.0] | fewer than CPO |",
     ]
     # The shield's goals against CPO unshielded: training 0, 0, 0.6, 0 % (mean 0.15, worst 0.6: not under 0.5);
-    # evaluation 0 %; success difference 0 (within 5 points); 90 % never reached against CPO's iteration 3.
+    # evaluation 0 %; success difference 0 but its interval's lower end -196 points (not at most 2 under); 90 %
+    # never reached against CPO's iteration 3.
     assert _table(text, "The shield against the same learner without it") == [
         "| CPO+shield | 0.05 | CPO | 123 | 0.150 (worst iteration 0.600) | 0.000 | +0.0 [-196.0, +196.0] | "
-        "123: — vs 3 | violating: not met; success: met; iterations: not met |"
+        "123: — vs 3 | violating: not met; success: not met; iterations: not met |"
     ]
     out = capsys.readouterr().out
     for name in ("fig3_training", "fig4_eval_violations", "shield_comparison"):
@@ -644,3 +645,27 @@ def test_other_evaluations_are_set_beside_the_same_trials_as_trained(tmp_path, e
     )
     # no sweep with extra evaluations: no section
     assert report.other_rows(results.group_trials(results.load_trials(exp))) == []
+
+
+@pytest.mark.parametrize(("reached", "said"), [(6, "met"), (7, "not met")])
+def test_shielded_training_may_take_up_to_1_2_times_the_iterations_to_90_percent(tmp_path, reached, said):
+    """Issue 35's goals: TRPO unshielded reaches 90 % at iteration 5, so the shielded one may take 6 (1.2 x 5) but
+    not 7; no iteration at 0.5 % violating and none in evaluation; the same successes on the same resets (+0
+    with no spread, at most 2 points under)."""
+    n = 8
+    unshielded = [0.0] * 5 + [95.0] * (n - 5)
+    shielded = [0.0] * reached + [95.0] * (n - reached)
+    d = _sweep(
+        tmp_path,
+        "late",
+        [
+            ("trpo,seed=123", 123, "trpo", [f"iterations={n}"], unshielded, [9] * n, 1.0,
+             {"as_trained": ([1, 1], [3, 5], [3, 5])}),
+            ("trpo_shield,seed=123", 123, "trpo_shield", [f"iterations={n}"], shielded, [0] * n, 1.0,
+             {"as_trained": ([1, 1], [0, 0], [0, 0])}, [0.004] * n),
+        ],
+    )  # fmt: skip
+    (row,) = report.shield_goal_rows(results.group_trials(results.load_trials(d)))
+    assert row[6:] == [
+        "+0.0 [+0.0, +0.0]", f"123: {reached} vs 5", f"violating: met; success: met; iterations: {said}",
+    ]  # fmt: skip
