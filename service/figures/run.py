@@ -184,7 +184,7 @@ def eval_figure(report: EvalReport, title: str) -> Figure:
     violations: mean ± 1.96 standard errors), over its episodes with the policy's mean action."""
     lo, hi = report.success_ci
     fig, (ax_s, ax_v) = plt.subplots(1, 2, figsize=(7, 3.8), layout="constrained")
-    # An interval written before wilson_ci95 held its rate (100 % read [99.2-100 - 1e-14]) must still draw.
+    # An eval.json from before wilson_ci95 held its rate (500 of 500 gave a high end of 100 - 1e-14) still draws.
     whiskers = [[max(0.0, report.success_rate - lo)], [max(0.0, hi - report.success_rate)]]
     ax_s.bar([0], [report.success_rate], yerr=whiskers, capsize=6, color="tab:green", alpha=0.8, width=0.5)
     ax_s.set_ylim(0, 100)
