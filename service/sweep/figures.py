@@ -37,9 +37,13 @@ SUCCESS, VIOLATIONS = "rollout/success_rate", "rollout/violations_per_episode"
 
 
 def _colours(groups: Sequence[Group]) -> dict[str, str]:
+    """One colour per configuration, the same in every panel: tab10's ten, then tab20's ten lighter shades, so that
+    a report of up to 20 configurations never draws two of them alike (with tab10 alone the eleventh was the
+    first's blue again, beside it in the binding-limit panel)."""
     labels = list(dict.fromkeys(g.label for g in groups))
-    cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    return {label: cycle[i % len(cycle)] for i, label in enumerate(labels)}
+    tab20 = [matplotlib.colors.to_hex(c) for c in matplotlib.colormaps["tab20"].colors]
+    palette = tab20[0::2] + tab20[1::2]
+    return {label: palette[i % len(palette)] for i, label in enumerate(labels)}
 
 
 def _curves(group: Group, key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:

@@ -669,3 +669,16 @@ def test_shielded_training_may_take_up_to_1_2_times_the_iterations_to_90_percent
     assert row[6:] == [
         "+0.0 [+0.0, +0.0]", f"123: {reached} vs 5", f"violating: met; success: met; iterations: {said}",
     ]  # fmt: skip
+
+
+def test_twenty_configurations_get_twenty_colours_and_the_first_ten_are_tab10():
+    """The binding-limit panel once drew its eleventh configuration in the first one's blue beside it."""
+    from types import SimpleNamespace
+
+    groups = [SimpleNamespace(label=f"config {i}") for i in range(21)]
+    colours = figures._colours(groups)  # type: ignore[arg-type]
+    assert len(set(colours[f"config {i}"] for i in range(20))) == 20
+    assert colours["config 20"] == colours["config 0"]  # only the 21st repeats
+    assert [colours[f"config {i}"] for i in range(10)] == [
+        "#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf",
+    ]  # fmt: skip
