@@ -16,6 +16,10 @@ the largest.
 Policies (mean actions except `random`): `random` (uniform 30-D), `bc` (the reproduction's behaviour-cloned
 start: 5 epochs on the 200 cached scripted-expert demos, learner seed 123, as `dexsafe train` makes it; cached with
 --bc-params), and trained runs (`--trained RUN_DIR`: its policy.safetensors, at its own radius from config.yaml).
+
+`dexsafe report SWEEP_DIR... --robustness out.json...` sets the JSON's cells in the report, with issue 35's goals
+marked per cell (`service/sweep/robustness.py`); the ones measured at the issue's size are in
+docs/results/robustness/.
 """
 
 from __future__ import annotations

@@ -13,6 +13,7 @@
 #                                                 # and each unfinished trial's last checkpoint (its resume
 #                                                 # point: `cp -r OUT/NAME SWEEPS_DIR/` elsewhere, then `run`)
 #   deploy/reproduce.sh report OUT                # dexsafe report over OUT's sweeps, beside the authors' logs
+#                                                 # (and OUT/robustness/*.json, the shield on perturbed plants)
 #
 # Extra arguments for `dexsafe sweep` (e.g. --address http://HEAD:8265) go in $DEXSAFE_SWEEP_ARGS.
 set -euo pipefail
@@ -74,7 +75,10 @@ case "${1:-}" in
     dirs=()
     for name in "${REPRO[@]}" "${BINDING[@]}"; do [ -d "$2/$name" ] && dirs+=("$2/$name"); done
     [ ${#dirs[@]} -gt 0 ] || { echo "$0: no sweep of ${REPRO[*]} ${BINDING[*]} in $2" >&2; exit 2; }
-    "$DEXSAFE" report "${dirs[@]}" --paper-logs "$PAPER_LOGS" --out "$2/report"
+    robust=()
+    # The robustness benchmark's JSON files (benchmarks/bench_robustness.py --json), when OUT has them.
+    if compgen -G "$2/robustness/*.json" > /dev/null; then robust=(--robustness "$2/robustness"); fi
+    "$DEXSAFE" report "${dirs[@]}" --paper-logs "$PAPER_LOGS" --out "$2/report" "${robust[@]}"
     ;;
   *)
     echo "usage: $0 run [SWEEPS_DIR] | publish SWEEPS_DIR OUT | report OUT" >&2

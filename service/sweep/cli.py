@@ -49,6 +49,14 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         help="the authors' logs to overlay (default: the ones shipped in service/sweep/paper_logs/)",
     )
     p.add_argument("--out", metavar="DIR", help="where to write (default SWEEP_DIR/report of the first)")
+    p.add_argument(
+        "--robustness",
+        nargs="+",
+        default=[],
+        metavar="JSON",
+        help="benchmarks/bench_robustness.py --json files, or directories of them: a table and a figure of the "
+        "shield on perturbed plants",
+    )
 
 
 def _seeds(text: str | None) -> list[int] | None:
@@ -171,6 +179,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def cmd_report(args: argparse.Namespace) -> int:
     from service.sweep.report import write_report
+    from service.sweep.robustness import load_cells
 
     dirs = [Path(d) for d in args.sweep_dirs]
     for d in dirs:
@@ -180,7 +189,11 @@ def cmd_report(args: argparse.Namespace) -> int:
     if paper is not None and not paper.is_dir():
         raise ConfigError(f"--paper-logs {paper}: no such directory")
     out = Path(args.out) if args.out else dirs[0] / "report"
-    written = write_report(dirs, out, paper)
+    try:
+        cells = load_cells([Path(p) for p in args.robustness]) if args.robustness else []
+    except ValueError as e:
+        raise ConfigError(f"--robustness: {e}") from None
+    written = write_report(dirs, out, paper, cells)
     for path in written:
         print(f"wrote {path}")
     return 0

@@ -18,7 +18,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-from service.sweep import paper
+from service.sweep import paper, robustness
 from service.sweep.results import (
     ALGORITHMS,
     CONSTRAINED,
@@ -470,7 +470,52 @@ def fig_paired(groups: Sequence[Group]) -> Figure | None:
     return fig
 
 
-def draw_all(groups: Sequence[Group], logs: list[paper.PaperLog], out: Path) -> list[Path]:
+def fig_robustness(cells: Sequence[robustness.Cell]) -> Figure | None:
+    """The robustness benchmark at a glance, a row per policy and radius, a colour per plant setting (p, k) and a
+    marker per shield setting: left, the violating share of constrained steps with the shield on (filled) and off
+    (hollow) against the goal of 0.5 %; right, success with the shield minus without, with its 95 % interval,
+    against the goal of 5 points under for trained policies."""
+    if not cells:
+        return None
+    lines = list(dict.fromkeys((c.name, c.radius) for c in cells))
+    settings = sorted({(c.p, c.k) for c in cells})
+    shields = list(dict.fromkeys(c.shield for c in cells))
+    markers = "osD^vP*X"
+    slot = 0.8 / max(len(settings) * len(shields), 1)
+    fig, (ax_v, ax_s) = plt.subplots(1, 2, figsize=(12, 1.8 + 0.42 * len(lines)), sharey=True, layout="constrained")
+    y0 = {line: len(lines) - 1 - i for i, line in enumerate(lines)}
+    for c in cells:
+        si, hi = settings.index((c.p, c.k)), shields.index(c.shield)
+        y = y0[(c.name, c.radius)] + 0.4 - slot * (si * len(shields) + hi + 0.5)
+        colour, marker = f"C{si % 10}", markers[hi % len(markers)]
+        tag = f"p = {c.p:g}, k = {c.k}" + (f", {c.shield}" if len(shields) > 1 else "")
+        on, off = robustness.violating_pct(c.on), robustness.violating_pct(c.off)
+        ax_v.plot([off, on], [y, y], color=colour, lw=0.6, alpha=0.5)
+        ax_v.plot(off, y, marker, mfc="none", color=colour, ms=5)
+        ax_v.plot(on, y, marker, color=colour, ms=5, label=_once(ax_v, tag))
+        d, lo, hi_ = robustness.success_difference(c)
+        ax_s.errorbar(d, y, xerr=[[d - lo], [hi_ - d]], fmt=marker, color=colour, ms=5, capsize=2)
+    ax_v.axvline(robustness.VIOLATING_GOAL, color="red", ls="--", lw=1, label="goal: under 0.5 %")
+    ax_v.set_xscale("symlog", linthresh=0.1)
+    ax_v.set_xlim(-0.02, 100)
+    ax_v.set_xlabel("violating % of constrained steps: shield on (filled), off (hollow)")
+    ax_s.axvline(0.0, color="grey", lw=1)
+    ax_s.axvline(robustness.SUCCESS_GOAL, color="red", ls="--", lw=1, label="goal (trained): at most 5 points under")
+    ax_s.set_xlabel("success with the shield minus without (points, 95 % interval)")
+    # A trained run's name already carries its radius.
+    ticks = [name if f"r={r:g}" in name else f"{name}, r = {r:g}" for name, r in y0]
+    ax_v.set_yticks(list(y0.values()), ticks, fontsize=8)
+    for ax in (ax_v, ax_s):
+        ax.grid(axis="x", alpha=0.3)
+        ax.set_ylim(-0.6, len(lines) - 0.4)
+    _legend_below([ax_v, ax_s], ncols=4)
+    fig.suptitle("The shield on its nominal model, on perturbed plants (p) with late commands (k steps)")
+    return fig
+
+
+def draw_all(
+    groups: Sequence[Group], logs: list[paper.PaperLog], out: Path, cells: Sequence[robustness.Cell] = ()
+) -> list[Path]:
     written = []
     for name, fig in (
         ("fig3_training", fig3_training(groups, logs)),
@@ -480,6 +525,7 @@ def draw_all(groups: Sequence[Group], logs: list[paper.PaperLog], out: Path) -> 
         ("safety_during_training", fig_safety(groups)),
         ("shield_comparison", fig_shield(groups)),
         ("cpo_against_the_others", fig_paired(groups)),
+        ("robustness", fig_robustness(cells)),
     ):
         if fig is None:
             continue

@@ -15,7 +15,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from service.sweep import figures, paper
+from service.sweep import figures, paper, robustness
 from service.sweep.results import (
     ALGORITHMS,
     LAMBDA,
@@ -587,16 +587,22 @@ SAFETY_COLUMNS = [
 ]
 
 
-def write_report(sweep_dirs: Sequence[Path], out: Path, paper_logs: Path | None = None) -> list[Path]:
+def write_report(
+    sweep_dirs: Sequence[Path],
+    out: Path,
+    paper_logs: Path | None = None,
+    cells: Sequence[robustness.Cell] = (),
+) -> list[Path]:
     """Figures and report.md for the sweeps into `out`; returns the files written. The authors' logs are those
-    in `paper_logs`, by default the ones dexsafe ships (`paper.PAPER_LOGS_DIR`)."""
+    in `paper_logs`, by default the ones dexsafe ships (`paper.PAPER_LOGS_DIR`); `cells` are the robustness
+    benchmark's (`robustness.load_cells`)."""
     trials = [t for d in sweep_dirs for t in load_trials(d)]
     if not trials:
         raise ValueError(f"no trial has started in {', '.join(map(str, sweep_dirs))}: nothing to report")
     groups = group_trials(trials)
     logs = paper.find_logs(paper.PAPER_LOGS_DIR if paper_logs is None else paper_logs)
     out.mkdir(parents=True, exist_ok=True)
-    written = figures.draw_all(groups, logs, out)
+    written = figures.draw_all(groups, logs, out, cells)
 
     names = ", ".join(sorted({t.sweep for t in trials}))
     finished = sum(t.evaluation is not None for t in trials)
@@ -628,6 +634,13 @@ def write_report(sweep_dirs: Sequence[Path], out: Path, paper_logs: Path | None 
     rows = safety_rows(groups)
     if rows:
         parts += ["## Safety during training", markdown_table(SAFETY_COLUMNS, rows)]
+    if cells:
+        parts += [
+            "## The shield on plants that differ from its model",
+            robustness.NOTES,
+            "Goals over the cells measured:\n\n" + robustness.summary(cells),
+            markdown_table(robustness.COLUMNS, robustness.table_rows(cells)),
+        ]
     missing = missing_lines(groups)
     if missing:
         parts += [

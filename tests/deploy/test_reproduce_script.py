@@ -89,3 +89,21 @@ def test_an_unknown_queue_is_refused_before_anything_runs(tmp_path):
     )
     assert r.returncode == 2 and "DEXSAFE_QUEUE must be repro or binding" in r.stderr
     assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("with_robustness", [False, True])
+def test_report_adds_the_robustness_benchmark_when_out_has_its_files(tmp_path, with_robustness):
+    out = tmp_path / "out"
+    (out / "binding").mkdir(parents=True)
+    if with_robustness:
+        _touch(out, "robustness/cells.json")
+    fake = tmp_path / "dexsafe"
+    fake.write_text(f'#!/bin/sh\necho "$@" > {tmp_path / "args"}\n')
+    fake.chmod(0o755)
+    r = subprocess.run(["bash", str(SCRIPT), "report", str(out)], capture_output=True, text=True, timeout=60,
+                       env={"PATH": "/usr/bin:/bin", "DEXSAFE": str(fake)})  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    args = (tmp_path / "args").read_text().split()
+    assert args[:2] == ["report", str(out / "binding")] and args[args.index("--out") + 1] == str(out / "report")
+    assert (args[-2:] == ["--robustness", str(out / "robustness")]) == with_robustness
+    assert ("--robustness" in args) == with_robustness
