@@ -12,6 +12,11 @@ came to it. At a binding limit of 2 per episode, every batch over the limit meas
 Usage (about a minute per iteration of 200 episodes on this machine):
 
     python benchmarks/diagnose_batch_tail.py RUN_DIR --iterations 50 60 [--worst 3] [--json out.json]
+        [--set shield.enabled=false ...]
+
+`--set` rolls the same iterations out under a changed config, on the same resets and noise seeds: e.g. what the
+shield costs a shielded run's own batches (docs/shield.md, "What the shield costs a shielded learner's own
+batches").
 """
 
 from __future__ import annotations
@@ -77,9 +82,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--worst", type=int, default=3, help="how many of the worst episodes to describe")
     ap.add_argument("--envs", type=int, default=8)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="roll out under a changed config (e.g. shield.enabled=false, shield.barrier_gamma=0.8): the same "
+        "resets and noise seeds, so paired with the run's own iteration",
+    )
     args = ap.parse_args(argv)
 
-    config = load_config(args.run_dir, [])
+    config = load_config(args.run_dir, args.overrides)
     rows = {int(r["iteration"]): r for r in csv.DictReader((args.run_dir / runs.METRICS_FILE).open(newline=""))}
     runner = RolloutRunner(config, num_envs=args.envs)
     out: dict[int, Any] = {}
@@ -97,11 +111,16 @@ def main(argv: list[str] | None = None) -> int:
             for r in worst
         ]  # fmt: skip
         out[it] = summary
+        summary["success_pct"] = 100 * float(np.mean([r.success for r in recs]))
+        summary["violating_pct"] = (
+            100 * sum(r.violating_steps for r in recs) / max(sum(r.constrained_steps for r in recs), 1)
+        )
         same = summary.get("metrics_violations_per_episode")
-        check = "" if same is None else f" (the metrics row: {same:.3f})"
+        check = "" if same is None or args.overrides else f" (the metrics row: {same:.3f})"
         print(
-            f"iteration {it}: {summary['violations_per_episode']:.3f} violations per episode{check}; worst "
-            f"{summary['worst']}; without the worst {summary['without_worst']:.3f}; "
+            f"iteration {it}: success {summary['success_pct']:.1f} %, {summary['violating_pct']:.3f} % of "
+            f"constrained steps violating; {summary['violations_per_episode']:.3f} violations per episode{check}; "
+            f"worst {summary['worst']}; without the worst {summary['without_worst']:.3f}; "
             f"{100 * summary['failed_share']:.0f} % of them in failed episodes",
             flush=True,
         )
