@@ -57,6 +57,13 @@ class Cell(NamedTuple):
     def in_goal(self) -> bool:
         return (self.p, self.k) in GOAL_SETTINGS
 
+    @property
+    def setting(self) -> str:
+        """The plant setting as the table names it: a degradation setting is one beyond the goals' (p > 0.2 or
+        k > 1); the others without a goal (the nominal plant, p = 0.1) are marked so."""
+        mark = "" if self.in_goal else " (degradation)" if self.p > 0.2 or self.k > 1 else " (no goal)"
+        return f"p = {self.p:g}, k = {self.k}{mark}"
+
 
 def violating_pct(row: dict[str, Any]) -> float:
     return 100.0 * row["violating"] / row["constrained"] if row["constrained"] else math.nan
@@ -107,9 +114,9 @@ def load_cells(paths: Iterable[Path]) -> list[Cell]:
     `off` row of its cell. A row may be in several files (an `off` row is written again by every run of the same
     cell) if it is the same; two different rows under one name are an error, as is a shield row without its `off`
     row."""
+    paths = [Path(p) for p in paths]
     files: list[Path] = []
     for path in paths:
-        path = Path(path)
         if path.is_dir():
             files += sorted(path.glob("*.json"))
         elif path.is_file():
@@ -169,12 +176,11 @@ def table_rows(cells: Sequence[Cell]) -> list[list[str]]:
     for c in cells:
         v = verdict(c)
         d, lo, hi = success_difference(c)
-        setting = f"p = {c.p:g}, k = {c.k}" + ("" if c.in_goal else " (degradation)")
         rows.append(
             [
                 c.name,
                 f"{c.radius:g}",
-                setting,
+                c.setting,
                 c.shield,
                 f"{violating_pct(c.off):.2f} / **{violating_pct(c.on):.2f}**{_mark(v.violating)}",
                 f"{success_pct(c.off):.1f} / {success_pct(c.on):.1f}",
@@ -240,4 +246,5 @@ plants, resets and actions. Violating: constrained steps with Eq. 1's cost > 0, 
 constrained steps whose action the shield changed; the correction is |executed − policy| of the decision actions
 over those steps. The success interval is Newcombe's for two independent rates, so wider than a paired one would
 be. Trained policies (mean action) are the reproduction's, trained without the shield at the radius of their row.
-Settings marked "degradation" (p = 0.3, two steps of delay) have no goal."""
+The goals are asked at p = 0.2, at one step of delay and at both; settings beyond them (p = 0.3, two steps of delay)
+are marked "degradation", the milder ones "no goal"."""

@@ -72,6 +72,8 @@ def test_cells_pair_each_shield_with_the_off_row_of_its_plants_and_the_goals_are
     # p = 0.3 is a degradation setting: no goal. Random actions: only the violating goal (0.6 % > 0.5: not met).
     assert robustness.verdict(got[(TRAINED, 0.3, 0, "never")]) == (None, None, None)
     assert robustness.verdict(got[("random", 0.0, 1, "never")]) == (False, None, None)
+    settings = [robustness.Cell("bc", 0.05, p, k, "never", {}, {}).setting for p, k in ((0.1, 0), (0.0, 0), (0.0, 2))]
+    assert settings == ["p = 0.1, k = 0 (no goal)", "p = 0, k = 0 (no goal)", "p = 0, k = 2 (degradation)"]
 
 
 def test_the_summary_counts_the_cells_of_each_goal_per_shield_and_names_the_worst_miss(files):
@@ -122,7 +124,7 @@ def test_the_report_gets_the_table_and_the_figure_and_a_bad_file_is_a_clear_erro
     never = next(r for r in rows if "| p = 0.2, k = 1 | never |" in r)
     assert "| 0.30 / **0.40** (met) | 90.0 / 84.0 | -6.0 [" in never and "(**not met**) | 12.0 (**not met**) |" in never
     assert "| 0.050 / 0.90 | 100 |" in never  # 6.0 over 120 changed steps; the largest
-    assert "p = 0.3, k = 0 (degradation)" in text
+    assert "p = 0.3, k = 0 (degradation)" in text and "p = 0, k = 1 |" in text
     assert (out / "robustness.png").is_file()
 
     (tmp_path / "bad.json").write_text("{not json")
