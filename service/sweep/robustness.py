@@ -58,10 +58,15 @@ class Cell(NamedTuple):
         return (self.p, self.k) in GOAL_SETTINGS
 
     @property
+    def degradation(self) -> bool:
+        """A setting beyond the goals' (p > 0.2 or k > 1): how the shield degrades, reported without a goal."""
+        return self.p > 0.2 or self.k > 1
+
+    @property
     def setting(self) -> str:
-        """The plant setting as the table names it: a degradation setting is one beyond the goals' (p > 0.2 or
-        k > 1); the others without a goal (the nominal plant, p = 0.1) are marked so."""
-        mark = "" if self.in_goal else " (degradation)" if self.p > 0.2 or self.k > 1 else " (no goal)"
+        """The plant setting as the table names it, degradation settings and the others without a goal (the
+        nominal plant, p = 0.1) marked so."""
+        mark = "" if self.in_goal else " (degradation)" if self.degradation else " (no goal)"
         return f"p = {self.p:g}, k = {self.k}{mark}"
 
 
@@ -223,18 +228,25 @@ def summary(cells: Sequence[Cell]) -> str:
     lines = []
     for shield in shields:
         mine = [c for c in cells if c.shield == shield]
+        who = f"`{shield}`: " if len(shields) > 1 else ""
         for goal, text, measure, unit, sign in _GOALS:
             judged = [(c, ok) for c in mine if (ok := getattr(verdict(c), goal)) is not None]
             if not judged:
                 continue
             missed = [c for c, ok in judged if not ok]
-            who = f"`{shield}`: " if len(shields) > 1 else ""
             line = f"- {who}{text}: met in {len(judged) - len(missed)} of {len(judged)} cells"
             if missed:
                 w = max(missed, key=lambda c: sign * measure(c))
                 value = f"{measure(w):+.1f}" if goal == "success" else f"{measure(w):.2f}{unit}"
                 line += f"; worst {value} ({w.name}, r = {w.radius:g}, p = {w.p:g}, k = {w.k})"
             lines.append(line)
+        beyond = [c for c in mine if c.degradation]
+        if beyond:
+            w = max(beyond, key=lambda c: violating_pct(c.on))
+            lines.append(
+                f"- {who}beyond the goals (p > 0.2 or k > 1, no goal): at most {violating_pct(w.on):.2f} % violating "
+                f"in {len(beyond)} cells ({w.name}, r = {w.radius:g}, p = {w.p:g}, k = {w.k})"
+            )
     return "\n".join(lines)
 
 

@@ -79,15 +79,18 @@ def test_cells_pair_each_shield_with_the_off_row_of_its_plants_and_the_goals_are
 def test_the_summary_counts_the_cells_of_each_goal_per_shield_and_names_the_worst_miss(files):
     lines = robustness.summary(robustness.load_cells(files)).splitlines()
     # In the order the shields first appear: random actions come first, with `never`.
-    assert lines[:3] == [
+    assert lines[:4] == [
         "- `never`: violating share under 0.5 % with the shield: met in 1 of 2 cells; worst 0.60 % (random actions,"
         " r = 0.05, p = 0, k = 1)",
         "- `never`: trained policies' success at most 5 points under: met in 0 of 1 cells; worst -6.0"
         " (cpo,r=0.1,seed=123, r = 0.1, p = 0.2, k = 1)",
         "- `never`: at most 10 % of steps changed on policies inside unshielded: met in 0 of 1 cells; worst 12.00 %"
         " (cpo,r=0.1,seed=123, r = 0.1, p = 0.2, k = 1)",
+        # p = 0.3: 20 of 1000 steps violating with the shield.
+        "- `never`: beyond the goals (p > 0.2 or k > 1, no goal): at most 2.00 % violating in 1 cells"
+        " (cpo,r=0.1,seed=123, r = 0.1, p = 0.3, k = 0)",
     ]
-    assert lines[3:] == [
+    assert lines[4:] == [
         "- `always`: violating share under 0.5 % with the shield: met in 1 of 1 cells",
         "- `always`: trained policies' success at most 5 points under: met in 1 of 1 cells",
         "- `always`: at most 10 % of steps changed on policies inside unshielded: met in 1 of 1 cells",
