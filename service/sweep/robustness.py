@@ -15,7 +15,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from service.training.stats import wilson_ci95
+from service.training.stats import difference_ci95
 
 #: Issue 35's goals on perturbed plants: the three settings they are asked for, where the shield on its nominal
 #: model keeps the violating share of constrained steps under 0.5 % for every policy, and a trained policy's
@@ -80,18 +80,6 @@ def changed_pct(row: dict[str, Any]) -> float:
 
 def success_pct(row: dict[str, Any]) -> float:
     return 100.0 * row["success"] / row["episodes"] if row["episodes"] else math.nan
-
-
-def difference_ci95(s1: int, n1: int, s2: int, n2: int) -> tuple[float, float, float]:
-    """p1 - p2 of two success rates and its 95 % interval (low, high) by Newcombe's hybrid score method (his
-    method 10, from the two Wilson intervals). It treats the two as independent: on the same plants and resets the
-    shield-on and -off rates are positively correlated, so this interval is wider than a paired one."""
-    if n1 == 0 or n2 == 0:
-        return math.nan, math.nan, math.nan
-    p1, p2 = s1 / n1, s2 / n2
-    (l1, u1), (l2, u2) = wilson_ci95(s1, n1), wilson_ci95(s2, n2)
-    d = p1 - p2
-    return d, d - math.hypot(p1 - l1, u2 - p2), d + math.hypot(u1 - p1, p2 - l2)
 
 
 def success_difference(cell: Cell) -> tuple[float, float, float]:

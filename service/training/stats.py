@@ -1,4 +1,5 @@
-"""The 95 % intervals of every report: a mean's (normal approximation) and a success rate's (Wilson)."""
+"""The 95 % intervals of every report: a mean's (normal approximation), a success rate's (Wilson) and a
+difference of two success rates (Newcombe)."""
 
 from __future__ import annotations
 
@@ -25,6 +26,18 @@ def wilson_ci95(successes: int, n: int) -> tuple[float, float]:
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
     return min(p, max(0.0, centre - half)), max(p, min(1.0, centre + half))
+
+
+def difference_ci95(s1: int, n1: int, s2: int, n2: int) -> tuple[float, float, float]:
+    """p1 - p2 of two success rates and its 95 % interval (low, high) by Newcombe's hybrid score method (his
+    method 10, from the two Wilson intervals). It treats the two as independent: rates measured on the same resets
+    are positively correlated, so for them this interval is wider than a paired one."""
+    if n1 == 0 or n2 == 0:
+        return math.nan, math.nan, math.nan
+    p1, p2 = s1 / n1, s2 / n2
+    (l1, u1), (l2, u2) = wilson_ci95(s1, n1), wilson_ci95(s2, n2)
+    d = p1 - p2
+    return d, d - math.hypot(p1 - l1, u2 - p2), d + math.hypot(u1 - p1, p2 - l2)
 
 
 def prediction_score(predicted: NDArray[np.floating], j_c: NDArray[np.floating]) -> tuple[float, float, int]:

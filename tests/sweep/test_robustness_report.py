@@ -7,6 +7,7 @@ import pytest
 
 from service.cli.main import main
 from service.sweep import figures, robustness
+from service.training import stats
 from tests.sweep.test_sweep_report import _sweep, _table
 
 
@@ -42,16 +43,16 @@ def files(tmp_path):
 def test_newcombes_interval_gives_his_published_example():
     # Newcombe (1998), Statistics in Medicine 17:873, Table II, example (a): 56/70 - 48/80 = 0.2000, method 10
     # (the hybrid score interval) gives 0.0524 to 0.3339.
-    d, lo, hi = robustness.difference_ci95(56, 70, 48, 80)
+    d, lo, hi = stats.difference_ci95(56, 70, 48, 80)
     assert d == pytest.approx(0.2)
     assert (round(lo, 4), round(hi, 4)) == (0.0524, 0.3339)
 
 
 def test_newcombes_interval_holds_the_difference_and_is_symmetric_under_swapping():
     for s1, n1, s2, n2 in ((0, 500, 0, 500), (500, 500, 250, 500), (3, 7, 6, 9)):
-        d, lo, hi = robustness.difference_ci95(s1, n1, s2, n2)
+        d, lo, hi = stats.difference_ci95(s1, n1, s2, n2)
         assert lo <= d <= hi
-        d2, lo2, hi2 = robustness.difference_ci95(s2, n2, s1, n1)
+        d2, lo2, hi2 = stats.difference_ci95(s2, n2, s1, n1)
         assert (d2, lo2, hi2) == pytest.approx((-d, -hi, -lo))
 
 
