@@ -110,11 +110,11 @@ def main(argv: list[str] | None = None) -> int:
              "constrained_steps": r.constrained_steps, **episode_story(r.episode.obs, r.episode.costs)}
             for r in worst
         ]  # fmt: skip
-        out[it] = summary
         summary["success_pct"] = 100 * float(np.mean([r.success for r in recs]))
         summary["violating_pct"] = (
             100 * sum(r.violating_steps for r in recs) / max(sum(r.constrained_steps for r in recs), 1)
         )
+        out[it] = summary
         same = summary.get("metrics_violations_per_episode")
         check = "" if same is None or args.overrides else f" (the metrics row: {same:.3f})"
         print(
