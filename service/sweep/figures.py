@@ -485,16 +485,16 @@ def fig_robustness(cells: Sequence[robustness.Cell]) -> Figure | None:
     fig, (ax_v, ax_s) = plt.subplots(1, 2, figsize=(12, 1.8 + 0.42 * len(lines)), sharey=True, layout="constrained")
     y0 = {line: len(lines) - 1 - i for i, line in enumerate(lines)}
     for c in cells:
-        si, hi = settings.index((c.p, c.k)), shields.index(c.shield)
-        y = y0[(c.name, c.radius)] + 0.4 - slot * (si * len(shields) + hi + 0.5)
-        colour, marker = f"C{si % 10}", markers[hi % len(markers)]
+        si, ki = settings.index((c.p, c.k)), shields.index(c.shield)
+        y = y0[(c.name, c.radius)] + 0.4 - slot * (si * len(shields) + ki + 0.5)
+        colour, marker = f"C{si % 10}", markers[ki % len(markers)]
         tag = f"p = {c.p:g}, k = {c.k}" + (f", {c.shield}" if len(shields) > 1 else "")
         on, off = robustness.violating_pct(c.on), robustness.violating_pct(c.off)
         ax_v.plot([off, on], [y, y], color=colour, lw=0.6, alpha=0.5)
         ax_v.plot(off, y, marker, mfc="none", color=colour, ms=5)
         ax_v.plot(on, y, marker, color=colour, ms=5, label=_once(ax_v, tag))
-        d, lo, hi_ = robustness.success_difference(c)
-        ax_s.errorbar(d, y, xerr=[[d - lo], [hi_ - d]], fmt=marker, color=colour, ms=5, capsize=2)
+        d, lo, hi = robustness.success_difference(c)
+        ax_s.errorbar(d, y, xerr=[[d - lo], [hi - d]], fmt=marker, color=colour, ms=5, capsize=2)
     ax_v.axvline(robustness.VIOLATING_GOAL, color="red", ls="--", lw=1, label="goal: under 0.5 %")
     ax_v.set_xscale("symlog", linthresh=0.1)
     ax_v.set_xlim(-0.02, 100)

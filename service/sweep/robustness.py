@@ -54,6 +54,10 @@ class Cell(NamedTuple):
         return {"random": "random actions", "bc": "BC start"}.get(self.policy, self.policy.rsplit("/", 1)[-1])
 
     @property
+    def where(self) -> str:
+        return f"{self.name}, r = {self.radius:g}, p = {self.p:g}, k = {self.k}"
+
+    @property
     def in_goal(self) -> bool:
         return (self.p, self.k) in GOAL_SETTINGS
 
@@ -203,10 +207,11 @@ COLUMNS = [
 #: Each goal of `Verdict`: what the summary calls it, the cell's measure and its unit, and its sign (a miss is
 #: worse the higher the measure times the sign).
 _GOALS = (
-    ("violating", "violating share under 0.5 % with the shield", lambda c: violating_pct(c.on), " %", 1),
-    ("success", "trained policies' success at most 5 points under", lambda c: success_difference(c)[0], "", -1),
-    ("changed", "at most 10 % of steps changed on policies inside unshielded", lambda c: changed_pct(c.on), " %", 1),
-)
+    ("violating", "violating share under 0.5 % with the shield", lambda c: violating_pct(c.on), "{:.2f} %", 1),
+    ("success", "trained policies' success at most 5 points under", lambda c: success_difference(c)[0], "{:+.1f}", -1),
+    ("changed", "at most 10 % of steps changed on policies inside unshielded", lambda c: changed_pct(c.on), "{:.2f} %",
+     1),
+)  # fmt: skip
 
 
 def summary(cells: Sequence[Cell]) -> str:
@@ -217,7 +222,7 @@ def summary(cells: Sequence[Cell]) -> str:
     for shield in shields:
         mine = [c for c in cells if c.shield == shield]
         who = f"`{shield}`: " if len(shields) > 1 else ""
-        for goal, text, measure, unit, sign in _GOALS:
+        for goal, text, measure, shown, sign in _GOALS:
             judged = [(c, ok) for c in mine if (ok := getattr(verdict(c), goal)) is not None]
             if not judged:
                 continue
@@ -225,8 +230,7 @@ def summary(cells: Sequence[Cell]) -> str:
             line = f"- {who}{text}: met in {len(judged) - len(missed)} of {len(judged)} cells"
             if missed:
                 w = max(missed, key=lambda c: sign * measure(c))
-                value = f"{measure(w):+.1f}" if goal == "success" else f"{measure(w):.2f}{unit}"
-                line += f"; worst {value} ({w.name}, r = {w.radius:g}, p = {w.p:g}, k = {w.k})"
+                line += f"; worst {shown.format(measure(w))} ({w.where})"
             lines.append(line)
         beyond = [c for c in mine if c.degradation]
         if beyond:
