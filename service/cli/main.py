@@ -14,6 +14,7 @@
     dexsafe bridge  --robot NAME --key FILE [--sim]   the robot-side bridge: policy + shield, ROS 2 messages
     dexsafe robot-sim --robot NAME                    the simulated robot (MuJoCo hand) the bridge drives
     dexsafe sweep   FILE [--dry-run] | --resume DIR   a sweep file's trainings on Ray Tune, each evaluated
+    dexsafe sweep --status DIR...                     where (detached) sweeps stand, and the time still to go
     dexsafe report  SWEEP_DIR... [--paper-logs DIR]   the paper's figures and a table from sweeps
 
 With no CONFIG, `dexsafe train` runs the `quickstart` preset (the README's quick start says how long it took).

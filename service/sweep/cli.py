@@ -40,6 +40,13 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--address", default=None, help="Ray cluster to join (default: RAY_ADDRESS, else embedded)")
     p.add_argument("--num-cpus", type=int, default=None, help="CPUs of the embedded Ray instance (default: all)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar: a line every 10 %% instead")
+    p.add_argument(
+        "--status",
+        nargs="+",
+        metavar="SWEEP_DIR",
+        help="where sweeps stand (e.g. detached ones), from their files: each trial's state, iterations, pace, and "
+        "the time still to go; a directory of sweep directories counts as all of them; runs nothing",
+    )
 
     p = sub.add_parser("report", help="figures (the paper's Fig. 3-5, the shield) and a table from sweeps")
     p.add_argument("sweep_dirs", nargs="+", metavar="SWEEP_DIR", help="one or more sweep directories")
@@ -121,6 +128,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from service.sweep.index import FINISHED, INDEX_FILE
     from service.sweep.tune import run_sweep
 
+    if args.status:
+        if args.file or args.resume or args.overrides or args.out or args.seeds or args.dry_run:
+            raise ConfigError("--status only reads sweep directories: give no FILE, --resume, --set, --seeds or --out")
+        from service.sweep.status import status_text, sweep_status
+
+        print(status_text(sweep_status(args.status)))
+        return 0
     if args.resume:
         if args.file or args.overrides or args.out:
             raise ConfigError("--resume runs the sweep as it started: give no FILE, --set or --out")

@@ -1,0 +1,196 @@
+"""`dexsafe sweep --status DIR...`: where detached sweeps stand, read from their files alone.
+
+A sweep started with `setsid nohup ... &` (or by `deploy/reproduce.sh run`) has no terminal. Its trials.csv is rewritten
+only at trial events, so it lags behind the training. This view reads every trial's own files instead. Nothing here
+imports Ray or MuJoCo, and nothing is written, so it is safe beside a running sweep:
+- its metrics.csv, one row per iteration done (each with `time/iteration`, seconds);
+- its evaluation.json, written last, which marks the trial finished.
+
+A trial is *running* while its metrics.csv changes, and *stopped* once the file is older than `STALE_ITERATIONS`
+iterations at the trial's own pace (at least `MIN_STALE_S`). That is also how a trial looks once its sweep's driver has
+died. At the planned iterations without evaluation.json, a recent file means *evaluating*, an old one *trained* (the
+sweep evaluates it when resumed). The time still to go is
+each unfinished trial's remaining iterations at its recent pace (the median of its last `PACE_ROWS` iterations). A
+pending trial takes its sweep's median pace, or that of all the given sweeps. Evaluations are not counted.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import statistics
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from service.config import ConfigError
+from service.sweep.index import FAILED, FINISHED, INDEX_FILE, PENDING, RUNNING, read_index
+from service.training.runs import METRICS_FILE
+
+EVALUATION_FILE = "evaluation.json"  # service.sweep.evaluate's, not imported: that module pulls in the rollouts
+PACE_ROWS = 20
+STALE_ITERATIONS = 5
+MIN_STALE_S = 300.0
+STOPPED, EVALUATING, TRAINED = "stopped", "evaluating", "trained"
+
+
+@dataclass(frozen=True)
+class TrialProgress:
+    sweep: str
+    trial: str
+    state: str  # pending, running, evaluating, stopped, trained, failed or finished
+    done: int
+    planned: int
+    pace_s: float | None  # seconds per iteration, the median of the last PACE_ROWS (None: no iteration yet)
+    idle_s: float | None  # seconds since metrics.csv last changed
+    success: float | None  # the last iteration's training success, %
+
+    @property
+    def left(self) -> int:
+        return 0 if self.state == FINISHED else max(0, self.planned - self.done)
+
+
+def _float(text: str | None) -> float | None:
+    try:
+        value = float(text) if text not in (None, "") else None
+    except ValueError:
+        return None
+    return value if value is not None and math.isfinite(value) else None
+
+
+def _metrics(path: Path) -> list[dict[str, str]]:
+    if not path.is_file():
+        return []
+    with path.open(newline="") as f:
+        # A row being appended as we read may be cut short (its missing fields read as None); blank lines are skipped.
+        return [r for r in csv.DictReader(f) if _float(r.get("iteration")) is not None]
+
+
+def _run_dir(sweep_dir: Path, row: dict[str, str]) -> Path:
+    """The trial's directory: where the index says, or, for a sweep copied elsewhere, its place under trials/."""
+    recorded = Path(row.get("run_dir") or "")
+    if row.get("run_dir") and recorded.is_dir():
+        return recorded
+    return sweep_dir / "trials" / row["trial"]
+
+
+def trial_progress(sweep_dir: Path, row: dict[str, str], now: float) -> TrialProgress:
+    run_dir = _run_dir(sweep_dir, row)
+    rows = _metrics(run_dir / METRICS_FILE)
+    planned = int(row.get("iterations") or 0)
+    paces = [p for p in (_float(r.get("time/iteration")) for r in rows[-PACE_ROWS:]) if p is not None]
+    pace = statistics.median(paces) if paces else None
+    idle = now - (run_dir / METRICS_FILE).stat().st_mtime if rows else None
+    success = _float(rows[-1].get("rollout/success_rate")) if rows else None
+    if (run_dir / EVALUATION_FILE).is_file():
+        state = FINISHED
+    elif not rows:
+        state = FAILED if row.get("status") == FAILED else PENDING
+    else:
+        assert idle is not None
+        fresh = idle <= max(MIN_STALE_S, STALE_ITERATIONS * (pace or 0.0))
+        trained = len(rows) >= planned
+        if fresh:
+            state = EVALUATING if trained else RUNNING
+        elif row.get("status") == FAILED:
+            state = FAILED
+        else:
+            state = TRAINED if trained else STOPPED
+    return TrialProgress(str(sweep_dir.name), row["trial"], state, len(rows), planned, pace, idle, success)
+
+
+def sweep_dirs(paths: Iterable[str | Path]) -> list[Path]:
+    """Each path is a sweep directory (it has trials.csv), or a directory of them (e.g. reproduce.sh's SWEEPS_DIR)."""
+    found: list[Path] = []
+    for p in map(Path, paths):
+        if (p / INDEX_FILE).is_file():
+            found.append(p)
+            continue
+        inner = sorted(d for d in p.iterdir() if (d / INDEX_FILE).is_file()) if p.is_dir() else []
+        if not inner:
+            raise ConfigError(f"{p} is not a sweep directory (no {INDEX_FILE}) and holds none")
+        found += inner
+    return found
+
+
+def sweep_status(paths: Iterable[str | Path], now: float | None = None) -> list[TrialProgress]:
+    now = time.time() if now is None else now
+    return [trial_progress(d, row, now) for d in sweep_dirs(paths) for row in read_index(d / INDEX_FILE)]
+
+
+def _duration(seconds: float) -> str:
+    minutes = seconds / 60
+    return f"{minutes:.0f} min" if minutes < 90 else f"{minutes / 60:.1f} h"
+
+
+def seconds_to_go(progress: Sequence[TrialProgress]) -> tuple[float, int]:
+    """The training time still to go at the recent pace, and how many unfinished trials had no pace to go by."""
+    known = [p.pace_s for p in progress if p.pace_s is not None]
+    overall = statistics.median(known) if known else None
+    per_sweep = {
+        s: statistics.median(v)
+        for s in {p.sweep for p in progress}
+        if (v := [p.pace_s for p in progress if p.sweep == s and p.pace_s is not None])
+    }
+    total, unknown = 0.0, 0
+    for p in progress:
+        if not p.left:
+            continue
+        pace = p.pace_s if p.pace_s is not None else per_sweep.get(p.sweep, overall)
+        if pace is None:
+            unknown += 1
+        else:
+            total += p.left * pace
+    return total, unknown
+
+
+def status_text(progress: Sequence[TrialProgress]) -> str:
+    lines: list[str] = []
+    width = max([len("trial"), *(len(p.trial) for p in progress)])
+    for sweep in dict.fromkeys(p.sweep for p in progress):
+        rows = [p for p in progress if p.sweep == sweep]
+        finished = sum(p.state == FINISHED for p in rows)
+        lines.append(f"sweep {sweep}: {finished}/{len(rows)} trials finished")
+        lines.append(f"  {'trial':<{width}}  {'state':<10}  {'iterations':>10}  {'s/it':>6}  {'success':>7}  last row")
+        for p in rows:
+            pace = f"{p.pace_s:6.1f}" if p.pace_s is not None else f"{'':>6}"
+            success = f"{p.success:6.1f}%" if p.success is not None else f"{'':>7}"
+            ago = f"{_duration(p.idle_s)} ago" if p.idle_s is not None and p.state != FINISHED else ""
+            lines.append(
+                f"  {p.trial:<{width}}  {p.state:<10}  {f'{p.done}/{p.planned}':>10}  {pace}  {success}  {ago}"
+            )
+    total, unknown = seconds_to_go(progress)
+    left = sum(p.left for p in progress)
+    trials_left = sum(p.state != FINISHED for p in progress)
+    summary = f"to go: {trials_left} of {len(progress)} trials, {left:,} iterations"
+    if left:
+        summary += f", about {_duration(total)} of training at their recent pace (evaluations not counted)"
+        if unknown:
+            summary += f"; {unknown} trials with no pace yet are not in that"
+    lines.append(summary)
+    stopped = [p for p in progress if p.state in (STOPPED, TRAINED, FAILED)]
+    if stopped:
+        names = sorted({p.sweep for p in stopped})
+        lines.append(
+            f"{len(stopped)} trials stopped, failed or not yet evaluated: `dexsafe sweep --resume DIR` continues them "
+            f"from their checkpoints ({', '.join(names)})"
+        )
+    return "\n".join(lines)
+
+
+__all__ = [
+    "EVALUATING",
+    "FAILED",
+    "FINISHED",
+    "PENDING",
+    "RUNNING",
+    "STOPPED",
+    "TRAINED",
+    "TrialProgress",
+    "seconds_to_go",
+    "status_text",
+    "sweep_dirs",
+    "sweep_status",
+    "trial_progress",
+]
