@@ -8,8 +8,10 @@ imports Ray or MuJoCo, and nothing is written, so it is safe beside a running sw
 
 A trial is *running* while its metrics.csv changes, and *stopped* once the file is older than `STALE_ITERATIONS`
 iterations at the trial's own pace (at least `MIN_STALE_S`). That is also how a trial looks once its sweep's driver has
-died. At the planned iterations without evaluation.json, a recent file means *evaluating*, an old one *trained* (the
-sweep evaluates it when resumed). The time still to go is
+died. A trial at its planned iterations without evaluation.json is *evaluating* (or waiting for a worker to) while the
+sweep's driver is alive, and *trained* otherwise (the sweep evaluates it when resumed). The evaluation writes nothing
+until it is done, so the driver's liveness is read from Ray Tune's experiment state, which the driver rewrites every
+few seconds (`SWEEP_DIR/tune/run-N/experiment_state-*.json`). The time still to go is
 each unfinished trial's remaining iterations at its recent pace (the median of its last `PACE_ROWS` iterations). A
 pending trial takes its sweep's median pace, or that of all the given sweeps. Evaluations are not counted.
 """
@@ -75,7 +77,13 @@ def _run_dir(sweep_dir: Path, row: dict[str, str]) -> Path:
     return sweep_dir / "trials" / row["trial"]
 
 
-def trial_progress(sweep_dir: Path, row: dict[str, str], now: float) -> TrialProgress:
+def driver_idle_s(sweep_dir: Path, now: float) -> float | None:
+    """Seconds since the sweep's Tune driver last wrote its experiment state (None: it never ran one)."""
+    states = list(sweep_dir.glob("tune/run-*/experiment_state-*.json"))
+    return now - max(p.stat().st_mtime for p in states) if states else None
+
+
+def trial_progress(sweep_dir: Path, row: dict[str, str], now: float, driver_alive: bool = False) -> TrialProgress:
     run_dir = _run_dir(sweep_dir, row)
     rows = _metrics(run_dir / METRICS_FILE)
     planned = int(row.get("iterations") or 0)
@@ -95,8 +103,10 @@ def trial_progress(sweep_dir: Path, row: dict[str, str], now: float) -> TrialPro
             state = EVALUATING if trained else RUNNING
         elif row.get("status") == FAILED:
             state = FAILED
+        elif trained:
+            state = EVALUATING if driver_alive else TRAINED
         else:
-            state = TRAINED if trained else STOPPED
+            state = STOPPED
     return TrialProgress(str(sweep_dir.name), row["trial"], state, len(rows), planned, pace, idle, success)
 
 
@@ -114,9 +124,18 @@ def sweep_dirs(paths: Iterable[str | Path]) -> list[Path]:
     return found
 
 
+def driver_alive(sweep_dir: Path, now: float) -> bool:
+    idle = driver_idle_s(sweep_dir, now)
+    return idle is not None and idle <= MIN_STALE_S
+
+
 def sweep_status(paths: Iterable[str | Path], now: float | None = None) -> list[TrialProgress]:
     now = time.time() if now is None else now
-    return [trial_progress(d, row, now) for d in sweep_dirs(paths) for row in read_index(d / INDEX_FILE)]
+    return [
+        trial_progress(d, row, now, driver_alive(d, now))
+        for d in sweep_dirs(paths)
+        for row in read_index(d / INDEX_FILE)
+    ]
 
 
 def _duration(seconds: float) -> str:

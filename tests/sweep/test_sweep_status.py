@@ -76,6 +76,18 @@ def test_states_and_paces_from_each_trials_files(sweeps):
     assert got["waiting"].pace_s is None and got["waiting"].idle_s is None
 
 
+def test_a_trained_trial_is_evaluating_while_its_sweeps_driver_writes_tunes_state(sweeps):
+    """The evaluation writes nothing until it is done; the driver rewrites Tune's experiment state every few seconds."""
+    state = sweeps / "a" / "tune" / "run-2" / "experiment_state-2026-12-24_21-48-05.json"
+    state.parent.mkdir(parents=True)
+    state.write_text("{}")
+    for idle, expected in [(30, "evaluating"), (301, "trained")]:  # MIN_STALE_S = 300
+        os.utime(state, (NOW - idle, NOW - idle))
+        got = {p.trial: p.state for p in sweep_status([sweeps / "a"], now=NOW)}
+        assert got["unevaluated"] == expected
+        assert (got["halted"], got["live"], got["done"]) == ("stopped", "running", "finished")  # as without it
+
+
 def test_time_to_go_worked_by_hand(sweeps):
     progress = sweep_status([sweeps], now=NOW)
     # live 6 x 25 + halted 2 x 1 + waiting 4 x 4 + broken 7 x 4 + later 10 x 4 (medians of 4, 25, 1, 3, 5: 4)
