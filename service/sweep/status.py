@@ -143,6 +143,10 @@ def _duration(seconds: float) -> str:
     return f"{minutes:.0f} min" if minutes < 90 else f"{minutes / 60:.1f} h"
 
 
+def _trials(n: int) -> str:
+    return f"{n} trial" if n == 1 else f"{n} trials"
+
+
 def seconds_to_go(progress: Sequence[TrialProgress]) -> tuple[float, int]:
     """The training time still to go at the recent pace, and how many unfinished trials had no pace to go by."""
     known = [p.pace_s for p in progress if p.pace_s is not None]
@@ -186,13 +190,13 @@ def status_text(progress: Sequence[TrialProgress]) -> str:
     if left:
         summary += f", about {_duration(total)} of training at their recent pace (evaluations not counted)"
         if unknown:
-            summary += f"; {unknown} trials with no pace yet are not in that"
+            summary += f"; {_trials(unknown)} with no pace yet {'is' if unknown == 1 else 'are'} not in that"
     lines.append(summary)
     stopped = [p for p in progress if p.state in (STOPPED, TRAINED, FAILED)]
     if stopped:
         names = sorted({p.sweep for p in stopped})
         lines.append(
-            f"{len(stopped)} trials stopped, failed or not yet evaluated: `dexsafe sweep --resume DIR` continues them "
+            f"{_trials(len(stopped))} stopped, failed or not yet evaluated: `dexsafe sweep --resume DIR` continues them "
             f"from their checkpoints ({', '.join(names)})"
         )
     return "\n".join(lines)

@@ -103,7 +103,7 @@ def test_a_pending_trial_with_no_pace_anywhere_is_left_out_and_said():
 
     progress = [TrialProgress("s", "t", "pending", 0, 200, None, None, None)]
     assert seconds_to_go(progress) == (0.0, 1)
-    assert "1 trials with no pace yet are not in that" in status_text(progress)
+    assert "1 trial with no pace yet is not in that" in status_text(progress)
 
 
 def test_the_command_reads_one_sweep_or_a_directory_of_them(sweeps, capsys):
