@@ -196,8 +196,8 @@ def status_text(progress: Sequence[TrialProgress]) -> str:
     if stopped:
         names = sorted({p.sweep for p in stopped})
         lines.append(
-            f"{_trials(len(stopped))} stopped, failed or not yet evaluated: `dexsafe sweep --resume DIR` continues them "
-            f"from their checkpoints ({', '.join(names)})"
+            f"{_trials(len(stopped))} stopped, failed or not yet evaluated: `dexsafe sweep --resume DIR` continues "
+            f"them from their checkpoints ({', '.join(names)})"
         )
     return "\n".join(lines)
 
