@@ -130,7 +130,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     if args.status:
         if args.file or args.resume or args.overrides or args.out or args.seeds or args.dry_run:
-            raise ConfigError("--status only reads sweep directories: give no FILE, --resume, --set, --seeds or --out")
+            raise ConfigError(
+                "--status only reads sweep directories: give no FILE, --resume, --set, --seeds, --out or --dry-run"
+            )
         from service.sweep.status import status_text, sweep_status
 
         print(status_text(sweep_status(args.status)))

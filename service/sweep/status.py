@@ -11,9 +11,11 @@ iterations at the trial's own pace (at least `MIN_STALE_S`). That is also how a 
 died. A trial at its planned iterations without evaluation.json is *evaluating* (or waiting for a worker to) while the
 sweep's driver is alive, and *trained* otherwise (the sweep evaluates it when resumed). The evaluation writes nothing
 until it is done, so the driver's liveness is read from Ray Tune's experiment state, which the driver rewrites every
-few seconds (`SWEEP_DIR/tune/run-N/experiment_state-*.json`). The time still to go is
-each unfinished trial's remaining iterations at its recent pace (the median of its last `PACE_ROWS` iterations). A
-pending trial takes its sweep's median pace, or that of all the given sweeps. Evaluations are not counted.
+few seconds (`SWEEP_DIR/tune/run-N/experiment_state-*.json`).
+
+The time still to go is each unfinished trial's remaining iterations at its recent pace (the median of its last
+`PACE_ROWS` iterations). A pending trial takes its sweep's median pace, or that of all the given sweeps. Evaluations are
+not counted.
 """
 
 from __future__ import annotations
