@@ -199,7 +199,7 @@ def status_text(progress: Sequence[TrialProgress]) -> str:
         names = sorted({p.sweep for p in stopped})
         lines.append(
             f"{_trials(len(stopped))} stopped, failed or not yet evaluated: `dexsafe sweep --resume DIR` continues "
-            f"them from their checkpoints ({', '.join(names)})"
+            f"{'it' if len(stopped) == 1 else 'them'} from the last checkpoint ({', '.join(names)})"
         )
     return "\n".join(lines)
 
