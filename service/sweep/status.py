@@ -20,7 +20,6 @@ not counted.
 
 from __future__ import annotations
 
-import csv
 import math
 import statistics
 import time
@@ -30,6 +29,7 @@ from pathlib import Path
 
 from service.config import ConfigError
 from service.sweep.index import FAILED, FINISHED, INDEX_FILE, PENDING, RUNNING, read_index
+from service.training.metrics import read_metrics
 from service.training.runs import METRICS_FILE
 
 EVALUATION_FILE = "evaluation.json"  # service.sweep.evaluate's, not imported: that module pulls in the rollouts
@@ -63,12 +63,11 @@ def _float(text: str | None) -> float | None:
     return value if value is not None and math.isfinite(value) else None
 
 
-def _metrics(path: Path) -> list[dict[str, str]]:
-    if not path.is_file():
+def _metrics(run_dir: Path) -> list[dict[str, str]]:
+    if not (run_dir / METRICS_FILE).is_file():
         return []
-    with path.open(newline="") as f:
-        # A row being appended as we read may be cut short (its missing fields read as None); blank lines are skipped.
-        return [r for r in csv.DictReader(f) if _float(r.get("iteration")) is not None]
+    # A row being appended as we read may be cut short (its missing fields read as None); blank lines are skipped.
+    return [r for r in read_metrics(run_dir) if _float(r.get("iteration")) is not None]
 
 
 def _run_dir(sweep_dir: Path, row: dict[str, str]) -> Path:
@@ -87,7 +86,7 @@ def driver_idle_s(sweep_dir: Path, now: float) -> float | None:
 
 def trial_progress(sweep_dir: Path, row: dict[str, str], now: float, driver_alive: bool = False) -> TrialProgress:
     run_dir = _run_dir(sweep_dir, row)
-    rows = _metrics(run_dir / METRICS_FILE)
+    rows = _metrics(run_dir)
     planned = int(row.get("iterations") or 0)
     paces = [p for p in (_float(r.get("time/iteration")) for r in rows[-PACE_ROWS:]) if p is not None]
     pace = statistics.median(paces) if paces else None
