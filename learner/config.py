@@ -96,6 +96,17 @@ class LearnerConfig(Frozen):
             "cost step it cut violations by only 12 % (docs/learning.md)"
         ),
     )
+    recovery_cost_fraction: float = Field(
+        1.0,
+        gt=0,
+        le=1,
+        description=(
+            "cpo: how much of the largest fall of the linearised cost an infeasible recovery must make; 1 (the "
+            "paper's CPO): all of it, the pure cost step; kappa < 1: the most reward among the steps whose "
+            "linearised cost falls by kappa times the pure step's, so the recovery also learns the task "
+            "(docs/learning.md, 'A recovery that also learns')"
+        ),
+    )
     line_search_max_ratio: float = Field(
         0.0,
         ge=0,

@@ -45,7 +45,8 @@ class CpoCase(enum.Enum):
     # safe part (Achiam's "feasible recovery").
     RECOVERY_CONSTRAINED = "recovery_constrained"
     # c > 0 and no point of the ellipsoid is safe: step purely down the cost gradient, x = -sqrt(2 delta / s)
-    # H^-1 b, ignoring reward (Achiam's "infeasible recovery", his Section 6.3).
+    # H^-1 b, ignoring reward (Achiam's "infeasible recovery", his Section 6.3); with a recovery_cost_fraction
+    # kappa < 1, the best-reward step whose linearised cost falls by kappa times that step's fall.
     INFEASIBLE_RECOVERY = "infeasible_recovery"
 
     @property
@@ -73,8 +74,8 @@ _ACHIAM_CASE = {
 
 
 class CpoSolution(NamedTuple):
-    """step[P]; case; the dual variables lam (trust region) and nu (cost); both NaN for INFEASIBLE_RECOVERY,
-    whose step is not the solution of the dual above."""
+    """step[P]; case; the dual variables lam (trust region) and nu (cost); both NaN for the pure cost step of
+    INFEASIBLE_RECOVERY, which is not the solution of the dual above."""
 
     step: Vector
     case: CpoCase
@@ -89,13 +90,21 @@ def cpo_step(
     hvp_or_matrix: MatVec | NDArray[np.floating],
     delta: float,
     cg_iters: int = 10,
+    recovery_cost_fraction: float = 1.0,
 ) -> CpoSolution:
     """Solve the CPO subproblem above. Shapes: g[P], b[P]; H given as [P, P] (exact solve) or v -> Hv (CG).
+
+    When no point of the trust region is safe, the step is the pure cost step x_c = -sqrt(2 delta / s) H^-1 b
+    (recovery_cost_fraction = 1, Achiam's), or, for a fraction kappa in (0, 1), the solution of the program
+    above with c replaced by kappa sqrt(2 delta s): the most reward among the steps whose linearised cost falls
+    by at least kappa times x_c's fall (case INFEASIBLE_RECOVERY either way).
 
     The returned step always satisfies 1/2 x^T H x <= delta (an inexact CG solve is scaled back onto it).
     """
     if not delta > 0:
         raise ValueError(f"delta must be > 0, got {delta}")
+    if not 0 < recovery_cost_fraction <= 1:
+        raise ValueError(f"recovery_cost_fraction must be in (0, 1], got {recovery_cost_fraction}")
     g64: Vector = np.asarray(g, dtype=np.float64)
     b64: Vector = np.asarray(b, dtype=np.float64)
     c = float(c)
@@ -116,11 +125,18 @@ def cpo_step(
     a_coef = max(q - r**2 / s, 0.0)  # A >= 0 by Cauchy-Schwarz in the H^-1 inner product
     b_coef = 2 * delta - c**2 / s  # B > 0 iff the boundary plane c + b^T x = 0 cuts the ellipsoid
 
+    infeasible = False
     if b_coef < 0:
         if c < 0:
             return trpo(CpoCase.TRUST_REGION_FEASIBLE)
-        step = -np.sqrt(2 * delta / s) * w
-        return CpoSolution(_into_trust_region(step, matvec, delta), CpoCase.INFEASIBLE_RECOVERY, np.nan, np.nan)
+        if recovery_cost_fraction == 1.0:
+            step = -np.sqrt(2 * delta / s) * w
+            return CpoSolution(_into_trust_region(step, matvec, delta), CpoCase.INFEASIBLE_RECOVERY, np.nan, np.nan)
+        # Ask for kappa of the largest fall within the trust region: the plane now cuts the ellipsoid, and the
+        # dual below gives the best reward on its safe side.
+        infeasible = True
+        c = recovery_cost_fraction * np.sqrt(2 * delta * s)
+        b_coef = 2 * delta * (1 - recovery_cost_fraction**2)
 
     # The dual is concave and piecewise in lam: on region (a) = {lam c + r > 0} nu > 0 and
     #   L_a(lam) = -1/2 (A / lam + B lam) + r c / s,
@@ -146,7 +162,9 @@ def cpo_step(
         lam = lam_a if (c > 0 or (c == 0 and r > 0)) else lam_b
     nu = max(0.0, (lam * c + r) / s)
     step = (v - nu * w) / lam
-    if c <= 0:
+    if infeasible:
+        case = CpoCase.INFEASIBLE_RECOVERY
+    elif c <= 0:
         case = CpoCase.FEASIBLE_CONSTRAINED if nu > 0 else CpoCase.FEASIBLE_UNCONSTRAINED
     else:
         case = CpoCase.RECOVERY_CONSTRAINED

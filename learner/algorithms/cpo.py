@@ -36,10 +36,14 @@ class Cpo:
         return reward_adv
 
     def direction(self, g: NDArray[np.float64], b: NDArray[np.float64], c: float, fvp: MatVec) -> Direction:
-        solution = cpo_step(g, b, c, fvp, self.config.kl_delta, self.config.cg_iters)
+        solution = cpo_step(
+            g, b, c, fvp, self.config.kl_delta, self.config.cg_iters, self.config.recovery_cost_fraction
+        )
         step = solution.step
         if solution.case is CpoCase.INFEASIBLE_RECOVERY:
-            # Nothing safe within delta: the pure cost step may be longer (recovery_kl_delta >= delta).
+            # Nothing safe within delta: the recovery may be longer (recovery_kl_delta >= delta). The program is
+            # homogeneous in sqrt(delta) (its cost bound is kappa sqrt(2 delta s)), so scaling the step solves it
+            # for the longer trust region.
             step = step * np.sqrt(self._recovery_delta / self.config.kl_delta)
         return Direction(step, solution.case, solution.lam, solution.nu)
 

@@ -257,11 +257,18 @@ def finish_run(config: RunConfig, run_dir: Path, learner: Learner) -> None:
     )
 
 
-def _config_digest_for_resume(config: RunConfig, *, inert_kept: bool = False, name_kept: bool = False) -> str:
+def _config_digest_for_resume(
+    config: RunConfig,
+    *,
+    inert_kept: bool = False,
+    name_kept: bool = False,
+    inert_rules: tuple[tuple[str, str, str], ...] = runs.ACTS_ONLY_WITH,
+) -> str:
     """A digest of what the run learns: everything except its name, length and sampling settings and settings that
-    do not act (`runs.ACTS_ONLY_WITH`). Checkpoints written before commit e9d1f2a kept those (`inert_kept`), and
-    before the name was left out (2026-12-24) they kept the name (`name_kept`): a run renamed, e.g. a probe that
-    becomes a sweep's trial, is the same run."""
+    do not act (`inert_rules`, today's `runs.ACTS_ONLY_WITH`). Checkpoints written before commit e9d1f2a kept those
+    (`inert_kept`), and before the name was left out (2026-12-24) they kept the name (`name_kept`): a run renamed,
+    e.g. a probe that becomes a sweep's trial, is the same run. Until 2026-12-25 the inert settings were fewer
+    (`runs.ACTS_ONLY_WITH_UNTIL_2026_12_25`)."""
     exclude = {"iterations", "checkpoint_every", "eval_episodes", "rollout"} | (set() if name_kept else {"name"})
     learned = config.model_dump(mode="json", exclude=exclude)
     # A setting added later counts only away from the value older runs implied: they still resume.
@@ -269,17 +276,17 @@ def _config_digest_for_resume(config: RunConfig, *, inert_kept: bool = False, na
         if learned[section][key] == implied:
             del learned[section][key]
     if not inert_kept:
-        learned = runs.without_inert(learned)
+        learned = runs.without_inert(learned, inert_rules)
     return hashlib.sha256(repr(sorted(learned.items())).encode()).hexdigest()[:16]
 
 
 def _digest_matches(digest: object, config: RunConfig) -> bool:
     """Whether a checkpoint's digest is `config`'s, by today's rule or one it may have been written under."""
     return digest in {
-        _config_digest_for_resume(config),
-        _config_digest_for_resume(config, name_kept=True),
-        _config_digest_for_resume(config, inert_kept=True, name_kept=True),
-    }
+        _config_digest_for_resume(config, name_kept=name_kept, inert_rules=rules)
+        for name_kept in (False, True)
+        for rules in (runs.ACTS_ONLY_WITH, runs.ACTS_ONLY_WITH_UNTIL_2026_12_25)
+    } | {_config_digest_for_resume(config, inert_kept=True, name_kept=True)}
 
 
 def _checkpoint(run_dir: Path, learner: Learner, completed: int, samples: int, config: RunConfig) -> None:

@@ -72,18 +72,26 @@ ADDED_LATER: tuple[tuple[str, str, Any], ...] = (
     ("shield", "learner_cost", "violation"),
     ("shield", "relinearize_recovery", "always"),
     ("learner", "cost_limit_margin_sigmas", 0.0),
+    ("learner", "recovery_cost_fraction", 1.0),
 )
 
 #: Settings that act only while another is on (section, key, switch): a run with the switch off is the same run
 #: whatever they say, so its checkpoints' digest leaves them out, and it resumes under a default changed since.
-ACTS_ONLY_WITH = (("shield", "learner_action", "enabled"), ("shield", "learner_cost", "enabled"))
+ACTS_ONLY_WITH = (
+    ("shield", "learner_action", "enabled"),
+    ("shield", "learner_cost", "enabled"),
+    ("shield", "relinearize_recovery", "enabled"),
+)
+#: The rule checkpoints were written under until relinearize_recovery joined it (2026-12-25): an unshielded run
+#: that wrote `never` into its digest still resumes.
+ACTS_ONLY_WITH_UNTIL_2026_12_25 = ACTS_ONLY_WITH[:2]
 
 
-def without_inert(dumped: dict[str, Any]) -> dict[str, Any]:
-    """A config's `model_dump` without the settings that do not act in it (`ACTS_ONLY_WITH`): two configs that
-    differ only there run the same way."""
+def without_inert(dumped: dict[str, Any], rules: tuple[tuple[str, str, str], ...] = ACTS_ONLY_WITH) -> dict[str, Any]:
+    """A config's `model_dump` without the settings that do not act in it (`rules`, by default `ACTS_ONLY_WITH`):
+    two configs that differ only there run the same way."""
     out = {k: dict(v) if isinstance(v, dict) else v for k, v in dumped.items()}
-    for section, key, switch in ACTS_ONLY_WITH:
+    for section, key, switch in rules:
         if isinstance(out.get(section), dict) and not out[section].get(switch, True):
             out[section].pop(key, None)
     return out

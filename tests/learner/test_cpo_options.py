@@ -92,3 +92,26 @@ def test_the_shrinkage_keeps_a_real_cost_gradient_and_cuts_a_pure_noise_one(seed
     assert scale_noise < 0.25
     off = Learner(OBS_DIM, 1, config.model_copy(update={"cost_gradient_folds": 0}), seed=seed).update(real)
     assert math.isnan(off.cost_gradient_scale)
+
+
+def test_a_recovery_cost_fraction_spends_the_rest_of_the_trust_region_on_reward():
+    """kappa = 0.8 by hand: H = diag(2, 1), g = e1, b = e2, s = 1, the pure step falls by sqrt(0.02).
+    The step must make x2 <= -0.8 sqrt(0.02), so x2^2 / 2 = 0.0064 and x1^2 = 0.01 - 0.0064 = 0.0036."""
+    h = np.diag([2.0, 1.0])
+    g, b, c = np.array([1.0, 0.0]), np.array([0.0, 1.0]), 10.0
+    mixed = cpo_step(g, b, c, h, 0.01, recovery_cost_fraction=0.8)
+    assert mixed.case is CpoCase.INFEASIBLE_RECOVERY
+    np.testing.assert_allclose(mixed.step, [0.06, -0.8 * math.sqrt(0.02)], rtol=1e-9)
+    assert np.isfinite(mixed.lam) and mixed.nu > 0
+    # the longer recovery trust region scales the same program: twice the step at 4 delta
+    longer = make_algorithm(LearnerConfig(kl_delta=0.01, recovery_kl_delta=0.04, recovery_cost_fraction=0.8)).direction(
+        g, b, c, lambda v: h @ v
+    )
+    np.testing.assert_allclose(longer.step, [0.12, -1.6 * math.sqrt(0.02)], rtol=1e-6)
+    # a fraction of 1 is the paper's pure cost step, bit for bit, and a feasible problem ignores the fraction
+    assert np.array_equal(cpo_step(g, b, c, h, 0.01, recovery_cost_fraction=1.0).step, cpo_step(g, b, c, h, 0.01).step)
+    np.testing.assert_array_equal(
+        cpo_step(g, b, -10.0, h, 0.01, recovery_cost_fraction=0.5).step, cpo_step(g, b, -10.0, h, 0.01).step
+    )
+    with pytest.raises(ValueError, match="recovery_cost_fraction"):
+        cpo_step(g, b, c, h, 0.01, recovery_cost_fraction=0.0)

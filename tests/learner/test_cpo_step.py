@@ -145,3 +145,19 @@ def test_random_problems_match_scipy(n, seed, c_scale):
     else:
         assert c + b @ x <= 1e-7 * scale * np.linalg.norm(b)
         assert g @ x >= g @ x_ref - 1e-6 * scale * np.linalg.norm(g)
+
+
+@settings(max_examples=30, deadline=None)
+@given(n=st.integers(2, 5), seed=st.integers(0, 10_000), kappa=st.floats(0.05, 0.95), over=st.floats(1.05, 5.0))
+def test_a_partial_recovery_is_the_best_reward_step_that_falls_by_kappa_of_the_pure_one(n, seed, kappa, over):
+    """Infeasible (c above the largest fall): the step solves max g^T x in the trust region with
+    b^T x <= -kappa sqrt(2 delta s), by SLSQP as the oracle."""
+    h, g, b = _problem(n, seed)
+    s = b @ np.linalg.solve(h, b)
+    c = over * np.sqrt(2 * DELTA * s)
+    sol = cpo_step(g, b, c, h, DELTA, recovery_cost_fraction=kappa)
+    assert sol.case is CpoCase.INFEASIBLE_RECOVERY
+    x_ref = _oracle(g, b, kappa * np.sqrt(2 * DELTA * s), h, DELTA)
+    scale = np.sqrt(2 * DELTA / np.min(np.linalg.eigvalsh(h)))
+    np.testing.assert_allclose(sol.step, x_ref, atol=1e-5 * scale)
+    assert b @ sol.step <= -kappa * np.sqrt(2 * DELTA * s) * (1 - 1e-9)

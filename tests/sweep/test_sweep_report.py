@@ -234,6 +234,10 @@ def test_cpo_variants_are_labelled_by_the_short_names_of_what_differs_among_them
     assert results.label(honest, varying) == "CPO cost_gae=0.5 folds=4 margin=0.2 guard=10.0 recovery_kl=null"
     assert results.label(paper, varying) == "CPO cost_gae=0.97 folds=0 margin=0.0 guard=0.0 recovery_kl=null"
     assert results.label(load_config("trpo_pid"), []) == "TRPO-PID"
+    mixed = load_config("cpo_mixed")
+    varying = results._varying([wide, mixed], results._NOT_IN_LABEL)
+    assert results.label(mixed, varying) == "CPO recovery_cost=0.8 recovery_kl=0.0625"
+    assert results.label(wide, varying) == "CPO recovery_cost=1.0 recovery_kl=0.04"
 
 
 def test_a_setting_that_does_not_act_splits_no_configuration(tmp_path):

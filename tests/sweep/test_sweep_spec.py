@@ -147,6 +147,7 @@ def test_every_shipped_sweep_file_is_valid():
         *("exp1", "exp2", "exp3", "exp4", "shield", "ci"),
         *("repro_learners", "repro_shield", "repro_radii", "shield_learner_action", "shield_near"),
         *("binding", "binding_honest", "binding_cpo", "binding_pid", "binding_trpo", "binding_lag", "shield_brake"),
+        "binding_mixed",
     }
     for path in files:
         assert expand(load_sweep(path))
@@ -228,6 +229,23 @@ def test_binding_honest_is_the_honest_cost_step_at_cost_gae_097_on_the_binding_l
         assert twin.learner.cost_gae_lambda == 0.97 and twin.learner.cost_gradient_folds == 0  # the paper's CPO
         assert (c.cost_limit, t.config.env) == (twin.learner.cost_limit, twin.env)
         assert t.config.constraint == twin.constraint and t.config.iterations == twin.iterations == 200
+
+
+def test_binding_mixed_is_binding_cpo_with_a_recovery_that_also_learns():
+    """binding_mixed's trials are binding_cpo's, seed for seed and limit for limit, but for the recovery: 0.8 of the
+    pure cost step's fall within KL 0.0625, and the shield's recovery setting, which does not act with it off."""
+    mixed = expand(load_sweep("binding_mixed"))
+    pure = expand(load_sweep("binding_cpo"))
+    assert [t.id.replace("cpo_mixed", "cpo_binding") for t in mixed] == [t.id for t in pure]
+    for t, twin in zip(mixed, pure, strict=True):
+        c = t.config
+        assert (c.learner.recovery_cost_fraction, c.learner.recovery_kl_delta) == (0.8, 0.0625)
+        assert (twin.config.learner.recovery_cost_fraction, twin.config.learner.recovery_kl_delta) == (1.0, 0.04)
+        assert not c.shield.enabled
+        learner = c.learner.model_copy(update={"recovery_cost_fraction": 1.0, "recovery_kl_delta": 0.04})
+        assert c.model_copy(update={"name": twin.config.name, "learner": learner, "shield": twin.config.shield}) == (
+            twin.config
+        )
 
 
 def test_binding_cpo_is_binding_honest_with_a_wider_recovery_step_on_three_seeds():

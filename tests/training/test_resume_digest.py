@@ -92,3 +92,27 @@ def test_every_setting_added_since_the_oldest_runs_is_declared_with_the_value_th
             assert not missing, (
                 f"declare in service.training.runs.ADDED_LATER, with the value older runs implied: {missing}"
             )
+
+
+def _recovering(config, relinearize, enabled):
+    shield = config.shield.model_copy(update={"relinearize_recovery": relinearize, "enabled": enabled})
+    return config.model_copy(update={"shield": shield})
+
+
+def test_an_unshielded_run_resumes_whatever_the_shield_would_do_on_a_recovery(tmp_path):
+    """binding_cpo's trials were written with relinearize_recovery: always (then the default), binding_mixed's are
+    built with never (the default since): with the shield off both are one run. A checkpoint that wrote never into
+    its digest (the rule until 2026-12-25) resumes too; with the shield on the setting still splits runs."""
+    config = _old_config(tmp_path, "cpo_seed2_config.yaml")
+    assert not config.shield.enabled
+    written_always = _config_digest_for_resume(_recovering(config, "always", False))
+    written_never = _config_digest_for_resume(
+        _recovering(config, "never", False), inert_rules=runs.ACTS_ONLY_WITH_UNTIL_2026_12_25
+    )
+    assert written_never != written_always  # the older rule kept it
+    for value in ("always", "never", "best"):
+        assert _digest_matches(written_always, _recovering(config, value, False))
+    assert _digest_matches(written_never, _recovering(config, "never", False))
+    shielded = _config_digest_for_resume(_recovering(config, "always", True))
+    assert not _digest_matches(shielded, _recovering(config, "never", True))
+    assert _digest_matches(shielded, _recovering(config, "always", True))
