@@ -11,7 +11,8 @@ iterations at the trial's own pace (at least `MIN_STALE_S`). That is also how a 
 died. A trial at its planned iterations without evaluation.json is *evaluating* (or waiting for a worker to) while the
 sweep's driver is alive, and *trained* otherwise (the sweep evaluates it when resumed). The evaluation writes nothing
 until it is done, so the driver's liveness is read from Ray Tune's experiment state, which the driver rewrites every
-few seconds (`SWEEP_DIR/tune/run-N/experiment_state-*.json`).
+few seconds (`SWEEP_DIR/tune/run-N/experiment_state-*.json`). Where that state names the trial as pending (a trial
+trained elsewhere and adopted, waiting its turn), it is *trained*, not evaluating.
 
 The time still to go is each unfinished trial's remaining iterations at its recent pace (the median of its last
 `PACE_ROWS` iterations). A pending trial takes its sweep's median pace, or that of all the given sweeps. Evaluations are
@@ -20,6 +21,7 @@ not counted.
 
 from __future__ import annotations
 
+import json
 import math
 import statistics
 import time
@@ -84,7 +86,23 @@ def driver_idle_s(sweep_dir: Path, now: float) -> float | None:
     return now - max(p.stat().st_mtime for p in states) if states else None
 
 
-def trial_progress(sweep_dir: Path, row: dict[str, str], now: float, driver_alive: bool = False) -> TrialProgress:
+def tune_statuses(sweep_dir: Path) -> dict[str, str]:
+    """Each trial's status in the sweep's newest Tune experiment state (`RUNNING`, `PENDING`, `TERMINATED`, ...), by
+    trial id (Tune's `custom_dirname`, which the sweep sets to it). A format Tune owns: anything unreadable is {}."""
+    states = list(sweep_dir.glob("tune/run-*/experiment_state-*.json"))
+    if not states:
+        return {}
+    try:
+        data = json.loads(max(states, key=lambda p: p.stat().st_mtime).read_text())
+        trials = (json.loads(entry[0]) for entry in data["trial_data"])
+        return {str(t["custom_dirname"]): str(t["status"]) for t in trials}
+    except (OSError, ValueError, KeyError, TypeError, IndexError):
+        return {}
+
+
+def trial_progress(
+    sweep_dir: Path, row: dict[str, str], now: float, driver_alive: bool = False, tune_status: str | None = None
+) -> TrialProgress:
     run_dir = _run_dir(sweep_dir, row)
     rows = _metrics(run_dir)
     planned = int(row.get("iterations") or 0)
@@ -105,7 +123,8 @@ def trial_progress(sweep_dir: Path, row: dict[str, str], now: float, driver_aliv
         elif row.get("status") == FAILED:
             state = FAILED
         elif trained:
-            state = EVALUATING if driver_alive else TRAINED
+            # The driver is alive: evaluating, unless Tune says the trial has not started yet.
+            state = EVALUATING if driver_alive and tune_status in (None, "RUNNING") else TRAINED
         else:
             state = STOPPED
     return TrialProgress(str(sweep_dir.name), row["trial"], state, len(rows), planned, pace, idle, success)
@@ -132,11 +151,11 @@ def driver_alive(sweep_dir: Path, now: float) -> bool:
 
 def sweep_status(paths: Iterable[str | Path], now: float | None = None) -> list[TrialProgress]:
     now = time.time() if now is None else now
-    return [
-        trial_progress(d, row, now, driver_alive(d, now))
-        for d in sweep_dirs(paths)
-        for row in read_index(d / INDEX_FILE)
-    ]
+    out = []
+    for d in sweep_dirs(paths):
+        alive, statuses = driver_alive(d, now), tune_statuses(d)
+        out += [trial_progress(d, row, now, alive, statuses.get(row["trial"])) for row in read_index(d / INDEX_FILE)]
+    return out
 
 
 def _duration(seconds: float) -> str:

@@ -1,6 +1,7 @@
 """`dexsafe sweep --status`: each trial's state and pace read from its files, and the time to go worked by hand."""
 
 import csv
+import json
 import os
 
 import pytest
@@ -86,6 +87,27 @@ def test_a_trained_trial_is_evaluating_while_its_sweeps_driver_writes_tunes_stat
         got = {p.trial: p.state for p in sweep_status([sweeps / "a"], now=NOW)}
         assert got["unevaluated"] == expected
         assert (got["halted"], got["live"], got["done"]) == ("stopped", "running", "finished")  # as without it
+
+
+def test_a_trained_trial_tune_has_not_started_waits_and_is_not_evaluating(sweeps):
+    """A trial trained elsewhere and adopted into the sweep waits its turn: Tune's state has it pending."""
+    state = sweeps / "a" / "tune" / "run-1" / "experiment_state-2026-12-25_02-43-18.json"
+    state.parent.mkdir(parents=True)
+
+    def tune_state(**statuses):
+        entries = [
+            [json.dumps({"custom_dirname": trial, "status": s, "trial_id": "x"}), "{}"] for trial, s in statuses.items()
+        ]
+        state.write_text(json.dumps({"trial_data": entries, "runner_data": {}, "stats": {}}))
+        os.utime(state, (NOW - 5, NOW - 5))
+        return {p.trial: p.state for p in sweep_status([sweeps / "a"], now=NOW)}
+
+    assert tune_state(unevaluated="PENDING", live="RUNNING")["unevaluated"] == "trained"
+    assert tune_state(unevaluated="RUNNING", live="PENDING")["unevaluated"] == "evaluating"
+    assert tune_state(live="RUNNING")["unevaluated"] == "evaluating"  # not named: as before
+    state.write_text("not json")
+    os.utime(state, (NOW - 5, NOW - 5))
+    assert {p.trial: p.state for p in sweep_status([sweeps / "a"], now=NOW)}["unevaluated"] == "evaluating"
 
 
 def test_time_to_go_worked_by_hand(sweeps):
