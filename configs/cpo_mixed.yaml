@@ -1,8 +1,9 @@
 # CPO for a limit that binds (issue 34), after cpo_binding: its infeasible-recovery step no longer descends the cost
 # alone. It takes the most reward among the steps whose linearised cost falls by 0.8 times the pure cost step's, in
-# a trust region of 0.0625 (so the fall it asks for, 0.8 x sqrt(0.0625 / 0.04), is cpo_binding's). In 40 iterations
-# at r = 0.03, cl = 0.05 on seeds 1 and 2 it held training success at 80-86 % where cpo_binding's was 48-53 %, and
-# was 1.1-5.2 violations per episode lower (docs/learning.md, "A recovery that also learns").
+# a trust region of 0.0625 (so the fall it asks for, 0.8 x sqrt(0.0625 / 0.04), is cpo_binding's). At r = 0.03,
+# cl = 0.05 on seeds 1 and 2, over iterations 30-39, its training success was 80-86 % where cpo_binding's was 49-52 %,
+# with 1.1-5.0 fewer violations per episode; over 200 iterations it reached 90 % success at 35 and 53 (docs/learning.md,
+# "A recovery that also learns").
 extends: cpo_binding
 name: cpo_mixed_r005
 learner:
