@@ -422,6 +422,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         if args.command == "rollout":
             return cmd_rollout(config, args.episodes, args.policy)
+    except BrokenPipeError:
+        # The reader went away (`dexsafe sweep --status DIR | head`): not an error to report. Point stdout at
+        # /dev/null so that the interpreter's last flush does not fail again.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141  # 128 + SIGPIPE, as a shell reports a command its pipe's reader closed on
     except (ValueError, OSError) as e:
         # Bad input (config, files, checkpoints, demonstrations) is a message, not a traceback; set
         # DEXSAFE_DEBUG=1 to see where it came from.

@@ -140,3 +140,24 @@ def test_eval_writes_one_file_per_setting():
     perturbed = ["env.plant_scale=0.2", "env.plant_delay=1", "env.plant_seed=3"]
     assert eval_suffix(load_config("cpo", perturbed)) == "_plant_p0.2_k1_s3"
     assert eval_suffix(load_config("cpo", [*perturbed, "shield.enabled=true"])) == "_shield_plant_p0.2_k1_s3"
+
+
+def test_a_reader_that_stops_reading_is_no_error():
+    """`dexsafe config cpo | head -1`: the pipe's reader is gone before dexsafe writes. No message, no traceback,
+    and the shell's status for a command cut off by its pipe (141)."""
+    import subprocess
+    import sys
+
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # every write to the pipe now fails with EPIPE
+    try:
+        r = subprocess.run(
+            [sys.executable, "-m", "service.cli", "config", "cpo"],
+            stdout=write_end,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=120,
+        )
+    finally:
+        os.close(write_end)
+    assert r.returncode == 141 and r.stderr == "", r.stderr
