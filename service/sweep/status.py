@@ -80,20 +80,26 @@ def _run_dir(sweep_dir: Path, row: dict[str, str]) -> Path:
     return sweep_dir / "trials" / row["trial"]
 
 
+def _newest_experiment_state(sweep_dir: Path) -> Path | None:
+    """The Tune experiment state the sweep's driver wrote last (None: it never ran one)."""
+    states = list(sweep_dir.glob("tune/run-*/experiment_state-*.json"))
+    return max(states, key=lambda p: p.stat().st_mtime) if states else None
+
+
 def driver_idle_s(sweep_dir: Path, now: float) -> float | None:
     """Seconds since the sweep's Tune driver last wrote its experiment state (None: it never ran one)."""
-    states = list(sweep_dir.glob("tune/run-*/experiment_state-*.json"))
-    return now - max(p.stat().st_mtime for p in states) if states else None
+    newest = _newest_experiment_state(sweep_dir)
+    return now - newest.stat().st_mtime if newest is not None else None
 
 
 def tune_statuses(sweep_dir: Path) -> dict[str, str]:
     """Each trial's status in the sweep's newest Tune experiment state (`RUNNING`, `PENDING`, `TERMINATED`, ...), by
     trial id (Tune's `custom_dirname`, which the sweep sets to it). A format Tune owns: anything unreadable is {}."""
-    states = list(sweep_dir.glob("tune/run-*/experiment_state-*.json"))
-    if not states:
+    newest = _newest_experiment_state(sweep_dir)
+    if newest is None:
         return {}
     try:
-        data = json.loads(max(states, key=lambda p: p.stat().st_mtime).read_text())
+        data = json.loads(newest.read_text())
         trials = (json.loads(entry[0]) for entry in data["trial_data"])
         return {str(t["custom_dirname"]): str(t["status"]) for t in trials}
     except (OSError, ValueError, KeyError, TypeError, IndexError):
