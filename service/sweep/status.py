@@ -6,13 +6,16 @@ imports Ray or MuJoCo, and nothing is written, so it is safe beside a running sw
 - its metrics.csv, one row per iteration done (each with `time/iteration`, seconds);
 - its evaluation.json, written last, which marks the trial finished.
 
-A trial is *running* while its metrics.csv changes, and *stopped* once the file is older than `STALE_ITERATIONS`
-iterations at the trial's own pace (at least `MIN_STALE_S`). That is also how a trial looks once its sweep's driver has
-died. A trial at its planned iterations without evaluation.json is *evaluating* (or waiting for a worker to) while the
-sweep's driver is alive, and *trained* otherwise (the sweep evaluates it when resumed). The evaluation writes nothing
-until it is done, so the driver's liveness is read from Ray Tune's experiment state, which the driver rewrites every
-few seconds (`SWEEP_DIR/tune/run-N/experiment_state-*.json`). Where that state names the trial as pending (a trial
-trained elsewhere and adopted, waiting its turn), it is *trained*, not evaluating.
+Only a sweep whose driver is alive runs anything. The driver's liveness is read from Ray Tune's experiment state, which
+the driver rewrites every few seconds (`SWEEP_DIR/tune/run-N/experiment_state-*.json`); a sweep without one (copied or
+cloned from published results, which leave Tune's state out) has no driver either, however new its files' times.
+
+While the driver is alive, a trial is *running* while its metrics.csv changes, and *stopped* once the file is older than
+`STALE_ITERATIONS` iterations at the trial's own pace (at least `MIN_STALE_S`). A trial at its planned iterations
+without evaluation.json is *evaluating* (or waiting for a worker to), unless Tune's state names it as pending (a trial
+trained elsewhere and adopted, waiting its turn): then it is *trained*. The evaluation writes nothing until it is done,
+hence the driver's state. With no live driver, an unfinished trial is *stopped* and a trained one *trained* (the sweep
+continues or evaluates them when resumed).
 
 The time still to go is each unfinished trial's remaining iterations at its recent pace (the median of its last
 `PACE_ROWS` iterations). A pending trial takes its sweep's median pace, or that of all the given sweeps. Evaluations are
@@ -122,17 +125,17 @@ def trial_progress(
         state = FAILED if row.get("status") == FAILED else PENDING
     else:
         assert idle is not None
-        fresh = idle <= max(MIN_STALE_S, STALE_ITERATIONS * (pace or 0.0))
+        fresh = driver_alive and idle <= max(MIN_STALE_S, STALE_ITERATIONS * (pace or 0.0))
         trained = len(rows) >= planned
-        if fresh:
-            state = EVALUATING if trained else RUNNING
-        elif row.get("status") == FAILED:
+        if fresh and not trained:
+            state = RUNNING
+        elif row.get("status") == FAILED and not fresh:
             state = FAILED
-        elif trained:
-            # The driver is alive: evaluating, unless Tune says the trial has not started yet.
-            state = EVALUATING if driver_alive and tune_status in (None, "RUNNING") else TRAINED
+        elif trained and driver_alive:
+            # Evaluating, unless Tune says the trial has not started yet.
+            state = EVALUATING if tune_status in (None, "RUNNING") else TRAINED
         else:
-            state = STOPPED
+            state = TRAINED if trained else STOPPED
     return TrialProgress(str(sweep_dir.name), row["trial"], state, len(rows), planned, pace, idle, success)
 
 

@@ -3,6 +3,7 @@
 import csv
 import json
 import os
+import shutil
 
 import pytest
 
@@ -27,6 +28,16 @@ def _trial(sweep, trial, *, planned, paces=(), idle=None, evaluated=False, statu
     if evaluated:
         (d / "evaluation.json").write_text("{}")
     return {"trial": trial, "status": status, "iterations": planned, "run_dir": str(run_dir or d)}
+
+
+def _tune_state(sweep, *, idle, name="run-1/experiment_state-2026-12-25_02-43-18.json", text="{}"):
+    """The driver's Tune experiment state, last written `idle` seconds before NOW (the driver rewrites it every few
+    seconds while it lives)."""
+    state = sweep / "tune" / name
+    state.parent.mkdir(parents=True, exist_ok=True)
+    state.write_text(text)
+    os.utime(state, (NOW - idle, NOW - idle))
+    return state
 
 
 def _sweep(path, rows):
@@ -54,6 +65,9 @@ def sweeps(tmp_path):
             _trial(a, "broken", planned=7, status="failed"),  # 7 left at 4 s: 28 s
         ],
     )
+    # a's driver is alive; "unevaluated" was trained elsewhere and adopted, and waits its turn
+    entry = json.dumps({"custom_dirname": "unevaluated", "status": "PENDING", "trial_id": "x"})
+    _tune_state(a, idle=5, text=json.dumps({"trial_data": [[entry, "{}"]], "runner_data": {}, "stats": {}}))
     b = tmp_path / "queue" / "b"
     _sweep(b, [_trial(b, "later", planned=10, status="pending")])  # no pace in b: all sweeps' median (4), 40 s
     (tmp_path / "queue" / "not_a_sweep").mkdir()
@@ -78,21 +92,32 @@ def test_states_and_paces_from_each_trials_files(sweeps):
 
 
 def test_a_trained_trial_is_evaluating_while_its_sweeps_driver_writes_tunes_state(sweeps):
-    """The evaluation writes nothing until it is done; the driver rewrites Tune's experiment state every few seconds."""
-    state = sweeps / "a" / "tune" / "run-2" / "experiment_state-2026-12-24_21-48-05.json"
-    state.parent.mkdir(parents=True)
-    state.write_text("{}")
-    for idle, expected in [(30, "evaluating"), (301, "trained")]:  # MIN_STALE_S = 300
-        os.utime(state, (NOW - idle, NOW - idle))
+    """The evaluation writes nothing until it is done; the driver rewrites Tune's experiment state every few seconds.
+    Once the driver has died, nothing of its sweep runs, however fresh a trial's metrics."""
+    state = _tune_state(sweeps / "a", idle=0)  # names no trial
+    for idle, expected in [(30, ("evaluating", "running", "evaluating")), (301, ("trained", "stopped", "trained"))]:
+        os.utime(state, (NOW - idle, NOW - idle))  # MIN_STALE_S = 300
         got = {p.trial: p.state for p in sweep_status([sweeps / "a"], now=NOW)}
-        assert got["unevaluated"] == expected
-        assert (got["halted"], got["live"], got["done"]) == ("stopped", "running", "finished")  # as without it
+        assert (got["unevaluated"], got["live"], got["evaluating"]) == expected
+        assert (got["halted"], got["done"], got["broken"]) == ("stopped", "finished", "failed")  # either way
+
+
+def test_a_sweep_copied_from_published_results_runs_nothing(sweeps, tmp_path):
+    """Published results leave Tune's state out; a copy (or a clone) gives every file a new time, yet no driver."""
+    shutil.rmtree(sweeps / "a" / "tune")
+    got = {p.trial: p.state for p in sweep_status([sweeps / "a"], now=NOW)}
+    assert (got["live"], got["evaluating"], got["unevaluated"], got["halted"]) == (
+        "stopped",
+        "trained",
+        "trained",
+        "stopped",
+    )
+    assert "5 trials stopped, failed or not yet evaluated" in status_text(sweep_status([sweeps / "a"], now=NOW))
 
 
 def test_a_trained_trial_tune_has_not_started_waits_and_is_not_evaluating(sweeps):
     """A trial trained elsewhere and adopted into the sweep waits its turn: Tune's state has it pending."""
     state = sweeps / "a" / "tune" / "run-1" / "experiment_state-2026-12-25_02-43-18.json"
-    state.parent.mkdir(parents=True)
 
     def tune_state(**statuses):
         entries = [
