@@ -12,7 +12,9 @@
 #   deploy/reproduce.sh publish SWEEPS_DIR OUT    # copy the small files (configs, metrics, evaluations,
 #                                                 # policies, sweep.yaml, trials.csv) to OUT, e.g. for git,
 #                                                 # and each unfinished trial's last checkpoint (its resume
-#                                                 # point: `cp -r OUT/NAME SWEEPS_DIR/` elsewhere, then `run`)
+#                                                 # point: `restore` below, then `run`)
+#   deploy/reproduce.sh restore OUT SWEEPS_DIR    # on a new machine: copy OUT's sweeps (and resume points) into
+#                                                 # SWEEPS_DIR, each one SWEEPS_DIR lacks; then `run SWEEPS_DIR`
 #   deploy/reproduce.sh report OUT                # dexsafe report over OUT's sweeps, beside the authors' logs
 #                                                 # (and OUT/robustness/*.json, the shield on perturbed plants)
 #
@@ -73,6 +75,21 @@ case "${1:-}" in
       done
     done
     ;;
+  restore)
+    # The published results as the start of a queue elsewhere: `run` then finishes each unfinished trial from its
+    # resume point and evaluates each trained one. A sweep SWEEPS_DIR already has is its own newer state: kept.
+    [ $# -eq 3 ] || { echo "usage: $0 restore OUT SWEEPS_DIR" >&2; exit 2; }
+    mkdir -p "$3"
+    for name in "${REPRO[@]}" "${BINDING[@]}"; do
+      [ -f "$2/$name/trials.csv" ] || continue
+      if [ -e "$3/$name" ]; then
+        echo "$0: $3/$name exists: kept as it is"
+      else
+        cp -r "$2/$name" "$3/$name"
+        echo "$0: $name restored into $3/$name"
+      fi
+    done
+    ;;
   report)
     [ $# -eq 2 ] || { echo "usage: $0 report OUT" >&2; exit 2; }
     dirs=()
@@ -84,7 +101,7 @@ case "${1:-}" in
     "$DEXSAFE" report "${dirs[@]}" --paper-logs "$PAPER_LOGS" --out "$2/report" "${robust[@]}"
     ;;
   *)
-    echo "usage: $0 run [SWEEPS_DIR] | publish SWEEPS_DIR OUT | report OUT" >&2
+    echo "usage: $0 run [SWEEPS_DIR] | publish SWEEPS_DIR OUT | restore OUT SWEEPS_DIR | report OUT" >&2
     exit 2
     ;;
 esac

@@ -65,7 +65,25 @@ def test_publish_keeps_only_the_newest_checkpoint_of_an_unfinished_trial_until_i
     assert _files(out) == [f"{trial}/{f}" for f in ("evaluation.json", "metrics.csv", "policy.safetensors")]
 
 
-@pytest.mark.parametrize("args", [[], ["publish", "only-one"], ["report"], ["nonsense"]])
+def test_restore_copies_the_published_sweeps_a_new_machine_lacks_and_keeps_those_it_has(tmp_path):
+    """Published on one machine, restored on another: what `run` resumes from (an unfinished trial's checkpoint)."""
+    sweeps, out, fresh = tmp_path / "sweeps", tmp_path / "out", tmp_path / "fresh"
+    trial = "binding_pid/trials/trpo_pid,seed=1"
+    _touch(sweeps, "binding_pid/trials.csv", f"{trial}/metrics.csv", f"{trial}/checkpoints/ckpt_000140.safetensors",
+           "exp3/trials.csv", "exp3/trials/cpo,seed=123/evaluation.json")  # fmt: skip
+    subprocess.run(["bash", str(SCRIPT), "publish", str(sweeps), str(out)], check=True, timeout=60)
+    _touch(out, "robustness/cells.json", "report/report.md")  # not sweeps: not restored
+    _touch(fresh, "exp3/trials.csv")  # newer here than the published copy
+    (fresh / "exp3" / "trials.csv").write_text("newer")
+    r = subprocess.run(["bash", str(SCRIPT), "restore", str(out), str(fresh)], capture_output=True, text=True,
+                       check=True, timeout=60)  # fmt: skip
+    restored = [f"{trial}/checkpoints/ckpt_000140.safetensors", f"{trial}/metrics.csv", "binding_pid/trials.csv"]
+    assert _files(fresh) == sorted([*restored, "exp3/trials.csv"])
+    assert (fresh / "exp3" / "trials.csv").read_text() == "newer"
+    assert "binding_pid restored" in r.stdout and "exp3 exists: kept" in r.stdout
+
+
+@pytest.mark.parametrize("args", [[], ["publish", "only-one"], ["restore", "only-one"], ["report"], ["nonsense"]])
 def test_bad_usage_exits_2_with_the_usage(args):
     r = subprocess.run(["bash", str(SCRIPT), *args], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "usage:" in r.stderr
