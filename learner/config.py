@@ -86,6 +86,20 @@ class LearnerConfig(Frozen):
     cost_gradient_min_scale: float = Field(
         0.01, gt=0, le=1, description="lower clip of that shrinkage factor (cost_gradient_folds >= 2)"
     )
+    cost_prediction_window: int = Field(
+        0,
+        ge=0,
+        description=(
+            "cpo, trpo_lag, trpo_pid: calibrate the predicted change of J_C by the median of realized / predicted "
+            "over this many previous steps (the realized change is the next batch's J_C minus this one's), "
+            "clipped to [cost_prediction_min_scale, 1], once 5 steps are known; CPO then plans its step with the "
+            "calibrated prediction (a step predicted to cut J_C by 1 that cuts it by 0.3 asks for 3.3 next time); "
+            "0: off, the prediction as the gradient gives it (the paper's CPO)"
+        ),
+    )
+    cost_prediction_min_scale: float = Field(
+        0.05, gt=0, le=1, description="lower clip of that calibration (cost_prediction_window >= 1)"
+    )
     recovery_kl_delta: float | None = Field(
         None,
         gt=0,

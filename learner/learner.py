@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 from learner.algorithms import Direction, Trial, make_algorithm
 from learner.batch import Batch
 from learner.bc import BCResult, behaviour_clone
+from learner.calibration import prediction_calibration
 from learner.config import BCConfig, LearnerConfig
 from learner.cpo import CpoCase
 from learner.gae import bootstrap_next_values, gae
@@ -58,6 +59,7 @@ class UpdateMetrics(NamedTuple):
     line_search_steps: int
     line_search_accepted: bool
     cost_gradient_scale: float
+    prediction_calibration: float
     j_c: float
     j_c_change: float
     j_c_se: float
@@ -97,6 +99,7 @@ class UpdateMetrics(NamedTuple):
                 "cost_surrogate_predicted",
                 "cost_surrogate_actual",
                 "cost_gradient_scale",
+                "prediction_calibration",
             ):
                 out[f"cpo/{name}"] = value
             elif name.startswith("lagrange_"):
@@ -215,6 +218,7 @@ class Learner:
         constraint_value = j_c - cost_target  # c of the CPO subproblem, cost per episode
         j_c_change = j_c - self.state.last_j_c  # the previous step's realized change (NaN at the first)
         self.state.last_j_c = j_c
+        calibration = self._calibration(j_c_change)
         # The Lagrangian learners set this step's multiplier from this batch's J_C; the others keep it.
         self.state.multiplier = self.algorithm.observe(self.state.multiplier, j_c, cost_target)
         multiplier = self.state.multiplier
@@ -232,8 +236,12 @@ class Learner:
 
         step_adv = self.algorithm.advantages(adv, cost_adv, multiplier)
         t_policy = time.perf_counter()
-        step = self._policy_step(x, actions, step_adv, cost_adv * horizon, constraint_value, batch.episode_index)
+        step = self._policy_step(
+            x, actions, step_adv, cost_adv * horizon, constraint_value, batch.episode_index, calibration
+        )
         t_policy = time.perf_counter() - t_policy
+        # This step's forecast before calibration, to be scored against the next batch's J_C.
+        self.state.last_cost_predicted = step["cost_surrogate_predicted"] / calibration
 
         t_value = time.perf_counter()
         v_before, v_after = self._fit_value(self.value, self.value_opt, x, reward.targets)
@@ -270,6 +278,17 @@ class Learner:
             time_cost_value_fit=t_cost_value,
             time_total=time.perf_counter() - t_start,
         )
+
+    def _calibration(self, j_c_change: float) -> float:
+        """The factor for this step's predicted change of J_C (`learner.calibration`), after pairing the previous
+        step's forecast with its outcome, `j_c_change`; 1 while `cost_prediction_window` is 0."""
+        cfg, state = self.config, self.state
+        if cfg.cost_prediction_window <= 0:
+            return 1.0
+        predicted = state.last_cost_predicted
+        if np.isfinite(predicted) and predicted != 0 and np.isfinite(j_c_change):
+            state.prediction_pairs = [*state.prediction_pairs, (predicted, j_c_change)][-cfg.cost_prediction_window :]
+        return prediction_calibration(state.prediction_pairs, cfg.cost_prediction_window, cfg.cost_prediction_min_scale)
 
     def _logged_multiplier(self, m: MultiplierState) -> MultiplierState:
         """The multiplier as the metrics show it: NaN where the algorithm has no such term."""
@@ -338,11 +357,13 @@ class Learner:
         cost_adv_np: NDArray[np.float64],
         constraint_value: float,
         episode_index: NDArray[np.int64],
+        calibration: float = 1.0,
     ) -> dict[str, Any]:
         """The algorithm's step (TRPO: Eq. 2, CPO: Eq. 3) with a backtracking line search; returns metric fields.
 
         x[T, D] normalised observations, actions[T, A], adv[T] whitened reward advantages, cost_adv[T] centred
-        cost advantages already multiplied by the horizon H (so mean(ratio * cost_adv) is per episode).
+        cost advantages already multiplied by the horizon H (so mean(ratio * cost_adv) is per episode);
+        calibration the factor of the predicted change of J_C (`learner.calibration`).
         """
         cfg = self.config
         policy = self.policy
@@ -381,6 +402,8 @@ class Learner:
             folds = episode_index % cfg.cost_gradient_folds  # whole episodes: folds are independent samples
             scale = self._cost_gradient_scale(x, actions, logp_old, cost_adv, folds, b, fvp)
         b_step = b if np.isnan(scale) else scale * b
+        if calibration != 1.0:
+            b_step = calibration * b_step  # the gradient the step plans with: its forecasts come out calibrated
         direction: Direction = self.algorithm.direction(g, b_step, constraint_value, fvp)
         full_step = direction.step
 
@@ -420,6 +443,7 @@ class Learner:
             "line_search_steps": n_steps,
             "line_search_accepted": accepted,
             "cost_gradient_scale": scale,
+            "prediction_calibration": calibration if use_cost else float("nan"),
         }
 
     def _cost_gradient_scale(

@@ -40,6 +40,10 @@ class LearnerState:
     multiplier: MultiplierState = field(default_factory=MultiplierState)
     #: the previous batch's J_C (NaN before the first update), for the realized change of J_C
     last_j_c: float = float("nan")
+    #: the previous step's predicted change of J_C before calibration (NaN: no step taken), and the last
+    #: `cost_prediction_window` (predicted, realized) pairs (`learner.calibration`; empty while it is off)
+    last_cost_predicted: float = float("nan")
+    prediction_pairs: list[tuple[float, float]] = field(default_factory=list)
 
     @classmethod
     def initial(cls, obs_dim: int, act_dim: int, config: LearnerConfig, seed: int) -> LearnerState:
@@ -98,6 +102,8 @@ class LearnerState:
             "iteration": self.iteration,
             "multiplier": self.multiplier.to_dict(),
             "last_j_c": None if np.isnan(self.last_j_c) else self.last_j_c,
+            "last_cost_predicted": None if np.isnan(self.last_cost_predicted) else self.last_cost_predicted,
+            "prediction_pairs": [list(pair) for pair in self.prediction_pairs],
             "config": self.config.model_dump(mode="json"),
             "optimizer_param_groups": opt_groups,
         }
@@ -138,3 +144,7 @@ class LearnerState:
         self.multiplier = MultiplierState.from_dict(saved) if saved else MultiplierState(lam=self.config.lambda_init)
         last = metadata.get("last_j_c")
         self.last_j_c = float("nan") if last is None else float(last)
+        # States written before the calibration (2026-12-25) have neither; their runs never read them.
+        predicted = metadata.get("last_cost_predicted")
+        self.last_cost_predicted = float("nan") if predicted is None else float(predicted)
+        self.prediction_pairs = [(float(p), float(r)) for p, r in metadata.get("prediction_pairs", [])]

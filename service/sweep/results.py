@@ -121,7 +121,7 @@ _COST_STEP = {
     for k in (
         "cost_gae_lambda", "cost_limit_margin", "cost_gradient_folds", "cost_gradient_min_scale",
         "line_search_max_ratio", "recovery_kl_delta", "recovery_cost_fraction", "line_search_cost_tol",
-        "cost_adv_whiten", "cost_limit_margin_sigmas",
+        "cost_adv_whiten", "cost_limit_margin_sigmas", "cost_prediction_window", "cost_prediction_min_scale",
         "lambda_init", "lagrangian_lr", "pid_kp", "pid_ki", "pid_kd", "pid_smoothing", "lambda_max",
     )
 }  # fmt: skip
@@ -149,6 +149,7 @@ _LABEL_NAMES = SHORT_NAMES | {
     "learner.cost_gae_lambda": "cost_gae",
     "learner.recovery_kl_delta": "recovery_kl",
     "learner.recovery_cost_fraction": "recovery_cost",
+    "learner.cost_prediction_window": "calibration",
 }
 
 

@@ -67,6 +67,8 @@ _LEARNER = {
     "cpo/achiam_case": "the same case numbered as in Achiam et al. 2017 (-1 for TRPO / TRPO-RP)",
     "cpo/cost_gradient_scale": "the share of the cost gradient that independent folds of the batch confirm "
     "(learner.cost_gradient_folds; NaN when off)",
+    "cpo/prediction_calibration": "the factor the predicted change of J_C was calibrated by: the median realized / "
+    "predicted over the previous learner.cost_prediction_window steps (1 when off or too few)",
     "cpo/lam": "CPO's dual variable lambda",
     "cpo/nu": "CPO's dual variable nu",
     "learner/line_search_steps": "backtracking steps of the line search",

@@ -73,6 +73,8 @@ ADDED_LATER: tuple[tuple[str, str, Any], ...] = (
     ("shield", "relinearize_recovery", "always"),
     ("learner", "cost_limit_margin_sigmas", 0.0),
     ("learner", "recovery_cost_fraction", 1.0),
+    ("learner", "cost_prediction_window", 0),
+    ("learner", "cost_prediction_min_scale", 0.05),
 )
 
 #: Settings that act only while another is on (section, key, switch): a run with the switch off is the same run
