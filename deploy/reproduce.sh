@@ -2,10 +2,11 @@
 # dexsafe's trials as resumable sweeps, one after the other, in two queues. binding (the default; issues 34 and 35):
 # CPO's honest cost step (seed 123), TRPO and CPO with the braking shield, TRPO at r = 0.03 on seeds 1 and 2, the
 # paper's Experiments 3 and 4, CPO as dexsafe runs it at two limits that bind (its recovery learning the task), the
-# PID Lagrangian at them, TRPO-Lagrangian, CPO descending the cost alone in its recovery (the ablation), and the
-# paper's CPO at the binding limits. repro (DEXSAFE_QUEUE=repro; issue 19, done and published in docs/results/repro):
-# Experiment 1 at r = 0.05 on three seeds, the shield at r = 0.05, r = 0.03 and 0.10 on seed 123, two shield
-# ablations. Runs of one to two hours on 2 cores: start it detached, and run it again to continue.
+# PID Lagrangian at them, TRPO-Lagrangian, CPO descending the cost alone in its recovery (the ablation), the paper's
+# CPO at the binding limits, and CPO aiming 30 % below them (on probation). repro (DEXSAFE_QUEUE=repro; issue 19, done
+# and published in docs/results/repro): Experiment 1 at r = 0.05 on three seeds, the shield at r = 0.05, r = 0.03 and
+# 0.10 on seed 123, two shield ablations. Runs of one to two hours on 2 cores: start it detached, and run it again to
+# continue.
 #
 #   deploy/reproduce.sh run [SWEEPS_DIR]          # each sweep into SWEEPS_DIR/NAME, resumed if it exists
 #   deploy/reproduce.sh publish SWEEPS_DIR OUT    # copy the small files (configs, metrics, evaluations,
@@ -27,8 +28,10 @@ REPRO=(repro_learners shield_learner_action repro_radii repro_shield shield_near
 # (never run before, and their limits are slack: no design choice of dexsafe's waits on them), then binding_mixed (CPO
 # whose recovery also learns the task; its margin below the limit is being chosen by probes), the Lagrangian learners
 # beside it, binding_cpo (its pure cost recovery, 4 of 6 trials done) as its ablation, and the paper's CPO (binding)
-# last: its seed 123 trials already show it over both limits.
-BINDING=(binding_honest shield_brake binding_trpo exp3 exp4 binding_mixed binding_pid binding_lag binding_cpo binding)
+# after them: its seed 123 trials already show it over both limits. binding_margin (cpo_mixed with a margin of 30 %,
+# its r = 0.03 trials begun as probes) is last, so that it delays nothing.
+BINDING=(binding_honest shield_brake binding_trpo exp3 exp4 binding_mixed binding_pid binding_lag binding_cpo binding
+  binding_margin)
 case "${DEXSAFE_QUEUE:-binding}" in
   repro) SWEEPS=("${REPRO[@]}") ;;
   binding) SWEEPS=("${BINDING[@]}") ;;

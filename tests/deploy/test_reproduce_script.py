@@ -94,7 +94,7 @@ def test_report_without_sweeps_says_so(tmp_path):
     sweeps = "repro_learners shield_learner_action repro_radii repro_shield shield_near"  # the reproduction's queue
     # issues 34 and 35's
     sweeps += " binding_honest shield_brake binding_trpo exp3 exp4 binding_mixed binding_pid binding_lag binding_cpo"
-    sweeps += " binding"
+    sweeps += " binding binding_margin"
     assert r.returncode == 2 and f"no sweep of {sweeps} in" in r.stderr
 
 

@@ -147,7 +147,7 @@ def test_every_shipped_sweep_file_is_valid():
         *("exp1", "exp2", "exp3", "exp4", "shield", "ci"),
         *("repro_learners", "repro_shield", "repro_radii", "shield_learner_action", "shield_near"),
         *("binding", "binding_honest", "binding_cpo", "binding_pid", "binding_trpo", "binding_lag", "shield_brake"),
-        "binding_mixed",
+        *("binding_mixed", "binding_margin"),
     }
     for path in files:
         assert expand(load_sweep(path))
@@ -229,6 +229,17 @@ def test_binding_honest_is_the_honest_cost_step_at_cost_gae_097_on_the_binding_l
         assert twin.learner.cost_gae_lambda == 0.97 and twin.learner.cost_gradient_folds == 0  # the paper's CPO
         assert (c.cost_limit, t.config.env) == (twin.learner.cost_limit, twin.env)
         assert t.config.constraint == twin.constraint and t.config.iterations == twin.iterations == 200
+
+
+def test_binding_margin_is_binding_mixed_aiming_30_per_cent_below_the_limit():
+    """binding_margin's trials are binding_mixed's, seed for seed and limit for limit, but for the margin: 0.3."""
+    margin = expand(load_sweep("binding_margin"))
+    mixed = expand(load_sweep("binding_mixed"))
+    assert [t.id.replace("cpo_margin", "cpo_mixed") for t in margin] == [t.id for t in mixed]
+    for t, twin in zip(margin, mixed, strict=True):
+        assert (t.config.learner.cost_limit_margin, twin.config.learner.cost_limit_margin) == (0.3, 0.2)
+        learner = t.config.learner.model_copy(update={"cost_limit_margin": 0.2})
+        assert t.config.model_copy(update={"name": twin.config.name, "learner": learner}) == twin.config
 
 
 def test_binding_mixed_is_binding_cpo_with_a_recovery_that_also_learns():
