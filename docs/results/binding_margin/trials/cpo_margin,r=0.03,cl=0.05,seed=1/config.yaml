@@ -1,4 +1,4 @@
-name: m03_s1
+name: cpo_margin,r=0.03,cl=0.05,seed=1
 seed: 1
 iterations: 200
 checkpoint_every: 10
