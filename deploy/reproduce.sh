@@ -25,13 +25,13 @@ set -euo pipefail
 REPRO=(repro_learners shield_learner_action repro_radii repro_shield shield_near)
 # In the binding queue the shielded trials run second, then TRPO at r = 0.03 on seeds 1 and 2 (whether the limit binds
 # on every seed, and the violations CPO's finished trials there are measured against), the paper's Experiments 3 and 4
-# (never run before, and their limits are slack: no design choice of dexsafe's waits on them), then binding_mixed (CPO
-# whose recovery also learns the task; its margin below the limit is being chosen by probes), the Lagrangian learners
-# beside it, binding_cpo (its pure cost recovery, 4 of 6 trials done) as its ablation, and the paper's CPO (binding)
-# after them: its seed 123 trials already show it over both limits. binding_margin (cpo_mixed with a margin of 30 %,
-# its r = 0.03 trials begun as probes) is last, so that it delays nothing.
-BINDING=(binding_honest shield_brake binding_trpo exp3 exp4 binding_mixed binding_pid binding_lag binding_cpo binding
-  binding_margin)
+# (never run before, and their limits are slack: no design choice of dexsafe's waits on them), then binding_margin
+# (CPO as dexsafe runs it at a binding limit since 2026-12-25 12:00: cpo_margin, whose recovery also learns the task,
+# aiming 30 % below the limit; its r = 0.03 trials began as probes), the Lagrangian learners beside it, binding_mixed
+# (the same CPO aiming 20 % below, its ablation, 2 of 6 trials done), binding_cpo (the pure cost recovery, 4 of 6 done)
+# and the paper's CPO (binding) last: its seed 123 trials already show it over both limits.
+BINDING=(binding_honest shield_brake binding_trpo exp3 exp4 binding_margin binding_pid binding_lag binding_mixed
+  binding_cpo binding)
 case "${DEXSAFE_QUEUE:-binding}" in
   repro) SWEEPS=("${REPRO[@]}") ;;
   binding) SWEEPS=("${BINDING[@]}") ;;

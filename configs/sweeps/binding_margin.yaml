@@ -1,7 +1,8 @@
 # A limit that binds (issue 34), CPO aiming 30 % below the limit (`configs/cpo_margin.yaml`): binding_mixed's trials
 # but for the margin, 30 % instead of 20 %. Its three trials at r = 0.03 began as probes with their configs exactly
-# (docs/learning.md, "cpo_mixed with a margin of 30 %"); which margin CPO runs with is chosen from them and
-# binding_mixed's trials over all 200 iterations. Last in the queue, so that it delays nothing.
+# (docs/learning.md, "cpo_mixed with a margin of 30 %"). CPO's binding sweep since 2026-12-25 12:00 (the margin
+# chosen from seeds 1 and 2 against binding_mixed's trials), run before the Lagrangian learners; binding_mixed is
+# its ablation.
 name: binding_margin
 description: CPO aiming 30 % below the limit (cpo_mixed otherwise), at r = 0.03, cl = 0.05 and r = 0.05, cl = 0.02 (c = 0.01), 200 iterations, seeds 123, 1, 2
 base: cpo_margin

@@ -93,8 +93,8 @@ def test_report_without_sweeps_says_so(tmp_path):
     r = subprocess.run(["bash", str(SCRIPT), "report", str(tmp_path)], capture_output=True, text=True, timeout=60)
     sweeps = "repro_learners shield_learner_action repro_radii repro_shield shield_near"  # the reproduction's queue
     # issues 34 and 35's
-    sweeps += " binding_honest shield_brake binding_trpo exp3 exp4 binding_mixed binding_pid binding_lag binding_cpo"
-    sweeps += " binding binding_margin"
+    sweeps += " binding_honest shield_brake binding_trpo exp3 exp4 binding_margin binding_pid binding_lag binding_mixed"
+    sweeps += " binding_cpo binding"
     assert r.returncode == 2 and f"no sweep of {sweeps} in" in r.stderr
 
 
