@@ -338,19 +338,19 @@ def fig_limit_held(groups: Sequence[Group]) -> Figure | None:
                         lw=0.6, alpha=0.35)  # fmt: skip
             shortest = min(len(t.rows) for t in runs)
             mean = np.mean([[j_c(r, penalty) for r in t.rows[:shortest]] for t in runs], axis=0)
-            seeds = len(runs)
-            ax.plot([r["iteration"] for r in runs[0].rows[:shortest]], mean, color=colours[g.label],
-                    label=f"{g.label} ({seeds} seed{'s' * (seeds > 1)})")  # fmt: skip
-        ax.axhline(limit, color="black", ls=":", lw=1.4, label=f"cl = {limit:g}")
-        ax.axhline(1.1 * limit, color="black", ls=":", lw=0.8, alpha=0.5, label=f"1.1 cl = {1.1 * limit:.3g}")
+            # the legend is the figure's: a label once, whatever each panel's number of seeds
+            ax.plot([r["iteration"] for r in runs[0].rows[:shortest]], mean, color=colours[g.label], label=g.label)
+        ax.axhline(limit, color="black", ls=":", lw=1.4, label="cl, the panel's cost limit")
+        ax.axhline(1.1 * limit, color="black", ls=":", lw=0.8, alpha=0.5, label="1.1 × cl")
         ax.set_yscale("log")
         ax.set_title(f"r = {radius:g} m, cost limit {limit:g}", fontsize=9)
         ax.set_xlabel("iteration")
         ax.set_ylabel("J_C, batch mean episode cost")
         ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=7, loc="best")
     for ax in list(axes.flat)[n:]:
         ax.set_visible(False)
+    _legend_below(list(axes.flat)[:n], ncols=min(n, 3))  # one colour per configuration in every panel
+    fig.suptitle("J_C per iteration against the cost limit: the mean over seeds bold, each seed thin", fontsize=10)
     return fig
 
 

@@ -8,6 +8,7 @@ neither.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from collections.abc import Sequence
@@ -16,7 +17,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from service.config import load_yaml
+from service.config import load_config, load_yaml, preset_names
 from service.sweep.evaluate import read_evaluation
 from service.sweep.index import INDEX_FILE, read_index
 from service.sweep.spec import EVALUATIONS, SHORT_NAMES, set_text
@@ -153,13 +154,51 @@ _LABEL_NAMES = SHORT_NAMES | {
 }
 
 
+def _cost_step(config: Any) -> dict[str, Any]:
+    flat = _flat(config.learner.model_dump(mode="json"), "learner.")
+    return {k: flat[k] for k in sorted(_COST_STEP) if k in flat}
+
+
+@functools.cache
+def _cost_step_presets() -> tuple[tuple[str, str, dict[str, Any]], ...]:
+    """(name, algorithm, cost step) of every preset, shortest name first: `cpo` before `cpo_paper`, which shares
+    its cost step."""
+    return tuple(
+        (name, (config := load_config(name)).learner.algorithm, _cost_step(config))
+        for name in sorted(preset_names(), key=lambda n: (len(n), n))
+    )
+
+
+def cost_step_preset(config: Any, most: int = 2) -> tuple[str, list[str]] | None:
+    """The preset whose cost step (`_COST_STEP`: CPO's margin, folds, guard, recovery; the multipliers') is nearest
+    the config's, with the same algorithm, and the keys in which the config departs from it: `("cpo_margin", [])`
+    for a run of that preset, `("cpo_honest", ["learner.cost_gae_lambda"])` for binding_honest's trials. None if
+    every preset's departs in more than `most` keys (a probe's own settings). Ties go to the shorter name."""
+    mine = _cost_step(config)
+    best: tuple[str, list[str]] | None = None
+    for name, algorithm, step in _cost_step_presets():
+        if algorithm == config.learner.algorithm:
+            differ = [k for k in mine if json.dumps(step.get(k)) != json.dumps(mine[k])]
+            if len(differ) <= most and (best is None or len(differ) < len(best[1])):
+                best = (name, differ)
+    return best
+
+
 def label(config: Any, varying: Sequence[str]) -> str:
     """The algorithm, then the `varying` keys' values: `CPO cl=0.1`, `CPO c=10 cl=250`, `TRPO+shield`. The
-    shield's own keys only where it is on: an unshielded CPO is not `CPO learner_action=executed`."""
+    shield's own keys only where it is on: an unshielded CPO is not `CPO learner_action=executed`. Where the
+    cost step's settings vary, the nearest preset's name stands for them, with what departs from it (`CPO
+    [cpo_margin] cl=0.05`, `CPO [cpo_honest] cl=0.05 cost_gae=0.97`, not six settings that overflow every legend);
+    with no preset near, they are written out."""
     flat = _flat(config.model_dump(mode="json"))
     told = [k for k in varying if config.shield.enabled or not k.startswith("shield.")]
+    name = algorithm_label(config)
+    if any(k in _COST_STEP for k in told) and (nearest := cost_step_preset(config)) is not None:
+        preset, departs = nearest
+        name = f"{name} [{preset}]"
+        told = sorted({k for k in told if k not in _COST_STEP} | set(departs))
     extra = " ".join(f"{_LABEL_NAMES.get(k, k.rsplit('.', 1)[-1])}={set_text(flat[k])}" for k in told)
-    return f"{algorithm_label(config)} {extra}".strip()
+    return f"{name} {extra}".strip()
 
 
 def relabel(groups: Sequence[Group], with_radius: bool) -> list[Group]:

@@ -225,19 +225,28 @@ def test_the_shields_own_settings_label_only_shielded_configurations(tmp_path):
     assert [results.unshielded_for(g, groups) for g in groups[1:]] == [groups[0], groups[0]]
 
 
-def test_cpo_variants_are_labelled_by_the_short_names_of_what_differs_among_them():
-    """Within the CPO family only the keys that vary are written, by their short names; TRPO-PID, alone in its
-    family, gets none."""
-    paper, honest, wide = (load_config(p) for p in ("cpo", "cpo_honest", "cpo_binding"))
+def test_cpo_variants_are_labelled_by_their_preset_or_the_short_names_of_what_differs_among_them():
+    """Within the CPO family only the keys that vary are written. A cost step that a preset runs is named by it
+    (`cpo_paper` shares `cpo`'s, the shorter name wins); one that no preset runs is written out by short names;
+    the cost limit is told beside the preset's name. TRPO-PID, alone in its family, gets none."""
+    paper, honest, wide = (load_config(p) for p in ("cpo_paper", "cpo_honest", "cpo_binding"))
     varying = results._varying([paper, honest, wide], results._NOT_IN_LABEL)
-    assert results.label(wide, varying) == "CPO cost_gae=0.97 folds=4 margin=0.2 guard=10.0 recovery_kl=0.04"
-    assert results.label(honest, varying) == "CPO cost_gae=0.5 folds=4 margin=0.2 guard=10.0 recovery_kl=null"
-    assert results.label(paper, varying) == "CPO cost_gae=0.97 folds=0 margin=0.0 guard=0.0 recovery_kl=null"
+    assert results.label(wide, varying) == "CPO [cpo_binding]"
+    assert results.label(honest, varying) == "CPO [cpo_honest]"
+    assert results.label(paper, varying) == "CPO [cpo]"
     assert results.label(load_config("trpo_pid"), []) == "TRPO-PID"
-    mixed = load_config("cpo_mixed")
-    varying = results._varying([wide, mixed], results._NOT_IN_LABEL)
-    assert results.label(mixed, varying) == "CPO recovery_cost=0.8 recovery_kl=0.0625"
-    assert results.label(wide, varying) == "CPO recovery_cost=1.0 recovery_kl=0.04"
+    probe = load_config("cpo_binding", ["learner.recovery_kl_delta=0.05", "learner.cost_limit=0.05"])
+    varying = results._varying([wide, probe], results._NOT_IN_LABEL)
+    assert results.cost_step_preset(probe) == ("cpo_binding", ["learner.recovery_kl_delta"])
+    assert results.label(probe, varying) == "CPO [cpo_binding] cl=0.05 recovery_kl=0.05"
+    far = load_config("cpo_binding", ["learner.pid_kp=1", "learner.pid_ki=2", "learner.lambda_init=3"])
+    varying = results._varying([wide, far], results._NOT_IN_LABEL)
+    assert results.cost_step_preset(far) is None
+    assert results.label(far, varying) == "CPO lambda_init=3.0 pid_ki=2.0 pid_kp=1.0"
+    margin = load_config("cpo_margin", ["learner.cost_limit=0.05"])
+    varying = results._varying([wide, margin], results._NOT_IN_LABEL)
+    assert results.label(margin, varying) == "CPO [cpo_margin] cl=0.05"
+    assert results.label(wide, varying) == "CPO [cpo_binding] cl=0.25"
 
 
 def test_a_setting_that_does_not_act_splits_no_configuration(tmp_path):
@@ -465,7 +474,9 @@ def test_safety_during_training_sums_violations_over_every_training_episode(tmp_
     (ax,) = [a for a in held.axes if a.get_visible()]
     assert ax.get_title() == "r = 0.03 m, cost limit 0.05"
     limits = {line.get_label(): line.get_ydata()[0] for line in ax.get_lines() if "cl" in line.get_label()}
-    assert limits == {"cl = 0.05": 0.05, "1.1 cl = 0.055": pytest.approx(0.055)}
+    assert limits == {"cl, the panel's cost limit": 0.05, "1.1 × cl": pytest.approx(0.055)}
+    assert ax.get_legend() is None  # one legend below the panels, each label once
+    assert [t.get_text() for t in held.legends[0].get_texts()] == ax.get_legend_handles_labels()[1]
 
 
 def test_the_report_says_which_trials_are_missing(tmp_path):
