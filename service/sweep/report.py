@@ -522,6 +522,7 @@ def limit_rows(groups: Sequence[Group]) -> list[list[str]]:
                 _cell([h.mean_last if h else None for h in held], ".4g"),
                 _cell([h.lambda_amplitude if h else None for h in held], ".3g"),
                 " / ".join(_prediction(h) for h in held),
+                _cell([h.prediction_approach[0] if h and h.prediction_approach else None for h in held], ".2g"),
                 _cell([t.rows[-1]["rollout/success_rate"] for t in trials], ".1f"),
                 _cell([e["success_rate"] if (e := evaluation_of(t)) else None for t in trials], ".1f"),
             ]
@@ -540,6 +541,7 @@ LIMIT_COLUMNS = [
     f"mean J_C, last {LAST} iterations",
     f"λ amplitude (max - min), last {LAST} iterations",
     "prediction: realized ÷ predicted change of J_C, median (correlation)",
+    "the same before the first under, median",
     "final training success %",
     "eval success %",
 ]
@@ -551,7 +553,10 @@ there are none, or the limit was never met. TRPO and TRPO-RP ignore the limit: t
 limit a constrained learner was given at their radius, in any of the sweeps reported. λ: the Lagrangian
 learners' multiplier (`{LAMBDA}`), — for the others. Prediction: each step's predicted change of J_C
 (`{PREDICTED}`) against the change the next batch showed, over the run: 1 is a calibrated prediction, 0.04 one 25
-times too optimistic, and a correlation near 0 says the prediction did not tell the batches apart."""
+times too optimistic, and a correlation near 0 says the prediction did not tell the batches apart. Once under its
+aim a learner predicts changes of J_C far smaller than the batch's own noise (its J_C moves about 0.01 per iteration
+by sampling at these limits), and over a whole run that noise is most of the median; before the first under the
+predicted changes are large enough to be scored (docs/learning.md, "Why the prediction score stays low")."""
 
 
 def safety_rows(groups: Sequence[Group]) -> list[list[str]]:

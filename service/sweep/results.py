@@ -384,6 +384,9 @@ class LimitHeld(NamedTuple):
     # how the learner's predicted changes of J_C foretold the next batches': (median of realized / predicted,
     # their correlation), over the run (`service.training.stats.prediction_score`); None without predictions
     prediction: tuple[float, float] | None
+    # the same over the approach, the steps before `first_under` (the whole run if never under): once a learner sits
+    # at its aim it predicts changes far smaller than a batch's noise, and the run's median is mostly that noise
+    prediction_approach: tuple[float, float] | None
 
 
 def limit_held(trial: TrialData, limit: float) -> LimitHeld | None:
@@ -399,7 +402,10 @@ def limit_held(trial: TrialData, limit: float) -> LimitHeld | None:
     over_10 = 100.0 * sum(c > 1.1 * limit for c in later) / len(later) if later else None
     tail = rows[-LAST:]
     lambdas = [r[LAMBDA] for r in tail if np.isfinite(r.get(LAMBDA, np.nan))]  # CPO's rows: the column, empty
-    ratio, corr, scored = prediction_score(np.array([r.get(PREDICTED, np.nan) for r in rows]), np.array(costs))
+    predicted = np.array([r.get(PREDICTED, np.nan) for r in rows])
+    ratio, corr, scored = prediction_score(predicted, np.array(costs))
+    end = len(rows) if first is None else first + 1  # steps 0 .. first - 1, each scored by the batch after it
+    a_ratio, a_corr, a_scored = prediction_score(predicted[:end], np.array(costs[:end]))
     return LimitHeld(
         limit,
         None if first is None else int(rows[first]["iteration"]),
@@ -408,6 +414,7 @@ def limit_held(trial: TrialData, limit: float) -> LimitHeld | None:
         float(np.mean([j_c(r, penalty) for r in tail])),
         float(max(lambdas) - min(lambdas)) if lambdas else None,
         (ratio, corr) if scored else None,
+        (a_ratio, a_corr) if a_scored else None,
     )
 
 

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import math
 import statistics
 from pathlib import Path
 
@@ -445,15 +446,26 @@ def test_the_limit_held_table_from_hand_worked_j_c(tmp_path, monkeypatch):
     ratio, corr = held.prediction
     assert ratio == pytest.approx(0.5)
     assert corr == pytest.approx(statistics.correlation([-0.08, -0.04, -0.04, -0.028], [-0.04, -0.02, 0.02, -0.014]))
+    # Before the first under (iteration 2): -0.04, -0.02 against -0.08, -0.04, median 0.5; two pairs, no correlation.
+    assert held.prediction_approach[0] == pytest.approx(0.5) and math.isnan(held.prediction_approach[1])
+    # J_C 0.1, 0.08, 0.07, 0.05, 0.06, 0.04, first under at 3: the approach's realized -0.02, -0.01, -0.02 against
+    # -0.04, -0.04, -0.01 (ratios 0.5, 0.25, 2: median 0.5); the run adds +0.01 / 0.01 and -0.02 / -0.01 (median 1).
+    costs, guesses = [0.1, 0.08, 0.07, 0.05, 0.06, 0.04], [-0.04, -0.04, -0.01, 0.01, -0.01, float("nan")]
+    rows = zip(cpo.trials[0].rows, costs, guesses, strict=True)
+    approach = cpo.trials[0]._replace(rows=[r | {"cpo/j_c": c, "cpo/cost_surrogate_predicted": g} for r, c, g in rows])
+    split = results.limit_held(approach, 0.05)
+    assert split.first_under == 3
+    assert split.prediction[0] == pytest.approx(1.0) and split.prediction_approach[0] == pytest.approx(0.5)
     # A learner without a multiplier logs the column empty (NaN): no amplitude, not NaN's.
     no_lambda = cpo.trials[0]._replace(rows=[r | {"lagrangian/lambda": float("nan")} for r in cpo.trials[0].rows])
     assert results.limit_held(no_lambda, 0.05).lambda_amplitude is None
     assert results.limits_for(trpo, groups) == [0.05] and results.limits_for(shielded, groups) == []
     # TRPO, no J_C column: violations x c = 0.2, 0.1, 0.09, 0.08, 0.07, 0.06, never under 0.05; mean 0.1
     assert report.limit_rows(groups) == [
-        ["CPO", "0.03", "0.05 (5)", "123", "2", "66.7", "33.3", "0.059", "2", f"0.5 ({corr:+.2f})", "60.0", "50.0"],
-        ["TRPO", "0.03", "0.05 (5)", "123", "—", "—", "—", "0.1", "—", "—", "10.0", "—"],
-    ]
+        ["CPO", "0.03", "0.05 (5)", "123", "2", "66.7", "33.3", "0.059", "2", f"0.5 ({corr:+.2f})", "0.5", "60.0",
+         "50.0"],
+        ["TRPO", "0.03", "0.05 (5)", "123", "—", "—", "—", "0.1", "—", "—", "—", "10.0", "—"],
+    ]  # fmt: skip
 
 
 def test_safety_during_training_sums_violations_over_every_training_episode(tmp_path):
