@@ -107,12 +107,12 @@ def _acting(config: Any) -> dict[str, Any]:
     """The config's settings, flat, without those that do not act in it: an unshielded trial is the same
     configuration whatever its shield settings say (`shield.learner_action`'s default changed while the
     reproduction ran, the shield's horizons and barrier with issue 35), and a learner that uses no cost is the
-    same whatever its cost step's settings say (CPO's changed with issue 34)."""
+    same whatever its cost step's settings and its cost limit say (CPO's changed with issue 34)."""
     flat = _flat(runs.without_inert(config.model_dump(mode="json")))
     if not config.shield.enabled:
         flat = {k: v for k, v in flat.items() if not k.startswith("shield.") or k == "shield.enabled"}
-    if config.learner.algorithm in ("trpo", "trpo_rp"):
-        flat = {k: v for k, v in flat.items() if k not in _COST_STEP}
+    if config.learner.algorithm in ("trpo", "trpo_rp"):  # nor a limit, which they ignore (`binding_trpo` records one)
+        flat = {k: v for k, v in flat.items() if k not in _COST_STEP and k != "learner.cost_limit"}
     return flat
 
 
@@ -214,14 +214,24 @@ def relabel(groups: Sequence[Group], with_radius: bool) -> list[Group]:
 
 
 def group_trials(trials: Sequence[TrialData]) -> list[Group]:
-    """Trials grouped by sweep and config (seed and name aside), labelled by algorithm and by whatever else
-    but the radius varies among all the trials given (`cl=0.1`, `c=10 cl=250`)."""
-    groups: dict[tuple[str, str], list[TrialData]] = {}
+    """Trials grouped by config (seed and name aside), labelled by algorithm and by whatever else but the radius
+    varies among all the trials given (`cl=0.1`, `c=10 cl=250`). One config's trials from several sweeps are one
+    group when their seeds differ (TRPO at r = 0.03: seed 123 from the reproduction, seeds 1 and 2 from
+    `binding_trpo`; its `sweep` then names both, `repro_radii+binding_trpo`), and a group per sweep when a seed
+    repeats: the same seed twice is no second sample."""
+    configs: dict[str, dict[str, list[TrialData]]] = {}
     for trial in trials:
         flat = _acting(trial.config)
-        key = (trial.sweep, json.dumps({k: v for k, v in flat.items() if k not in ("seed", "name")}, sort_keys=True))
-        groups.setdefault(key, []).append(trial)
-    out = relabel([Group(sweep, "", m[0].config.constraint.radius, m) for (sweep, _), m in groups.items()], False)
+        key = json.dumps({k: v for k, v in flat.items() if k not in ("seed", "name")}, sort_keys=True)
+        configs.setdefault(key, {}).setdefault(trial.sweep, []).append(trial)
+    groups: list[tuple[str, list[TrialData]]] = []
+    for by_sweep in configs.values():
+        members = [t for m in by_sweep.values() for t in m]
+        if len({t.seed for t in members}) == len(members):
+            groups.append(("+".join(by_sweep), members))
+        else:
+            groups.extend(by_sweep.items())
+    out = relabel([Group(sweep, "", m[0].config.constraint.radius, m) for sweep, m in groups], False)
     if len({g.sweep for g in out}) > 1:  # the same label and radius from two sweeps: say which
         seen = [(g.label, g.radius) for g in out]
         out = [g._replace(label=f"{g.label} ({g.sweep})") if seen.count((g.label, g.radius)) > 1 else g for g in out]
@@ -294,11 +304,16 @@ def _is_reference(group: Group) -> bool:
 
 def closest(group: Group, candidates: Sequence[Group]) -> Group | None:
     """The candidate at `group`'s radius whose settings differ from its own in the fewest keys (the first of
-    those), or None."""
-    flat = _acting(group.config)
+    those), or None. The cost limit counts even where it does not act: a sweep that records one for its TRPO
+    (`binding_trpo`: cl = 0.05) says which CPO that TRPO is to be set beside."""
+
+    def matching(config: Any) -> dict[str, Any]:
+        return _acting(config) | {"learner.cost_limit": config.learner.cost_limit}
+
+    flat = matching(group.config)
 
     def differences(other: Group) -> int:
-        theirs = _acting(other.config)
+        theirs = matching(other.config)
         return sum(flat.get(k) != theirs.get(k) for k in set(flat) | set(theirs) if k not in ("seed", "name"))
 
     at_radius = [g for g in candidates if g is not group and g.radius == group.radius]

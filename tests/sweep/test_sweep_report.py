@@ -609,6 +609,28 @@ def test_trpo_in_a_sweep_of_its_own_is_measured_against_every_limit_at_its_radiu
     ]
 
 
+def test_one_config_from_two_sweeps_is_one_group_unless_a_seed_repeats(tmp_path):
+    """TRPO at r = 0.03: seed 123 in one sweep, seeds 1 and 2 in another, is one reference of three seeds; the same
+    seed in both sweeps keeps them apart (and says which is which), since it is no second sample."""
+    one = {"as_trained": ([1], [1], [1])}
+    at_003 = ["constraint.radius=0.03", "iterations=2"]
+    repro = _sweep(tmp_path, "repro", [("trpo,seed=123", 123, "trpo", at_003, [0, 9], [30, 20], 1.0, one)])
+    recorded = [*at_003, "learner.cost_limit=0.05"]  # as binding_trpo's: a limit TRPO ignores is no other config
+    more = _sweep(tmp_path, "more", [
+        ("seed=1", 1, "trpo", recorded, [0, 9], [30, 10], 1.0, one),
+        ("seed=2", 2, "trpo", recorded, [0, 9], [30, 12], 1.0, one),
+    ])  # fmt: skip
+    (trpo,) = results.group_trials([t for d in (repro, more) for t in results.load_trials(d)])
+    assert (trpo.sweep, trpo.label, sorted(t.seed for t in trpo.trials)) == ("repro+more", "TRPO", [1, 2, 123])
+    again = _sweep(tmp_path, "again", [("seed=123", 123, "trpo", at_003, [0, 9], [30, 20], 1.0, one)])
+    groups = results.group_trials([t for d in (repro, more, again) for t in results.load_trials(d)])
+    assert sorted((g.label, len(g.trials)) for g in groups) == [
+        ("TRPO (again)", 1),
+        ("TRPO (more)", 2),
+        ("TRPO (repro)", 1),
+    ]
+
+
 def _add_overrides(sweep_dir, trial_id, overrides):
     """What `evaluate_under` adds to an extra evaluation's summary: the overrides it ran under (and the plant)."""
     path = sweep_dir / "trials" / trial_id / "evaluation.json"
