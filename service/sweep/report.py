@@ -1,6 +1,7 @@
 """`dexsafe report`: what one or more sweeps measured, as the paper's figures and a markdown table.
 
-A configuration is the trials of one sweep that differ only in their seed. Training numbers are given as the
+A configuration is the trials that differ only in their seed (from one sweep, or from several when no seed
+repeats: `results.group_trials`). Training numbers are given as the
 mean over seeds with their range; evaluation numbers pool every seed's episodes (the same resets per seed for
 every configuration) and give the 95 % interval and the seeds' range. "Iterations to X %" is the first
 iteration (numbered from 0, as in metrics.csv and in the authors' logs) whose training success reached X %.

@@ -188,7 +188,7 @@ def label(config: Any, varying: Sequence[str]) -> str:
     """The algorithm, then the `varying` keys' values: `CPO cl=0.1`, `CPO c=10 cl=250`, `TRPO+shield`. The
     shield's own keys only where it is on: an unshielded CPO is not `CPO learner_action=executed`. Where the
     cost step's settings vary, the nearest preset's name stands for them, with what departs from it (`CPO
-    [cpo_margin] cl=0.05`, `CPO [cpo_honest] cl=0.05 cost_gae=0.97`, not six settings that overflow every legend);
+    [cpo_margin] cl=0.05`, `CPO [cpo_honest] cost_gae=0.97 cl=0.05`, not six settings that overflow every legend);
     with no preset near, they are written out."""
     flat = _flat(config.model_dump(mode="json"))
     told = [k for k in varying if config.shield.enabled or not k.startswith("shield.")]
